@@ -1,0 +1,558 @@
+"""Configuration: YAML loading, ``--set`` overrides, schema and consistency checks.
+
+Loading never executes anything: YAML is read with ``yaml.safe_load`` and disturbance
+expressions go through :mod:`mmctl.core.disturbance`'s whitelist. Every problem is reported
+as a :class:`~mmctl.errors.ConfigError` naming the dotted key. This module imports numpy
+but neither scipy, h5py nor matplotlib, so ``mmctl validate`` stays light.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from mmctl.core.disturbance import compile_expression
+from mmctl.errors import ConfigError, ExpressionError
+
+MAX_STATES = 200
+MAX_MODELS = 256
+MAX_HORIZON = 1000
+MAX_FINE_STEPS = 2_000_000_000
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_default=True)
+
+
+class OperatingPointCfg(_Strict):
+    """One row of Table I."""
+
+    h_lin: list[Finite] = Field(min_length=2, max_length=2)
+    q_lin: list[Finite] = Field(min_length=2, max_length=2)
+    h_s: list[Positive] = Field(min_length=4, max_length=4)
+    q_s: list[Finite] = Field(min_length=2, max_length=2)
+
+
+class PlantCfg(_Strict):
+    kind: Literal["linear", "four_tank"]
+    # linear
+    A: Any = None
+    B: Any = None
+    # four_tank
+    S: Positive | None = None
+    a: list[Positive] | None = Field(default=None, min_length=4, max_length=4)
+    g: Positive = 9.81
+    gamma: list[Annotated[float, Field(gt=0, lt=1)]] | None = Field(
+        default=None, min_length=2, max_length=2
+    )
+    flow_unit: Literal["m3/h", "m3/s"] = "m3/h"
+    operating_points: list[OperatingPointCfg] | None = Field(default=None, min_length=1)
+
+
+class DisturbanceCfg(_Strict):
+    expr: list[str] = Field(default_factory=list)
+    gamma: NonNeg = 0.0
+    delta: NonNeg = 0.0
+
+
+class SwitchingCfg(_Strict):
+    times: list[NonNeg] = Field(min_length=1)
+    models: list[int] = Field(min_length=1)
+
+
+class ISMCfg(_Strict):
+    enabled: bool = True
+    gain: NonNeg = 0.0
+    offset: NonNeg = 0.0
+    beta_max: Positive = 1.0
+
+
+class MPCCfg(_Strict):
+    Np: int = Field(ge=1, le=MAX_HORIZON)
+    Ts: Positive
+    Q: Any = 1.0
+    R: Any = 1.0
+    x_bounds: Any = None
+    u_bounds: Any = None
+    u0_bounds: Any = None
+    cost_discretization: Literal["exact", "paper"] = "exact"
+    terminal: Literal["care", "dare"] = "care"
+    formulation: Literal["reduced", "full"] = "reduced"
+    slack_penalty: Positive = 1e4
+    slack_quadratic: NonNeg = 1.0
+    slack_tol: Positive = 1e-7
+    mu_tol: Positive = 1e-10
+    mu_max_iter: int = Field(default=50, ge=1, le=10_000)
+
+
+class SimulationCfg(_Strict):
+    duration: Positive
+    step: Positive
+    record_every: int = Field(default=1, ge=1)
+
+
+class RawConfig(_Strict):
+    name: str = Field(min_length=1, max_length=200)
+    seed: int | None = None
+    plant: PlantCfg
+    x0: list[Finite]
+    disturbance: DisturbanceCfg | None = None
+    switching: SwitchingCfg | None = None
+    ism: ISMCfg = Field(default_factory=ISMCfg)
+    mpc: MPCCfg
+    simulation: SimulationCfg
+
+
+class Config:
+    """A validated configuration: the raw mapping, the schema object and derived arrays.
+
+    Attributes
+    ----------
+    raw
+        The resolved mapping (defaults filled in), as written to ``config.yaml``.
+    A, B
+        (N, n, n) and (n, m) multi-model.
+    x0
+        (n,) initial state.
+    Q, R
+        (N, n, n), (N, m, m).
+    x_lower, x_upper
+        (N, n) per-model state boxes.
+    u_lower, u_upper, u0_lower, u0_upper
+        (m,) boxes of u and of u0.
+    switch_times, switch_models
+        Schedule of alpha(t), models 0-based.
+    """
+
+    def __init__(self, cfg: RawConfig) -> None:
+        self.cfg = cfg
+        self.raw = cfg.model_dump(mode="python")
+        self._derive()
+
+    @property
+    def name(self) -> str:
+        return self.cfg.name
+
+    @property
+    def N(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[1]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    # ----------------------------------------------------------------------------------
+    def _derive(self) -> None:
+        c = self.cfg
+        self._plant()
+        N, n, m = self.N, self.n, self.m
+        self.x0 = _vector(c.x0, n, "x0")
+        d = c.disturbance
+        if d is not None and d.expr:
+            if len(d.expr) != m:
+                raise ConfigError("disturbance.expr", f"a list of m = {m} expressions",
+                                  f"{len(d.expr)} expressions")
+            for i, e in enumerate(d.expr):
+                try:
+                    compile_expression(e)
+                except ExpressionError as exc:
+                    raise ConfigError(f"disturbance.expr[{i}]", f"a safe expression in t ({exc})",
+                                      e) from None
+        self._switching(N)
+        mp = c.mpc
+        self.Q = _weights(mp.Q, N, n, "mpc.Q", definite=False)
+        self.R = _weights(mp.R, N, m, "mpc.R", definite=True)
+        self.x_lower, self.x_upper = _boxes(mp.x_bounds, N, n, "mpc.x_bounds")
+        ul, uu = _boxes(mp.u_bounds, 1, m, "mpc.u_bounds", per_model=False)
+        self.u_lower, self.u_upper = ul[0], uu[0]
+        if mp.u0_bounds is None:
+            shrink = c.ism.beta_max if c.ism.enabled else 0.0
+            self.u0_lower = self.u_lower + shrink
+            self.u0_upper = self.u_upper - shrink
+            self.u0_source = "derived from mpc.u_bounds by (11)"
+            key = "mpc.u_bounds"
+        else:
+            lo, hi = _boxes(mp.u0_bounds, N, m, "mpc.u0_bounds")
+            self.u0_lower, self.u0_upper = lo.max(axis=0), hi.min(axis=0)
+            self.u0_source = "mpc.u0_bounds (intersection over the boxes given)"
+            key = "mpc.u0_bounds"
+        if np.any(self.u0_lower > self.u0_upper):
+            raise ConfigError(key, "a non-empty U0 box (lower <= upper after (11) or after "
+                              "intersecting per-model boxes)",
+                              f"lower {self.u0_lower.tolist()} upper {self.u0_upper.tolist()}")
+        sim = c.simulation
+        if sim.step >= mp.Ts:
+            raise ConfigError("simulation.step", f"a fine step smaller than mpc.Ts = {mp.Ts:g}",
+                              sim.step)
+        ratio = mp.Ts / sim.step
+        if abs(ratio - round(ratio)) > 1e-6 * ratio:
+            raise ConfigError("simulation.step", f"a step that divides mpc.Ts = {mp.Ts:g} "
+                              "into a whole number of fine steps", sim.step)
+        steps = sim.duration / sim.step
+        if abs(steps - round(steps)) > 1e-6 * max(steps, 1.0):
+            raise ConfigError("simulation.duration", "a whole number of fine steps "
+                              f"(simulation.step = {sim.step:g})", sim.duration)
+        if steps > MAX_FINE_STEPS:
+            raise ConfigError("simulation.duration", f"at most {MAX_FINE_STEPS} fine steps",
+                              f"{steps:.3g} steps")
+
+    def _plant(self) -> None:
+        p = self.cfg.plant
+        if p.kind == "linear":
+            for key in ("S", "a", "gamma", "operating_points"):
+                if getattr(p, key) is not None:
+                    raise ConfigError(f"plant.{key}", "no four-tank parameter with plant.kind: "
+                                      "linear", getattr(p, key))
+            if p.A is None:
+                raise ConfigError("plant.A", "a list of N n x n matrices", None)
+            if p.B is None:
+                raise ConfigError("plant.B", "an n x m matrix", None)
+            A = _array(p.A, "plant.A")
+            if A.ndim == 2:
+                A = A[None]
+            if A.ndim != 3 or A.shape[1] != A.shape[2] or A.shape[1] == 0:
+                raise ConfigError("plant.A", "a list of N square n x n matrices",
+                                  f"shape {A.shape}")
+            if A.shape[0] > MAX_MODELS or A.shape[1] > MAX_STATES:
+                raise ConfigError("plant.A", f"at most {MAX_MODELS} models of at most "
+                                  f"{MAX_STATES} states", f"shape {A.shape}")
+            B = _array(p.B, "plant.B")
+            if B.ndim != 2 or B.shape[0] != A.shape[1]:
+                raise ConfigError("plant.B", f"an n x m matrix with n = {A.shape[1]}",
+                                  f"shape {B.shape}")
+            self.operating_points = None
+        else:
+            for key in ("A", "B"):
+                if getattr(p, key) is not None:
+                    raise ConfigError(f"plant.{key}", "no matrix with plant.kind: four_tank "
+                                      "(A and B are built from the operating points)",
+                                      getattr(p, key))
+            for key in ("S", "a", "gamma", "operating_points"):
+                if getattr(p, key) is None:
+                    raise ConfigError(f"plant.{key}", "a value (required for four_tank)", None)
+            from mmctl.core.models import four_tank_multimodel
+
+            mm = four_tank_multimodel(self.four_tank_parameters(), self.four_tank_points())
+            A, B = mm.A, mm.B
+            self.operating_points = self.four_tank_points()
+        m = B.shape[1]
+        if m == 0 or m > B.shape[0] or np.linalg.matrix_rank(B) != m:
+            raise ConfigError("plant.B", f"full column rank (rank m = {m}, Assumption A3)",
+                              f"rank {np.linalg.matrix_rank(B)}")
+        self.A, self.B = A, B
+
+    def four_tank_parameters(self):  # noqa: ANN201
+        from mmctl.core.models import FourTankParameters
+
+        p = self.cfg.plant
+        return FourTankParameters(
+            S=p.S, a=tuple(p.a), g=p.g, gamma_a=p.gamma[0], gamma_b=p.gamma[1],
+            flow_scale=1.0 / 3600.0 if p.flow_unit == "m3/h" else 1.0,
+        )
+
+    def four_tank_points(self):  # noqa: ANN201
+        from mmctl.core.models import OperatingPoint
+
+        return [
+            OperatingPoint(tuple(o.h_lin), tuple(o.q_lin), tuple(o.h_s), tuple(o.q_s))
+            for o in self.cfg.plant.operating_points
+        ]
+
+    def _switching(self, N: int) -> None:
+        sw = self.cfg.switching
+        if sw is None:
+            self.switch_times = np.array([0.0])
+            self.switch_models = np.array([0])
+            return
+        if len(sw.times) != len(sw.models):
+            raise ConfigError("switching.models", f"as many entries as switching.times "
+                              f"({len(sw.times)})", f"{len(sw.models)} entries")
+        if sw.times[0] != 0:
+            raise ConfigError("switching.times[0]", "0 (the schedule starts at t = 0)",
+                              sw.times[0])
+        for i in range(1, len(sw.times)):
+            if sw.times[i] <= sw.times[i - 1]:
+                raise ConfigError(f"switching.times[{i}]", "strictly increasing times",
+                                  sw.times[i])
+        for i, a in enumerate(sw.models):
+            if not 1 <= a <= N:
+                raise ConfigError(f"switching.models[{i}]", f"a model index in 1..{N} "
+                                  "(1-based, as in the paper)", a)
+        self.switch_times = np.array(sw.times, dtype=float)
+        self.switch_models = np.array(sw.models, dtype=int) - 1
+
+
+# -------------------------------------------------------------------------------------------
+def _array(value: Any, key: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (ValueError, TypeError, OverflowError):
+        raise ConfigError(key, "numbers in a regular (rectangular) nested list",
+                          value) from None
+    if arr.size and not np.all(np.isfinite(arr)):
+        raise ConfigError(key, "finite numbers", value)
+    return arr
+
+
+def _vector(value: Any, size: int, key: str) -> np.ndarray:
+    arr = _array(value, key)
+    if arr.shape != (size,):
+        raise ConfigError(key, f"a list of {size} numbers", f"shape {arr.shape}")
+    return arr
+
+
+def _weights(value: Any, N: int, k: int, key: str, definite: bool) -> np.ndarray:
+    """Scalar*I, one k x k matrix, or a list of N scalars/matrices -> (N, k, k)."""
+
+    def one(v: Any, sub: str) -> np.ndarray:
+        arr = _array(v, sub)
+        if arr.ndim == 0:
+            W = float(arr) * np.eye(k)
+        elif arr.shape == (k, k):
+            W = arr
+        else:
+            raise ConfigError(sub, f"a scalar or a {k} x {k} matrix", f"shape {arr.shape}")
+        if not np.allclose(W, W.T, rtol=1e-10, atol=1e-12):
+            raise ConfigError(sub, "a symmetric matrix", v)
+        eig = np.linalg.eigvalsh(0.5 * (W + W.T))
+        if definite and eig.min() <= 0:
+            raise ConfigError(sub, "a positive definite matrix", f"smallest eigenvalue {eig.min():g}")
+        if not definite and eig.min() < -1e-12 * max(1.0, abs(eig).max()):
+            raise ConfigError(sub, "a positive semidefinite matrix",
+                              f"smallest eigenvalue {eig.min():g}")
+        return 0.5 * (W + W.T)
+
+    per_model = isinstance(value, list) and (
+        not _is_regular(value) or np.ndim(np.array(value, dtype=float)) in (1, 3)
+    )
+    if per_model:
+        if len(value) != N:
+            raise ConfigError(key, f"a scalar, a {k} x {k} matrix or a list of N = {N} "
+                              "per-model weights", f"a list of {len(value)}")
+        return np.stack([one(v, f"{key}[{i}]") for i, v in enumerate(value)])
+    W = one(value, key)
+    return np.repeat(W[None], N, axis=0)
+
+
+def _is_regular(value: Any) -> bool:
+    try:
+        np.array(value, dtype=float)
+    except (ValueError, TypeError, OverflowError):
+        return False
+    return True
+
+
+def _boxes(value: Any, N: int, k: int, key: str, per_model: bool = True):  # noqa: ANN202
+    """None, one {lower, upper} box, or (if per_model) a list of N boxes -> (N, k) arrays."""
+    if value is None:
+        return np.full((N, k), -np.inf), np.full((N, k), np.inf)
+    if isinstance(value, dict):
+        lo, hi = _box(value, k, key)
+        return np.repeat(lo[None], N, axis=0), np.repeat(hi[None], N, axis=0)
+    if per_model and isinstance(value, list):
+        if len(value) != N:
+            raise ConfigError(key, f"one box or a list of N = {N} boxes", f"a list of {len(value)}")
+        pairs = [_box(v, k, f"{key}[{i}]") for i, v in enumerate(value)]
+        return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    what = "a mapping {lower: [...], upper: [...]}" + (" or a list of N of them" if per_model else "")
+    raise ConfigError(key, what, value)
+
+
+def _box(value: Any, k: int, key: str) -> tuple[np.ndarray, np.ndarray]:
+    if not isinstance(value, dict):
+        raise ConfigError(key, "a mapping {lower: [...], upper: [...]}", value)
+    extra = set(value) - {"lower", "upper"}
+    if extra:
+        raise ConfigError(f"{key}.{sorted(map(str, extra))[0]}", "only the keys lower and upper",
+                          None)
+    out = []
+    for side, default in (("lower", -np.inf), ("upper", np.inf)):
+        v = value.get(side)
+        sub = f"{key}.{side}"
+        if v is None:
+            out.append(np.full(k, default))
+            continue
+        try:
+            arr = np.array(v, dtype=float)
+        except (ValueError, TypeError, OverflowError):
+            raise ConfigError(sub, f"a number or a list of {k} numbers", v) from None
+        if arr.ndim == 0:
+            arr = np.full(k, float(arr))
+        if arr.shape != (k,):
+            raise ConfigError(sub, f"a number or a list of {k} numbers", f"shape {arr.shape}")
+        if np.any(np.isnan(arr)):
+            raise ConfigError(sub, "numbers (not NaN; .inf is allowed)", v)
+        out.append(arr)
+    lo, hi = out
+    bad = np.nonzero(lo > hi)[0]
+    if bad.size:
+        i = int(bad[0])
+        raise ConfigError(f"{key}.lower[{i}]", f"lower <= upper ({hi[i]:g})", float(lo[i]))
+    return lo, hi
+
+
+# -------------------------------------------------------------------------------------------
+def read_yaml(path: str | Path) -> dict:
+    """Read a YAML mapping; any problem is a ConfigError on the key ``<file>``."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("<file>", "an existing YAML file", str(path)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError("<file>", "a readable UTF-8 YAML file", f"{path} ({exc})") from None
+    return parse_yaml(text, str(path))
+
+
+def parse_yaml(text: str, origin: str = "<string>") -> dict:
+    try:
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        where = ""
+        mark = getattr(exc, "problem_mark", None)
+        if mark is not None:
+            where = f" at line {mark.line + 1}, column {mark.column + 1}"
+        problem = getattr(exc, "problem", None) or type(exc).__name__
+        raise ConfigError("<file>", f"valid YAML ({problem}{where})", origin) from None
+    except RecursionError:
+        raise ConfigError("<file>", "YAML nested less deeply", origin) from None
+    if not isinstance(data, dict):
+        raise ConfigError("<file>", "a YAML mapping of keys (name, plant, mpc, ...)",
+                          type(data).__name__)
+    return data
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that rejects a key given twice in one mapping."""
+
+
+def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):  # noqa: ANN202
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        try:
+            hash(key)
+        except TypeError:
+            raise yaml.constructor.ConstructorError(
+                None, None, "a mapping key is not hashable", key_node.start_mark
+            ) from None
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r}", key_node.start_mark
+            )
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping
+)
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply ``KEY=VALUE`` overrides (dotted keys, list indices as numbers, YAML values)."""
+    out = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError("--set", "KEY=VALUE (e.g. mpc.Np=8)", item)
+        key, _, text = item.partition("=")
+        key = key.strip()
+        if not key or any(not part for part in key.split(".")):
+            raise ConfigError("--set", "a dotted key such as mpc.Np", item)
+        try:
+            value = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError:
+            raise ConfigError(key, "a YAML value after '='", text) from None
+        _set_path(out, key, value)
+    return out
+
+
+def _set_path(data: Any, key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = data
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        here = ".".join(parts[: depth + 1])
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ConfigError(here, f"a list index in 0..{len(node) - 1}", part)
+            idx = int(part)
+            if last:
+                node[idx] = value
+            else:
+                node = node[idx]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = value
+            else:
+                if node.get(part) is None:
+                    node[part] = {}
+                node = node[part]
+        else:
+            raise ConfigError(here, "a mapping or list to descend into", node)
+
+
+def validate(data: dict) -> Config:
+    """Validate a raw mapping into a :class:`Config`."""
+    try:
+        cfg = RawConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors(include_url=False)[0]
+        key = _loc(err.get("loc", ()))
+        msg = err.get("msg", "invalid value")
+        if err.get("type") == "extra_forbidden":
+            raise ConfigError(key, "a known key (unknown key; check its spelling)", None) from None
+        if err.get("type") == "missing":
+            raise ConfigError(key, "a value (this key is required)", None) from None
+        raise ConfigError(key, msg[0].lower() + msg[1:], err.get("input")) from None
+    return Config(cfg)
+
+
+def load(path: str | Path, overrides: list[str] | None = None) -> Config:
+    """Read, override and validate a configuration file."""
+    data = read_yaml(path)
+    if overrides:
+        data = apply_overrides(data, overrides)
+    return validate(data)
+
+
+def _loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "<root>"
+
+
+def to_yaml(data: dict) -> str:
+    """Render a resolved mapping as YAML (plain types only)."""
+    return yaml.safe_dump(_plain(data), sort_keys=False, default_flow_style=None, width=100)
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, np.floating):
+        return float(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    return v

@@ -1,0 +1,321 @@
+"""The ISM + min-max multi-model MPC of Section III-C, eqs. (13)-(29).
+
+Offline (:func:`design`): Abar^alpha (8), the weights Qbar^alpha, S^alpha of (13), the
+terminal weights P^alpha (CARE of (Abar^alpha, B, Qbar^alpha, R^alpha)), the extended system in
+reduced (17)-(22) or full (14)-(16) form, its exact ZOH discretisation (23), one discrete stage
+cost (exact Van Loan, or the paper's Ts*Gamma of (24)), and the condensed per-model costs.
+
+Online (:meth:`MinMaxMPC.step`): mu° by (27) with a duality-gap certificate, then the QP
+(24)-(25) with mu° fixed and soft state constraints (exact l1 penalty), first move (29).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from mmctl.core.condense import Condensed, condense
+from mmctl.core.discretize import paper_cost, zoh, zoh_cost
+from mmctl.core.ism import left_inverse, projected_dynamics
+from mmctl.core.minmax import model_costs, solve_mu
+from mmctl.core.models import MultiModel
+from mmctl.core.qp import DenseQP, QPProblem
+from mmctl.core.reduction import ExtendedModel, Formulation, extended_model
+from mmctl.core.riccati import care, dare
+from mmctl.errors import DesignError
+
+STATUSES = ("solved", "softened", "failed")
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Design parameters of the min-max MPC.
+
+    Attributes
+    ----------
+    Np, Ts
+        Horizon and sampling time (s).
+    Q, R
+        (N, n, n) and (N, m, m) weights Q^alpha, R^alpha of (13).
+    x_lower, x_upper
+        (N, n) per-model state boxes X^alpha (may hold +-inf).
+    u0_lower, u0_upper
+        (m,) box U0 of the MPC input (25b).
+    cost_discretization
+        ``"exact"`` (Van Loan ZOH equivalent of (13)) or ``"paper"`` (Ts * Gamma of (24)).
+    terminal
+        ``"care"`` (the paper: continuous ARE of (Abar, B, Qbar, R)) or ``"dare"`` (discrete ARE
+        of the discretised stage cost).
+    formulation
+        ``"reduced"`` ((n-m)N+m states, the paper) or ``"full"`` (nN states).
+    slack_penalty, slack_quadratic
+        l1 and quadratic weights of the state-constraint slacks (exact penalty when the l1
+        weight exceeds the constraint multipliers).
+    slack_tol
+        A sample whose largest slack exceeds this (state units) is reported ``softened``.
+    mu_tol
+        Relative duality-gap tolerance of (27).
+    """
+
+    Np: int
+    Ts: float
+    Q: np.ndarray
+    R: np.ndarray
+    x_lower: np.ndarray
+    x_upper: np.ndarray
+    u0_lower: np.ndarray
+    u0_upper: np.ndarray
+    cost_discretization: Literal["exact", "paper"] = "exact"
+    terminal: Literal["care", "dare"] = "care"
+    formulation: Formulation = "reduced"
+    slack_penalty: float = 1e4
+    slack_quadratic: float = 1.0
+    slack_tol: float = 1e-7
+    mu_tol: float = 1e-10
+    mu_max_iter: int = 50
+
+
+@dataclass(frozen=True)
+class MPCDesign:
+    """Everything computed offline; per-model arrays are indexed by alpha - 1."""
+
+    settings: MPCSettings
+    model: MultiModel
+    Bplus: np.ndarray
+    Abar: np.ndarray
+    Qbar: np.ndarray
+    S: np.ndarray
+    P: np.ndarray
+    ext: ExtendedModel
+    Ad_ext: np.ndarray
+    Bd_ext: np.ndarray
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Qd: np.ndarray
+    Md: np.ndarray
+    Rd: np.ndarray
+    Pw: np.ndarray
+    condensed: tuple[Condensed, ...]
+
+    @property
+    def nu(self) -> int:
+        return self.model.m * self.settings.Np
+
+
+def cost_weights(
+    Abar: np.ndarray, Bplus: np.ndarray, Q: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Qbar = Q + Abar^T B+^T R B+ Abar and S = Abar^T B+^T R of eq. (13).
+
+    Since B+ Abar = 0 (NOTES.md), Qbar = Q and S = 0; the general formula is kept and the
+    identity is checked by the tests rather than assumed.
+    """
+    K = np.einsum("ij,ajk->aik", Bplus, Abar)  # B+ Abar^alpha
+    Qbar = Q + np.einsum("aji,ajk,akl->ail", K, R, K)
+    S = np.einsum("aji,ajk->aik", K, R)
+    return Qbar, S
+
+
+def design(model: MultiModel, settings: MPCSettings) -> MPCDesign:
+    """Offline design of the controller (everything that does not depend on the state)."""
+    st = settings
+    N, n, m = model.N, model.n, model.m
+    Bplus = left_inverse(model.B)
+    Abar = projected_dynamics(model.A, model.B, Bplus)
+    Qbar, S = cost_weights(Abar, Bplus, st.Q, st.R)
+    P = np.stack([care(Abar[a], model.B, Qbar[a], S[a], st.R[a]) for a in range(N)])
+
+    ext = extended_model(st.formulation, Abar, model.B, Bplus)
+    Ad_ext, Bd_ext = zoh(ext.Ae, ext.Be, st.Ts)  # eq. (23) on the stacked system
+    Ad = np.empty((N, n, n))
+    Bd = np.empty((N, n, m))
+    Qd = np.empty((N, n, n))
+    Md = np.empty((N, n, m))
+    Rd = np.empty((N, m, m))
+    Pw = np.empty((N, n, n))
+    condensed = []
+    for a in range(N):
+        Ea = ext.E[a]
+        Ad[a] = Ea @ Ad_ext @ Ea.T
+        Bd[a] = Ea @ Bd_ext
+        if not np.allclose(Ea @ Ad_ext, Ad[a] @ Ea, rtol=0, atol=1e-10 * (1 + abs(Ad_ext).max())):
+            raise DesignError("extended system is not block separable (internal error)")
+        Qw = ext.transform_weight(Qbar[a], a)
+        Sw = ext.transform_cross(S[a], a)
+        if st.cost_discretization == "exact":
+            Qd[a], Md[a], Rd[a] = zoh_cost(ext.Aw[a], ext.Bw, Qw, Sw, st.R[a], st.Ts)
+        else:
+            Qd[a], Md[a], Rd[a] = paper_cost(Ad[a], Bd[a], Qw, Sw, st.R[a], st.Ts)
+        if st.terminal == "care":
+            Pw[a] = ext.transform_weight(P[a], a)
+        else:
+            Pw[a] = dare(Ad[a], Bd[a], Qd[a], Md[a], Rd[a])
+        condensed.append(condense(Ad[a], Bd[a], Qd[a], Md[a], Rd[a], Pw[a], ext.C[a], st.Np))
+    return MPCDesign(
+        st, model, Bplus, Abar, Qbar, S, P, ext, Ad_ext, Bd_ext, Ad, Bd, Qd, Md, Rd, Pw,
+        tuple(condensed),
+    )
+
+
+@dataclass(frozen=True)
+class ControllerStep:
+    """What the controller decided at one sample t_k (one row of the trace's ``mpc`` group).
+
+    Attributes
+    ----------
+    u0
+        First move applied over [t_k, t_k + Ts), eq. (29).
+    U
+        Whole planned sequence (Np * m).
+    mu
+        mu° of (27).
+    J
+        The cost (24) of the applied plan with mu° weights: sum mu_alpha J_alpha(U).
+    J_models
+        J_alpha(U) of each model for the applied plan.
+    V, gap, mu_iterations, mu_converged
+        V(mu°), its duality gap certificate and iteration count.
+    status
+        ``solved`` (QP solved, every slack <= slack_tol), ``softened`` (QP solved with state
+        constraints relaxed) or ``failed`` (QP not solved: the shifted previous plan is used).
+    slack
+        Largest state-constraint slack.
+    iterations
+        QP iterations; ``qp_status`` the solver's own status.
+    solve_time, mu_time, qp_time
+        Wall times (s) of the whole step, of (27) and of the QP.
+    """
+
+    u0: np.ndarray
+    U: np.ndarray
+    mu: np.ndarray
+    J: float
+    J_models: np.ndarray
+    V: float
+    gap: float
+    mu_iterations: int
+    mu_converged: bool
+    status: str
+    slack: float
+    iterations: int
+    qp_status: str
+    solve_time: float
+    mu_time: float
+    qp_time: float
+
+
+class MinMaxMPC:
+    """Online part of the controller: :meth:`step` maps x(t_k) to u0(t_k)."""
+
+    def __init__(self, d: MPCDesign) -> None:
+        self.design = d
+        st = d.settings
+        N, n, m, Np = d.model.N, d.model.n, d.model.m, st.Np
+        self.H = np.stack([c.H for c in d.condensed])
+        self._F = np.stack([c.F for c in d.condensed])
+        self._Y = np.stack([c.Y for c in d.condensed])
+        self._Phi = np.stack([c.Phi for c in d.condensed])
+        Gam = np.stack([c.Gam for c in d.condensed])
+        lo = np.tile(st.x_lower, (1, Np)).reshape(N, Np * n)
+        hi = np.tile(st.x_upper, (1, Np)).reshape(N, Np * n)
+        # one slack per constrained (model, stage, component); rows with no finite bound dropped
+        keep = np.isfinite(lo) | np.isfinite(hi)
+        self._keep = keep
+        self._lo = lo[keep]
+        self._hi = hi[keep]
+        Gx = Gam[keep]  # (ns, nu)
+        ns = Gx.shape[0]
+        nu = m * Np
+        self.ns = ns
+        eye = np.eye(ns)
+        G = np.block([[Gx, -eye], [Gx, eye]])
+        Pqp = np.zeros((nu + ns, nu + ns))
+        Pqp[:nu, :nu] = self.H.mean(axis=0)
+        Pqp[nu:, nu:] = st.slack_quadratic * eye
+        c = np.concatenate([np.zeros(nu), np.full(ns, st.slack_penalty)])
+        self._x_l = np.concatenate([np.tile(st.u0_lower, Np), np.zeros(ns)])
+        self._x_u = np.concatenate([np.tile(st.u0_upper, Np), np.full(ns, np.inf)])
+        h_l = np.concatenate([np.full(ns, -np.inf), np.zeros(ns)])
+        h_u = np.concatenate([np.zeros(ns), np.full(ns, np.inf)])
+        self._Pqp = Pqp
+        self._c = c
+        self.qp = DenseQP(QPProblem(Pqp, c, G, h_l, h_u, self._x_l, self._x_u))
+        self._mu = None
+        self._U_prev: np.ndarray | None = None
+        self.nu = nu
+
+    def reset(self) -> None:
+        """Forget warm starts (mu and the previous plan)."""
+        self._mu = None
+        self._U_prev = None
+
+    def model_data(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-model linear terms f_alpha = F_alpha w0^alpha and constants c_alpha at state x."""
+        ext = self.design.ext
+        z = ext.from_state(x)
+        w0 = np.einsum("aij,j->ai", ext.E, z)
+        f = np.einsum("aij,aj->ai", self._F, w0)
+        c = 0.5 * np.einsum("ai,aij,aj->a", w0, self._Y, w0)
+        return f, c, w0
+
+    def predict(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Predicted states x^alpha_1..x^alpha_Np of every model, shape (N, Np, n)."""
+        _, _, w0 = self.model_data(x)
+        X = np.einsum("aij,aj->ai", self._Phi, w0)
+        Gam = np.stack([c.Gam for c in self.design.condensed])
+        X = X + Gam @ U
+        return X.reshape(self.design.model.N, self.design.settings.Np, -1)
+
+    def step(self, x: np.ndarray) -> ControllerStep:
+        st = self.design.settings
+        t0 = time.perf_counter()
+        f, c, w0 = self.model_data(x)
+        mu_res = solve_mu(self.H, f, c, self._mu, tol_rel=st.mu_tol, max_iter=st.mu_max_iter)
+        t1 = time.perf_counter()
+        mu = mu_res.mu
+        self._mu = mu
+        # QP (24)-(25) with mu° fixed
+        Hm = np.tensordot(mu, self.H, axes=1)
+        self._Pqp[: self.nu, : self.nu] = Hm
+        self._c[: self.nu] = mu @ f
+        free = np.einsum("aij,aj->ai", self._Phi, w0)[self._keep]
+        ns = self.ns
+        h_l = np.concatenate([np.full(ns, -np.inf), self._lo - free])
+        h_u = np.concatenate([self._hi - free, np.full(ns, np.inf)])
+        self.qp.update(P=self._Pqp, c=self._c, h_l=h_l, h_u=h_u)
+        sol = self.qp.solve()
+        t2 = time.perf_counter()
+        if sol.status == "solved" and np.all(np.isfinite(sol.x)):
+            U = sol.x[: self.nu]
+            eps = sol.x[self.nu :]
+            slack = float(eps.max()) if eps.size else 0.0
+            status = "softened" if slack > st.slack_tol else "solved"
+        else:
+            U = self._fallback_plan()
+            slack = float("nan")
+            status = "failed"
+        self._U_prev = U
+        J_models = model_costs(self.H, f, c, U)
+        m = self.design.model.m
+        return ControllerStep(
+            u0=U[:m].copy(), U=U.copy(), mu=mu.copy(), J=float(mu @ J_models),
+            J_models=J_models, V=mu_res.value, gap=mu_res.gap,
+            mu_iterations=mu_res.iterations, mu_converged=mu_res.converged, status=status,
+            slack=slack, iterations=sol.iterations, qp_status=sol.status,
+            solve_time=time.perf_counter() - t0, mu_time=t1 - t0, qp_time=t2 - t1,
+        )
+
+    def _fallback_plan(self) -> np.ndarray:
+        """Shifted previous plan (last move repeated), clipped into U0; zeros clipped at first."""
+        m = self.design.model.m
+        st = self.design.settings
+        if self._U_prev is None:
+            U = np.zeros(self.nu)
+        else:
+            U = np.concatenate([self._U_prev[m:], self._U_prev[-m:]])
+        lo = np.tile(st.u0_lower, st.Np)
+        hi = np.tile(st.u0_upper, st.Np)
+        return np.clip(U, lo, hi)

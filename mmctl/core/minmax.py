@@ -1,0 +1,166 @@
+"""The optimal model weights mu° of eq. (27): a concave maximisation on the simplex.
+
+V(mu) = min_U sum_alpha mu_alpha J_alpha(U) is concave (a minimum of functions affine in mu).
+By the minimax theorem, without constraints max_mu V(mu) = min_U max_alpha J_alpha(U).
+
+Certificate: the duality gap. For any mu on the simplex, with U(mu) the minimiser and
+g_alpha = J_alpha(U(mu)) the model costs,
+
+    V(mu) = mu^T g  <=  max_mu V  =  min_U max_alpha J_alpha  <=  max_alpha g_alpha,
+
+so gap(mu) = max_alpha g_alpha - mu^T g bounds the suboptimality of both mu and U(mu). The
+iteration stops when gap <= tol_abs + tol_rel * |V|.
+
+Method: projected Newton. The gradient of V is g (Danskin) and its Hessian is
+-G^T H(mu)^{-1} G with G = [H_alpha U + f_alpha]_alpha; each step maximises this local
+quadratic model over the simplex (a small QP solved with piqp) and backtracks on V.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import piqp
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
+
+
+@dataclass(frozen=True)
+class MuResult:
+    """Result of :func:`solve_mu`.
+
+    Attributes
+    ----------
+    mu
+        Weights on the simplex.
+    U
+        Unconstrained minimiser of sum mu_alpha J_alpha.
+    costs
+        J_alpha(U) for each model.
+    value
+        V(mu) = mu^T costs.
+    gap
+        Duality gap max(costs) - value (the certificate).
+    iterations
+        Newton iterations taken.
+    converged
+        Whether the gap met the tolerance.
+    """
+
+    mu: np.ndarray
+    U: np.ndarray
+    costs: np.ndarray
+    value: float
+    gap: float
+    iterations: int
+    converged: bool
+
+
+def model_costs(H: np.ndarray, f: np.ndarray, c: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """J_alpha(U) = 1/2 U^T H_alpha U + f_alpha^T U + c_alpha for every model."""
+    return 0.5 * np.einsum("i,aij,j->a", U, H, U) + f @ U + c
+
+
+def _minimiser(H: np.ndarray, f: np.ndarray, mu: np.ndarray):  # noqa: ANN202
+    Hm = np.tensordot(mu, H, axes=1)
+    cf = cho_factor(Hm, lower=True)
+    U = -cho_solve(cf, mu @ f)
+    return cf, U
+
+
+def _simplex_qp(K: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """argmin 1/2 v^T K v - b^T v over the simplex (K positive semidefinite)."""
+    N = b.size
+    solver = piqp.DenseSolver()
+    solver.settings.eps_abs = 1e-12
+    solver.settings.eps_rel = 1e-12
+    solver.settings.verbose = False
+    solver.setup(
+        np.asfortranarray(K + 1e-14 * np.eye(N)), -b, np.ones((1, N)), np.ones(1), None,
+        None, None, np.zeros(N), np.full(N, np.inf),
+    )
+    solver.solve()
+    v = np.clip(np.asarray(solver.result.x), 0.0, None)
+    total = v.sum()
+    return v / total if total > 0 else np.full(N, 1.0 / N)
+
+
+def project_simplex(v: np.ndarray) -> np.ndarray:
+    """Euclidean projection onto the simplex (sort-based, exact)."""
+    u = np.sort(v)[::-1]
+    css = np.cumsum(u) - 1.0
+    k = np.arange(1, v.size + 1)
+    rho = np.nonzero(u - css / k > 0)[0][-1]
+    return np.maximum(v - css[rho] / (rho + 1), 0.0)
+
+
+def solve_mu(
+    H: np.ndarray,
+    f: np.ndarray,
+    c: np.ndarray,
+    mu0: np.ndarray | None = None,
+    tol_abs: float = 1e-14,
+    tol_rel: float = 1e-10,
+    max_iter: int = 50,
+    support_tol: float = 1e-9,
+) -> MuResult:
+    """Maximise V(mu) on the simplex, eq. (27), starting from ``mu0`` (warm start).
+
+    Parameters
+    ----------
+    H
+        (N, nu, nu) condensed Hessians, each positive definite.
+    f
+        (N, nu) linear terms F_alpha w0^alpha at the current state.
+    c
+        (N,) constants 1/2 w0^T Y_alpha w0.
+    """
+    N = H.shape[0]
+    mu = np.full(N, 1.0 / N) if mu0 is None else project_simplex(np.asarray(mu0, dtype=float))
+    cf, U = _minimiser(H, f, mu)
+    g = model_costs(H, f, c, U)
+    it = 0
+    converged = False
+
+    def tolerance(value: float) -> float:
+        return tol_abs + tol_rel * abs(value)
+
+    while True:
+        value = float(mu @ g)
+        gap = float(g.max() - value)
+        if gap <= tolerance(value):
+            converged = True
+            break
+        if it >= max_iter:
+            break
+        it += 1
+        G = np.einsum("aij,j->ia", H, U) + f.T
+        W = solve_triangular(cf[0], G, lower=True)
+        K = W.T @ W
+        nu = _simplex_qp(K, g + K @ mu)
+        d = nu - mu
+        slope = float(g @ d)
+        step = 1.0
+        while True:
+            trial = np.clip(mu + step * d, 0.0, None)
+            trial /= trial.sum()
+            cf_t, U_t = _minimiser(H, f, trial)
+            g_t = model_costs(H, f, c, U_t)
+            if trial @ g_t >= value + 1e-4 * step * slope or step < 1e-12:
+                break
+            step *= 0.5
+        mu, cf, U, g = trial, cf_t, U_t, g_t
+
+    # Clean the support: weights that are zero to solver accuracy become exactly zero when
+    # the certificate still holds for the cleaned weights.
+    small = mu < support_tol
+    if small.any() and not small.all():
+        mu_c = np.where(small, 0.0, mu)
+        mu_c /= mu_c.sum()
+        _, U_c = _minimiser(H, f, mu_c)
+        g_c = model_costs(H, f, c, U_c)
+        v_c = float(mu_c @ g_c)
+        gap_c = float(g_c.max() - v_c)
+        if gap_c <= max(gap, tolerance(v_c)):
+            mu, U, g, value, gap = mu_c, U_c, g_c, v_c, gap_c
+    return MuResult(mu, U, g, float(mu @ g), float(g.max() - mu @ g), it, converged)

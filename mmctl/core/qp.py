@@ -1,0 +1,86 @@
+"""Dense QP problem and solution objects, solved with piqp (set up once, then updated)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import piqp
+
+_STATUS = {
+    piqp.PIQP_SOLVED: "solved",
+    piqp.PIQP_MAX_ITER_REACHED: "max_iter",
+    piqp.PIQP_PRIMAL_INFEASIBLE: "primal_infeasible",
+    piqp.PIQP_DUAL_INFEASIBLE: "dual_infeasible",
+    piqp.PIQP_NUMERICS: "numerics",
+    piqp.PIQP_UNSOLVED: "unsolved",
+    piqp.PIQP_INVALID_SETTINGS: "invalid_settings",
+}
+
+
+@dataclass
+class QPProblem:
+    """min 1/2 v^T P v + c^T v  s.t.  h_l <= G v <= h_u,  x_l <= v <= x_u."""
+
+    P: np.ndarray
+    c: np.ndarray
+    G: np.ndarray
+    h_l: np.ndarray
+    h_u: np.ndarray
+    x_l: np.ndarray
+    x_u: np.ndarray
+
+
+@dataclass
+class QPSolution:
+    """Outcome of one solve: ``status`` is ``"solved"`` or the solver's reason for failing."""
+
+    x: np.ndarray
+    status: str
+    iterations: int
+    solve_time: float
+    objective: float = float("nan")
+    info: dict = field(default_factory=dict)
+
+
+class DenseQP:
+    """A piqp dense solver kept across samples: :meth:`update` changes data, not structure."""
+
+    def __init__(self, problem: QPProblem, eps_abs: float = 1e-9, eps_rel: float = 1e-10,
+                 max_iter: int = 200) -> None:
+        self._solver = piqp.DenseSolver()
+        s = self._solver.settings
+        s.eps_abs = eps_abs
+        s.eps_rel = eps_rel
+        s.max_iter = max_iter
+        s.verbose = False
+        p = problem
+        self._solver.setup(
+            np.asfortranarray(p.P), p.c, None, None, np.asfortranarray(p.G),
+            p.h_l, p.h_u, p.x_l, p.x_u,
+        )
+
+    @property
+    def settings(self):  # noqa: ANN201 - piqp settings object
+        return self._solver.settings
+
+    def update(self, P: np.ndarray | None = None, c: np.ndarray | None = None,
+               h_l: np.ndarray | None = None, h_u: np.ndarray | None = None) -> None:
+        """Update the cost and the constraint bounds in place."""
+        self._solver.update(
+            P=None if P is None else np.asfortranarray(P), c=c, h_l=h_l, h_u=h_u
+        )
+
+    def solve(self) -> QPSolution:
+        t0 = time.perf_counter()
+        status = self._solver.solve()
+        elapsed = time.perf_counter() - t0
+        res = self._solver.result
+        return QPSolution(
+            x=np.array(res.x, copy=True),
+            status=_STATUS.get(status, str(status)),
+            iterations=int(res.info.iter),
+            solve_time=elapsed,
+            objective=float(res.info.primal_obj),
+        )

@@ -1,0 +1,208 @@
+"""Sampled-data closed loop: MPC every Ts, ISM every fine step tau_i, switched plant (3).
+
+At each sample t_k the controller sees x(t_k) and its first move u0 is held over
+[t_k, t_k + Ts) (eq. (29)). Inside the interval the ISM term u1 = -beta(x) s/||s|| (6) is
+recomputed at every fine step tau_i from s = B+(x - x0) - int u0 (5). Over one fine step the
+plant x' = A^alpha x + B(u + phi) is integrated exactly under a zero-order hold of u and phi
+(x+ = Ad x + Bd (u + phi(t_i))), so the only discretisation error is that of holding the
+switching term and the disturbance for tau_i, which is the ISM's own sampling.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from mmctl.core.controller import STATUSES, ControllerStep
+from mmctl.core.discretize import zoh
+from mmctl.core.ism import ISMLaw
+from mmctl.core.models import MultiModel
+
+
+class Controller(Protocol):
+    def step(self, x: np.ndarray) -> ControllerStep: ...
+
+
+class Recorder(Protocol):
+    """Receives the trace as it is produced (the core keeps no files)."""
+
+    def fine(self, block: dict[str, np.ndarray]) -> None:
+        """Recorded fine steps: t (K,), x (K,n), u, u0, u1 (K,m), s (K,m), phi (K,m), alpha (K,)."""
+
+    def sample(self, t: float, x: np.ndarray, step: ControllerStep) -> None:
+        """One controller sample."""
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Active model alpha(t): models[i] (0-based) on [times[i], times[i+1])."""
+
+    times: np.ndarray
+    models: np.ndarray
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        idx = np.searchsorted(self.times, t, side="right") - 1
+        return self.models[np.clip(idx, 0, None)]
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Duration (s), fine step tau_i (s), recording stride and sampling time Ts (s)."""
+
+    duration: float
+    step: float
+    Ts: float
+    record_every: int = 1
+
+    @property
+    def steps_per_sample(self) -> int:
+        return int(round(self.Ts / self.step))
+
+    @property
+    def total_steps(self) -> int:
+        return int(round(self.duration / self.step))
+
+
+@dataclass
+class SimulationResult:
+    """Metrics accumulated over every fine step (not only the recorded ones)."""
+
+    x_final: np.ndarray
+    ise: float
+    max_abs_s: float
+    max_violation: float
+    max_violation_all: float
+    status_counts: dict[str, int]
+    samples: int
+    fine_steps: int
+    controller_time: float
+    fine_time: float
+    extra: dict = field(default_factory=dict)
+
+
+def simulate(
+    model: MultiModel,
+    ism: ISMLaw,
+    controller: Controller,
+    x0: np.ndarray,
+    schedule: Schedule,
+    disturbance: Callable[[np.ndarray], np.ndarray],
+    settings: SimulationSettings,
+    recorder: Recorder,
+    x_lower: np.ndarray,
+    x_upper: np.ndarray,
+) -> SimulationResult:
+    """Run the closed loop and stream the trace to ``recorder``.
+
+    ``x_lower``/``x_upper`` (N, n) are only used for the violation metrics: ``max_violation``
+    against the box of the active model, ``max_violation_all`` against every model's box.
+    """
+    n, m = model.n, model.m
+    tau = settings.step
+    K = settings.steps_per_sample
+    total = settings.total_steps
+    rec = max(1, int(settings.record_every))
+    disc = [zoh(model.A[a], model.B, tau) for a in range(model.N)]
+    Ad = np.stack([d[0] for d in disc])
+    Bd = np.stack([d[1] for d in disc])
+    Bp = ism.Bplus
+    x0 = np.asarray(x0, dtype=float)
+    x = x0.copy()
+    int_u0 = np.zeros(m)
+    box_lo_all = x_lower.max(axis=0)  # the intersection of all boxes
+    box_hi_all = x_upper.min(axis=0)
+    ise = 0.0
+    max_s = 0.0
+    max_viol = 0.0
+    max_viol_all = 0.0
+    counts = dict.fromkeys(STATUSES, 0)
+    ctrl_time = 0.0
+    fine_time = 0.0
+    gain, offset, bmax, enabled = ism.gain, ism.offset, ism.beta_max, ism.enabled
+    k = 0
+    i0 = 0
+    while i0 < total:
+        tk = i0 * tau
+        c0 = time.perf_counter()
+        step = controller.step(x)
+        ctrl_time += time.perf_counter() - c0
+        counts[step.status] = counts.get(step.status, 0) + 1
+        recorder.sample(tk, x.copy(), step)
+        u0 = step.u0
+        nk = min(K, total - i0)
+        idx = np.arange(i0, i0 + nk)
+        t = idx * tau
+        phi = disturbance(t)
+        alpha = schedule.at(t)
+        keep = (idx % rec) == 0
+        nrec = int(keep.sum())
+        X = np.empty((nk, n))
+        S = np.empty((nk, m))
+        U1 = np.empty((nk, m))
+        f0 = time.perf_counter()
+        for j in range(nk):
+            s = Bp @ (x - x0) - int_u0
+            ns = float(np.sqrt(s @ s))
+            if enabled and ns > 0.0:
+                beta = gain * float(np.sqrt(x @ x)) + offset
+                if beta > bmax:
+                    beta = bmax
+                u1 = (-beta / ns) * s
+            else:
+                u1 = np.zeros(m)
+            X[j] = x
+            S[j] = s
+            U1[j] = u1
+            a = alpha[j]
+            x = Ad[a] @ x + Bd[a] @ (u0 + u1 + phi[j])
+            int_u0 = int_u0 + u0 * tau
+        fine_time += time.perf_counter() - f0
+        ise += float(np.sum(X * X)) * tau
+        max_s = max(max_s, float(np.abs(S).max()))
+        lo_a, hi_a = x_lower[alpha], x_upper[alpha]
+        v = np.maximum(X - hi_a, lo_a - X)
+        max_viol = max(max_viol, float(np.max(v, initial=0.0)))
+        v_all = np.maximum(X - box_hi_all, box_lo_all - X)
+        max_viol_all = max(max_viol_all, float(np.max(v_all, initial=0.0)))
+        if nrec:
+            U0 = np.broadcast_to(u0, (nrec, m))
+            recorder.fine(
+                {
+                    "t": t[keep],
+                    "x": X[keep],
+                    "u": U0 + U1[keep] + 0.0,
+                    "u0": np.array(U0),
+                    "u1": U1[keep],
+                    "s": S[keep],
+                    "phi": phi[keep],
+                    "alpha": alpha[keep] + 1,
+                }
+            )
+        i0 += nk
+        k += 1
+    return SimulationResult(
+        x_final=x, ise=ise, max_abs_s=max_s, max_violation=max(max_viol, 0.0),
+        max_violation_all=max(max_viol_all, 0.0), status_counts=counts, samples=k,
+        fine_steps=total, controller_time=ctrl_time, fine_time=fine_time,
+    )
+
+
+class MemoryRecorder:
+    """Keeps the trace in memory (for tests and the Python API)."""
+
+    def __init__(self) -> None:
+        self._fine: list[dict[str, np.ndarray]] = []
+        self.samples: list[tuple[float, np.ndarray, ControllerStep]] = []
+
+    def fine(self, block: dict[str, np.ndarray]) -> None:
+        self._fine.append({k: np.array(v) for k, v in block.items()})
+
+    def sample(self, t: float, x: np.ndarray, step: ControllerStep) -> None:
+        self.samples.append((t, x, step))
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return np.concatenate([b[key] for b in self._fine])

@@ -1,0 +1,48 @@
+"""Exception hierarchy: one root, specific subclasses whose messages say what to do."""
+
+from __future__ import annotations
+
+
+class MmctlError(Exception):
+    """Root of every error mmctl raises on purpose."""
+
+
+class ConfigError(MmctlError):
+    """A configuration value is missing, malformed or inconsistent.
+
+    Parameters
+    ----------
+    key
+        Dotted path of the offending key, e.g. ``mpc.Np``.
+    expected
+        What a valid value looks like.
+    got
+        A short rendering of the value that was given.
+    """
+
+    def __init__(self, key: str, expected: str, got: object | None = None) -> None:
+        self.key = key
+        self.expected = expected
+        self.got = got
+        msg = f"{key}: expected {expected}"
+        if got is not None:
+            msg += f", got {_short(got)}"
+        super().__init__(msg)
+
+
+class DesignError(MmctlError):
+    """The controller cannot be designed for this plant (e.g. no stabilising Riccati solution)."""
+
+
+class ExpressionError(MmctlError):
+    """A disturbance expression is not in the safe expression language."""
+
+
+class RunError(MmctlError):
+    """A run cannot be started or written (e.g. the run directory exists)."""
+
+
+def _short(value: object, limit: int = 80) -> str:
+    text = repr(value)
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -1,0 +1,76 @@
+"""From a validated :class:`~mmctl.config.Config` to the core objects, and one closed-loop run."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mmctl.config import Config
+from mmctl.core.controller import MinMaxMPC, MPCSettings, design
+from mmctl.core.disturbance import Disturbance
+from mmctl.core.ism import ISMLaw, left_inverse
+from mmctl.core.models import MultiModel
+from mmctl.core.simulate import (
+    Recorder,
+    Schedule,
+    SimulationResult,
+    SimulationSettings,
+    simulate,
+)
+
+
+@dataclass
+class Experiment:
+    """All the pieces of one run, built from a config (no I/O)."""
+
+    config: Config
+    model: MultiModel
+    ism: ISMLaw
+    mpc: MPCSettings
+    schedule: Schedule
+    disturbance: Disturbance
+    sim: SimulationSettings
+
+    def controller(self) -> MinMaxMPC:
+        """Design the controller (CARE, discretisation, condensing) and return it."""
+        return MinMaxMPC(design(self.model, self.mpc))
+
+    def run(self, recorder: Recorder, controller: MinMaxMPC | None = None) -> SimulationResult:
+        ctrl = controller or self.controller()
+        return simulate(
+            self.model, self.ism, ctrl, self.config.x0, self.schedule, self.disturbance,
+            self.sim, recorder, self.config.x_lower, self.config.x_upper,
+        )
+
+
+def build(cfg: Config) -> Experiment:
+    c = cfg.cfg
+    model = MultiModel(cfg.A, cfg.B)
+    ism = ISMLaw(left_inverse(cfg.B), c.ism.gain, c.ism.offset, c.ism.beta_max, c.ism.enabled)
+    mp = c.mpc
+    settings = MPCSettings(
+        Np=mp.Np, Ts=mp.Ts, Q=cfg.Q, R=cfg.R, x_lower=cfg.x_lower, x_upper=cfg.x_upper,
+        u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper,
+        cost_discretization=mp.cost_discretization, terminal=mp.terminal,
+        formulation=mp.formulation, slack_penalty=mp.slack_penalty,
+        slack_quadratic=mp.slack_quadratic, slack_tol=mp.slack_tol, mu_tol=mp.mu_tol,
+        mu_max_iter=mp.mu_max_iter,
+    )
+    exprs = c.disturbance.expr if c.disturbance is not None else []
+    sim = SimulationSettings(
+        duration=c.simulation.duration, step=c.simulation.step, Ts=mp.Ts,
+        record_every=c.simulation.record_every,
+    )
+    return Experiment(
+        cfg, model, ism, settings, Schedule(cfg.switch_times, cfg.switch_models),
+        Disturbance(exprs, cfg.m), sim,
+    )
+
+
+def sup_disturbance_norm(exp: Experiment, horizon: float | None = None, points: int = 200_001) -> float:
+    """max ||phi(t)||_2 sampled on [0, horizon] (default: the simulated duration, capped)."""
+    T = horizon if horizon is not None else min(exp.sim.duration, 100.0)
+    t = np.linspace(0.0, T, points)
+    phi = exp.disturbance(t)
+    return float(np.sqrt((phi * phi).sum(axis=1)).max()) if phi.size else 0.0
