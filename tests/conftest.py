@@ -1,0 +1,74 @@
+"""Shared fixtures: random multi-models, the paper's four-tank model, small configs."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mmctl.config import load, read_yaml, validate
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_CONFIG = ROOT / "configs" / "four_tank.yaml"
+
+
+def random_multimodel(rng: np.random.Generator, n: int, m: int, N: int):
+    """N random n x n matrices with negative definite symmetric part and a random full-rank B.
+
+    A negative definite symmetric part makes every compression B_perp A B_perp^T Hurwitz, so
+    (Abar, B) is stabilisable and the CARE of (13) has a stabilising solution.
+    """
+    A = []
+    for _ in range(N):
+        M = rng.standard_normal((n, n))
+        A.append(M - (np.linalg.norm(M, 2) + 0.2) * np.eye(n))
+    B = rng.standard_normal((n, m))
+    return np.array(A), B
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20220505)
+
+
+@pytest.fixture(scope="session")
+def paper_raw() -> dict:
+    return read_yaml(PAPER_CONFIG)
+
+
+@pytest.fixture(scope="session")
+def paper_cfg():
+    return load(PAPER_CONFIG)
+
+
+def short_paper(raw: dict, duration: float = 45.0, step: float = 0.001, **mpc) -> dict:
+    d = copy.deepcopy(raw)
+    d["simulation"]["duration"] = duration
+    d["simulation"]["step"] = step
+    d["simulation"]["record_every"] = 10
+    d["mpc"].update(mpc)
+    return d
+
+
+def linear_raw(A: np.ndarray, B: np.ndarray, **over) -> dict:
+    """A small linear-plant config (mapping) for tests."""
+    n, m = B.shape
+    d = {
+        "name": "random_linear",
+        "plant": {"kind": "linear", "A": A.tolist(), "B": B.tolist()},
+        "x0": [0.5] * n,
+        "ism": {"enabled": True, "gain": 5.0, "offset": 0.3, "beta_max": 2.0},
+        "mpc": {"Np": 5, "Ts": 0.5, "Q": 1.0, "R": 0.1},
+        "simulation": {"duration": 2.0, "step": 0.01, "record_every": 1},
+    }
+    for k, v in over.items():
+        d[k] = v
+    return d
+
+
+@pytest.fixture
+def small_linear_cfg(rng):
+    A, B = random_multimodel(rng, 3, 1, 2)
+    return validate(linear_raw(A, B))

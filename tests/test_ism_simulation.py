@@ -1,0 +1,119 @@
+"""ISM invariants and the sampled-data loop: s = O(beta_bar tau), rejection of phi, exact ZOH."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from conftest import short_paper
+from scipy.linalg import expm
+
+from mmctl.config import validate
+from mmctl.core.simulate import MemoryRecorder
+from mmctl.experiment import build
+
+
+def simulate(raw):
+    exp = build(validate(raw))
+    rec = MemoryRecorder()
+    res = exp.run(rec)
+    return exp, rec, res
+
+
+@pytest.fixture(scope="module")
+def paper_runs(paper_raw):
+    base = short_paper(paper_raw, 60.0, 1e-3)
+    nominal = copy.deepcopy(base)
+    nominal.pop("disturbance")
+    no_ism = copy.deepcopy(base)
+    no_ism["ism"]["enabled"] = False
+    return {name: simulate(d) for name, d in
+            {"ism": base, "nominal": nominal, "no_ism": no_ism}.items()}
+
+
+@pytest.mark.parametrize("tau", [1e-3, 4e-3])
+def test_sliding_variable_stays_of_order_beta_bar_tau(paper_raw, tau):
+    """Discrete-time unit-vector ISM: ||s|| <= tau * (beta + ||B+ A x + phi||) <= 2 beta_bar tau."""
+    exp, rec, res = simulate(short_paper(paper_raw, 30.0, tau))
+    beta_bar = exp.ism.beta_max
+    s = rec["s"]
+    assert np.sqrt((s * s).sum(axis=1)).max() <= 2 * beta_bar * tau
+    # and it really is of that order (not identically zero): the law is switching
+    assert res.max_abs_s >= 0.25 * beta_bar * tau
+
+
+def test_sliding_variable_scales_linearly_with_tau(paper_raw):
+    _, _, r1 = simulate(short_paper(paper_raw, 30.0, 1e-3))
+    _, _, r2 = simulate(short_paper(paper_raw, 30.0, 5e-3))
+    assert 3.0 < r2.max_abs_s / r1.max_abs_s < 7.0
+
+
+def test_ism_rejects_matched_disturbance(paper_runs):
+    """With ISM the disturbed loop follows the undisturbed one; without ISM it does not.
+
+    The deviation on the sliding mode is B (s_dist - s_nominal), bounded by 2 ||B|| beta_bar tau.
+    """
+    exp, rec, _ = paper_runs["ism"]
+    _, rec0, _ = paper_runs["nominal"]
+    _, rec_off, _ = paper_runs["no_ism"]
+    bound = 2 * np.linalg.norm(exp.model.B, 2) * exp.ism.beta_max * exp.sim.step
+    dev_ism = np.abs(rec["x"] - rec0["x"]).max()
+    dev_off = np.abs(rec_off["x"] - rec0["x"]).max()
+    assert dev_ism <= bound
+    assert dev_off >= 100 * bound
+
+
+def test_recorded_signals_are_consistent(paper_runs):
+    exp, rec, _ = paper_runs["ism"]
+    u, u0, u1, s, x = rec["u"], rec["u0"], rec["u1"], rec["s"], rec["x"]
+    assert np.allclose(u, u0 + u1, atol=1e-15)
+    # ||u1|| = beta(x) where s != 0, capped at beta_max (6)
+    beta = np.minimum(exp.ism.gain * np.linalg.norm(x, axis=1) + exp.ism.offset, exp.ism.beta_max)
+    nz = np.linalg.norm(s, axis=1) > 0
+    assert np.allclose(np.linalg.norm(u1[nz], axis=1), beta[nz], rtol=1e-12)
+    # u0 is held over each sample and equals the controller's first move
+    t = rec["t"]
+    for tk, _, step in rec.samples:
+        inside = (t >= tk - 1e-9) & (t < tk + exp.sim.Ts - 1e-9)
+        assert np.all(u0[inside] == step.u0)
+        assert np.all(step.u0 >= exp.mpc.u0_lower - 1e-9)
+        assert np.all(step.u0 <= exp.mpc.u0_upper + 1e-9)
+        assert step.mu.min() >= 0 and abs(step.mu.sum() - 1) < 1e-12
+    # s(0) = 0 (5)
+    assert np.all(s[0] == 0)
+
+
+def test_alpha_follows_schedule(paper_raw):
+    d = short_paper(paper_raw, 30.0, 0.01)
+    d["switching"] = {"times": [0, 10, 20], "models": [2, 4, 3]}
+    _, rec, _ = simulate(d)
+    t, alpha = rec["t"], rec["alpha"]
+    assert set(alpha[t < 10]) == {2}
+    assert set(alpha[(t >= 10) & (t < 20)]) == {4}
+    assert set(alpha[t >= 20]) == {3}
+
+
+def test_open_loop_integration_is_exact_zoh(small_linear_cfg):
+    """ISM off, no disturbance, u0 held: the plant state equals the matrix exponential solution."""
+    raw = copy.deepcopy(small_linear_cfg.raw)
+    raw["ism"]["enabled"] = False
+    raw["simulation"].update(duration=0.5, step=0.01)  # a single sample
+    exp, rec, res = simulate(raw)
+    (_, _, step), = rec.samples
+    A, B = exp.model.A[0], exp.model.B
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = expm(M * 0.5)
+    x_exact = E[:n, :n] @ exp.config.x0 + E[:n, n:] @ step.u0
+    assert np.allclose(res.x_final, x_exact, rtol=1e-10, atol=1e-13)
+
+
+def test_record_every_keeps_every_kth_step(small_linear_cfg):
+    raw = copy.deepcopy(small_linear_cfg.raw)
+    raw["simulation"]["record_every"] = 7
+    _, rec, res = simulate(raw)
+    t = rec["t"]
+    assert np.allclose(np.diff(t), 7 * 0.01)
+    assert len(t) == -(-res.fine_steps // 7)
