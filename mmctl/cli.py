@@ -31,9 +31,9 @@ SetOpt = Annotated[
 ConfigArg = Annotated[Path, typer.Argument(help="YAML configuration file.")]
 
 
-def _clean_errors(fn):  # noqa: ANN001, ANN202
+def _clean_errors(fn):
     @functools.wraps(fn)
-    def wrapper(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+    def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
         except MmctlError as exc:

@@ -254,7 +254,7 @@ class Config:
                               f"rank {np.linalg.matrix_rank(B)}")
         self.A, self.B = A, B
 
-    def four_tank_parameters(self):  # noqa: ANN201
+    def four_tank_parameters(self):
         from mmctl.core.models import FourTankParameters
 
         p = self.cfg.plant
@@ -263,7 +263,7 @@ class Config:
             flow_scale=1.0 / 3600.0 if p.flow_unit == "m3/h" else 1.0,
         )
 
-    def four_tank_points(self):  # noqa: ANN201
+    def four_tank_points(self):
         from mmctl.core.models import OperatingPoint
 
         return [
@@ -355,7 +355,7 @@ def _is_regular(value: Any) -> bool:
     return True
 
 
-def _boxes(value: Any, N: int, k: int, key: str, per_model: bool = True):  # noqa: ANN202
+def _boxes(value: Any, N: int, k: int, key: str, per_model: bool = True):
     """None, one {lower, upper} box, or (if per_model) a list of N boxes -> (N, k) arrays."""
     if value is None:
         return np.full((N, k), -np.inf), np.full((N, k), np.inf)
@@ -419,7 +419,7 @@ def read_yaml(path: str | Path) -> dict:
 
 def parse_yaml(text: str, origin: str = "<string>") -> dict:
     try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as exc:
         where = ""
         mark = getattr(exc, "problem_mark", None)
@@ -439,7 +439,7 @@ class _UniqueKeyLoader(yaml.SafeLoader):
     """SafeLoader that rejects a key given twice in one mapping."""
 
 
-def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):  # noqa: ANN202
+def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
     seen = set()
     for key_node, _ in node.value:
         key = loader.construct_object(key_node, deep=deep)

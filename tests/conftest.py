@@ -54,7 +54,7 @@ def short_paper(raw: dict, duration: float = 45.0, step: float = 0.001, **mpc) -
 
 def linear_raw(A: np.ndarray, B: np.ndarray, **over) -> dict:
     """A small linear-plant config (mapping) for tests."""
-    n, m = B.shape
+    n, _m = B.shape
     d = {
         "name": "random_linear",
         "plant": {"kind": "linear", "A": A.tolist(), "B": B.tolist()},

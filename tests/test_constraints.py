@@ -42,7 +42,7 @@ def test_soft_constraints_are_exact_when_feasible(rng):
                   u0_upper=np.full(m, 1.0))
     ctrl = MinMaxMPC(design(MultiModel(A, B), st))
     step = ctrl.step(x)
-    f, c, w0 = ctrl.model_data(x)
+    f, _c, w0 = ctrl.model_data(x)
     Hm = np.tensordot(step.mu, ctrl.H, axes=1)
     Gam = np.concatenate([cd.Gam for cd in ctrl.design.condensed])
     free = np.concatenate([cd.Phi @ w0[a] for a, cd in enumerate(ctrl.design.condensed)])

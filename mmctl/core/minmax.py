@@ -61,7 +61,7 @@ def model_costs(H: np.ndarray, f: np.ndarray, c: np.ndarray, U: np.ndarray) -> n
     return 0.5 * np.einsum("i,aij,j->a", U, H, U) + f @ U + c
 
 
-def _minimiser(H: np.ndarray, f: np.ndarray, mu: np.ndarray):  # noqa: ANN202
+def _minimiser(H: np.ndarray, f: np.ndarray, mu: np.ndarray):
     Hm = np.tensordot(mu, H, axes=1)
     cf = cho_factor(Hm, lower=True)
     U = -cho_solve(cf, mu @ f)

@@ -62,7 +62,7 @@ class DenseQP:
         )
 
     @property
-    def settings(self):  # noqa: ANN201 - piqp settings object
+    def settings(self):
         return self._solver.settings
 
     def update(self, P: np.ndarray | None = None, c: np.ndarray | None = None,

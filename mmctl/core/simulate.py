@@ -60,11 +60,11 @@ class SimulationSettings:
 
     @property
     def steps_per_sample(self) -> int:
-        return int(round(self.Ts / self.step))
+        return round(self.Ts / self.step)
 
     @property
     def total_steps(self) -> int:
-        return int(round(self.duration / self.step))
+        return round(self.duration / self.step)
 
 
 @dataclass
