@@ -24,6 +24,16 @@ def _bounds_over_time(trace: Trace, key: str) -> np.ndarray | None:
     return b[alpha]
 
 
+def _disturbance_exprs(trace: Trace) -> list[str]:
+    import yaml
+
+    try:
+        cfg = yaml.safe_load(trace.attrs.get("config", "")) or {}
+        return list((cfg.get("disturbance") or {}).get("expr") or [])
+    except yaml.YAMLError:
+        return []
+
+
 def fig1(trace: Trace) -> plt.Figure:
     """State x(t) with the active model's state box (dashed red) and the disturbance phi(t)."""
     t, x, phi = trace["t"], trace["x"], trace["phi"]
@@ -48,7 +58,21 @@ def fig1(trace: Trace) -> plt.Figure:
         ax.plot(t, phi[:, j], lw=0.6, label=rf"$\phi_{{m,{j + 1}}}$")
     ax.set_ylabel(r"$\phi_m$")
     ax.set_xlabel("t [s]")
-    ax.legend(loc="upper right", fontsize="small")
+    ax.legend(loc="upper left", fontsize="small")
+    exprs = _disturbance_exprs(trace)
+    if exprs and t.size and t[-1] - t[0] > 40.0:
+        # the recorded phi is sampled every record_every fine steps and aliases a fast
+        # disturbance; the zoom evaluates the configured expressions on a fine grid instead
+        from mmctl.core.disturbance import Disturbance
+
+        tf = np.linspace(t[0], t[0] + 2.0, 2001)
+        phf = Disturbance(exprs, phi.shape[1])(tf)
+        ins = ax.inset_axes([0.68, 0.2, 0.3, 0.72])
+        for j in range(phf.shape[1]):
+            ins.plot(tf, phf[:, j], lw=0.8)
+        ins.text(0.02, 0.98, "first 2 s (from the config)", transform=ins.transAxes,
+                 fontsize="xx-small", va="top")
+        ins.tick_params(labelsize="xx-small")
     fig.tight_layout()
     return fig
 

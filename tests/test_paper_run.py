@@ -60,3 +60,30 @@ def test_console_entry_points():
     res = subprocess.run([sys.executable, "-m", "mmctl", "validate", "/nonexistent.yaml"],
                          capture_output=True, text=True, check=False)
     assert res.returncode == 2 and "Traceback" not in res.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "overrides",
+    [["mpc.cost_discretization=paper"], ["mpc.formulation=full"], ["mpc.terminal=dare"],
+     ["--no-u0-bounds"]],
+    ids=["paper-cost", "full", "dare", "u0-by-(11)"],
+)
+def test_paper_variants_regulate(tmp_path, paper_raw, overrides):
+    """The literal variants of the paper's choices also regulate the four-tank example."""
+    import yaml
+
+    d = dict(paper_raw)
+    sets = []
+    if overrides == ["--no-u0-bounds"]:
+        d = yaml.safe_load(yaml.safe_dump(paper_raw))
+        del d["mpc"]["u0_bounds"]
+    else:
+        sets = [a for o in overrides for a in ("--set", o)]
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump(d))
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["run", str(cfg), "--out", str(out), "--no-plots", *sets])
+    assert res.exit_code == 0, res.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["final_norm_x"] < 1e-4 and s["status_counts"]["failed"] == 0
