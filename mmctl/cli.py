@@ -155,6 +155,225 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
         f"{exp.sim.total_steps} fine steps, {-(-exp.sim.total_steps // K)} samples")
 
 
+def _csv_list(text: str | None, key: str, allowed: set[str] | None = None) -> list[str]:
+    from mmctl.errors import ConfigError
+
+    if not text:
+        return []
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if allowed is not None:
+        for t in items:
+            if t not in allowed:
+                raise ConfigError(key, f"a comma-separated list of {', '.join(sorted(allowed))}", t)
+    return items
+
+
+@app.command()
+@_clean_errors
+def sweep(
+    config: ConfigArg,
+    param: Annotated[list[str] | None, typer.Option("--param", "-p", help="KEY=V1,V2,... "
+                     "(also range(a,b,step), linspace(a,b,n)). Repeatable: the grid product.")] = None,
+    sweep_file: Annotated[Path | None, typer.Option("--sweep-file", help="YAML with grid "
+                          "and/or random sections.")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Sweep folder.")] = None,
+    set_: SetOpt = None,
+    workers: Annotated[int, typer.Option("--workers", "-w", min=1, help="Parallel runs.")] = 1,
+    executor: Annotated[str, typer.Option("--executor", help="local (process pool) or dask.")] = "local",
+    scheduler: Annotated[str | None, typer.Option("--scheduler", help="Address of an existing "
+                         "Dask scheduler (with --executor dask).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Complete an interrupted sweep: run "
+                      "only what is missing or incomplete.")] = False,
+    fail_fast: Annotated[bool, typer.Option("--fail-fast", help="Stop at the first failed run.")] = False,
+    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="With --resume, also "
+                            "rerun failed runs.")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="List the runs and exit.")] = False,
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip per-run figures.")] = False,
+) -> None:
+    """Run a parameter study: the grid product of the -p lists (and/or a sweep file)."""
+    from mmctl.config import apply_overrides, read_yaml, validate
+    from mmctl.errors import ConfigError
+    from mmctl.sweepspec import build_sweep, parse_param, read_sweep_file
+
+    if executor not in ("local", "dask"):
+        raise ConfigError("--executor", "local or dask", executor)
+    if scheduler and executor != "dask":
+        raise ConfigError("--scheduler", "--executor dask", executor)
+    base = apply_overrides(read_yaml(config), set_ or [])
+    validate(base)  # the base itself must be a valid config
+    grid: dict = {}
+    random = None
+    if sweep_file is not None:
+        grid, random = read_sweep_file(read_yaml_any(sweep_file))
+    for item in param or []:
+        key, values = parse_param(item)
+        if key in grid:
+            raise ConfigError(key, "each swept key given once (-p or sweep file)", item)
+        grid[key] = values
+    if not grid and random is None:
+        raise ConfigError("-p", "at least one -p KEY=V1,V2 or a --sweep-file", None)
+    spec = build_sweep(base, grid, random)
+    if dry_run:
+        for r in spec.runs:
+            note = f"  [{r.error}]" if r.error else ""
+            typer.echo(f"{r.index:4d}  {r.run_id}  {r.name}{note}")
+        typer.echo(f"{len(spec.runs)} runs, fingerprint {spec.fingerprint}")
+        return
+    if out is None:
+        from mmctl.rundir import fresh_run_dir
+
+        out = fresh_run_dir(f"sweep-{validate(base).name}")
+    from mmctl.sweep import run_sweep
+
+    res = run_sweep(spec, out, str(config), workers=workers, executor=executor,
+                    scheduler=scheduler, resume=resume, fail_fast=fail_fast,
+                    retry_failed=retry_failed, plots=not no_plots)
+    bad = [r for r in res.rows if r["status"] != "ok"]
+    typer.echo(f"sweep written to {res.out}: {len(res.rows) - len(bad)} ok, {len(bad)} not ok "
+               f"({res.ran} run now, {res.skipped} already done)")
+    for r in bad[:10]:
+        typer.echo(f"  {r['name']}: {r['status']}")
+    if bad:
+        raise typer.Exit(1)
+
+
+def read_yaml_any(path: Path) -> object:
+    """A YAML document of any shape (the sweep file), with the config loader's safety."""
+    import yaml
+
+    from mmctl.config import _UniqueKeyLoader
+    from mmctl.errors import ConfigError
+
+    try:
+        return yaml.load(path.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)
+    except FileNotFoundError:
+        raise ConfigError("--sweep-file", "an existing YAML file", str(path)) from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError("--sweep-file", "a readable YAML file", f"{path} ({type(exc).__name__})") from None
+
+
+@app.command()
+@_clean_errors
+def plot(
+    paths: Annotated[list[Path], typer.Argument(help="A traces.h5 or run folder; a sweep folder "
+                     "(with --x/--metric); or several runs (with --compare).")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder (default: "
+                   "beside the input).")] = None,
+    format_: Annotated[str, typer.Option("--format", help="png,pdf,svg")] = "png",
+    fig: Annotated[str | None, typer.Option("--fig", help="Figures to draw, e.g. 1,2 (default all).")] = None,
+    x: Annotated[str | None, typer.Option("--x", help="Swept key on the x axis.")] = None,
+    metric: Annotated[str | None, typer.Option("--metric", help="summary.csv column.")] = None,
+    hue: Annotated[str | None, typer.Option("--hue", help="Swept key for one line per value.")] = None,
+    compare: Annotated[bool, typer.Option("--compare", help="Overlay states and inputs of "
+                       "several runs.")] = False,
+) -> None:
+    """Redraw figures from traces (no simulation), plot sweep metrics, or compare runs."""
+    from mmctl.errors import ConfigError
+
+    formats = _csv_list(format_, "--format", {"png", "pdf", "svg"}) or ["png"]
+    if compare:
+        from mmctl.plots import compare_plot, save
+
+        traces = [_open_trace(p) for p in paths]
+        labels = [p.name if p.is_dir() else p.parent.name for p in paths]
+        dest = out or Path.cwd()
+        dest.mkdir(parents=True, exist_ok=True)
+        for p in save(compare_plot(traces, labels), dest / "compare", formats):
+            typer.echo(str(p))
+        return
+    if len(paths) != 1:
+        raise ConfigError("PATHS", "one trace, run or sweep folder (or --compare)", len(paths))
+    path = paths[0]
+    if x or metric:
+        from mmctl.plots import metric_plot, save
+        from mmctl.sweep import load_rows
+
+        if not (x and metric):
+            raise ConfigError("--x/--metric", "both --x KEY and --metric NAME", None)
+        rows = load_rows(path)
+        for key, opt in ((x, "--x"), (metric, "--metric"), (hue, "--hue")):
+            if key and rows and key not in rows[0]:
+                raise ConfigError(opt, f"a column of summary.csv ({', '.join(rows[0])})", key)
+        dest = out or path
+        dest.mkdir(parents=True, exist_ok=True)
+        stem = f"{metric}_vs_{x}" + (f"_by_{hue}" if hue else "")
+        for p in save(metric_plot(rows, x, metric, hue), dest / stem.replace("/", "_"), formats):
+            typer.echo(str(p))
+        return
+    from mmctl.plots import FIGURES, save_figures
+
+    figs = [int(k) for k in _csv_list(fig, "--fig", {str(k) for k in FIGURES})] or list(FIGURES)
+    trace = _open_trace(path)
+    dest = out or (path if path.is_dir() else path.parent)
+    for p in save_figures(trace, dest, figs, formats):
+        typer.echo(str(p))
+
+
+def _open_trace(path: Path):
+    from mmctl.errors import ConfigError
+
+    p = path / "traces.h5" if path.is_dir() else path
+    if not p.is_file():
+        raise ConfigError("PATH", "a traces.h5 file or a run folder that holds one", str(path))
+    from mmctl.trace import read_trace
+
+    try:
+        return read_trace(p)
+    except (OSError, KeyError) as exc:
+        raise ConfigError("PATH", "a readable mmctl traces.h5", f"{p} ({exc})") from None
+
+
+@app.command()
+@_clean_errors
+def summarize(
+    sweep_dir: Annotated[Path, typer.Argument(help="Sweep folder.")],
+    sort: Annotated[str | None, typer.Option("--sort", help="Sort by this column.")] = None,
+    only_changed: Annotated[bool, typer.Option("--only-changed", help="Hide columns that are "
+                            "the same in every row.")] = False,
+) -> None:
+    """Print a sweep's summary.csv as a table."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from mmctl.errors import ConfigError
+    from mmctl.sweep import load_rows
+
+    rows = load_rows(sweep_dir)
+    if not rows:
+        typer.echo("no runs")
+        return
+    cols = [c for c in rows[0] if c != "dir"]
+    if sort:
+        if sort not in rows[0]:
+            raise ConfigError("--sort", f"a column of summary.csv ({', '.join(cols)})", sort)
+
+        def key(r: dict) -> tuple:
+            try:
+                return (0, float(r[sort]), "")
+            except ValueError:
+                return (1, 0.0, r[sort])
+
+        rows = sorted(rows, key=key)
+    if only_changed:
+        cols = [c for c in cols if c in ("name",) or len({r[c] for r in rows}) > 1]
+    table = Table(show_lines=False)
+    for c in cols:
+        table.add_column(c, overflow="fold")
+    for r in rows:
+        table.add_row(*[_fmt(r[c]) for c in cols])
+    Console(width=max(100, 14 * len(cols))).print(table)
+
+
+def _fmt(v: str) -> str:
+    try:
+        f = float(v)
+    except ValueError:
+        return v
+    if f.is_integer() and abs(f) < 1e9 and "." not in v and "e" not in v.lower():
+        return v
+    return f"{f:.4g}"
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

@@ -476,11 +476,12 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
             value = yaml.safe_load(text) if text.strip() else None
         except yaml.YAMLError:
             raise ConfigError(key, "a YAML value after '='", text) from None
-        _set_path(out, key, value)
+        set_path(out, key, value)
     return out
 
 
-def _set_path(data: Any, key: str, value: Any) -> None:
+def set_path(data: Any, key: str, value: Any) -> None:
+    """Set a dotted key (list items by index) in a nested mapping, creating mappings on the way."""
     parts = key.split(".")
     node = data
     for depth, part in enumerate(parts):

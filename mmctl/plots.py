@@ -156,3 +156,70 @@ def save_figures(trace: Trace, out: str | Path, figures=FIGURES, formats=("png",
             written.append(p)
         plt.close(fig)
     return written
+
+
+def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -> plt.Figure:
+    """A metric of summary.csv against a swept key, one line per value of ``hue``."""
+
+    def num(v: str) -> float:
+        try:
+            return float(v)
+        except ValueError:
+            return float("nan")
+
+    ok = [r for r in rows if r.get("status") == "ok"]
+    groups: dict[str, list[dict]] = {}
+    for r in ok:
+        groups.setdefault(r.get(hue, "") if hue else "", []).append(r)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    numeric_x = all(np.isfinite(num(r[x])) for r in ok)
+    cats = sorted({r[x] for r in ok}, key=lambda v: (num(v), v)) if not numeric_x else None
+    for label, rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: (num(r[x]), r[x]))
+        xs = [num(r[x]) for r in rs] if numeric_x else [cats.index(r[x]) for r in rs]
+        ax.plot(xs, [num(r[metric]) for r in rs], "o-", label=f"{hue} = {label}" if hue else None)
+    if cats is not None:
+        ax.set_xticks(range(len(cats)), cats)
+    ys = [num(r[metric]) for r in ok]
+    if ys and all(y > 0 for y in ys) and max(ys) / min(ys) > 100:
+        ax.set_yscale("log")
+    ax.set_xlabel(x)
+    ax.set_ylabel(metric)
+    failed = len(rows) - len(ok)
+    ax.set_title(f"{metric} against {x}" + (f" ({failed} runs not ok, not shown)" if failed else ""))
+    if hue:
+        ax.legend(fontsize="small")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def compare_plot(traces: list[Trace], labels: list[str]) -> plt.Figure:
+    """Overlay the states and inputs u0 of several runs."""
+    n = traces[0]["x"].shape[1]
+    m = traces[0]["u0"].shape[1]
+    fig, axes = plt.subplots(n + m, 1, figsize=(8, 1.5 * (n + m) + 0.8), sharex=True)
+    for tr, label in zip(traces, labels, strict=True):
+        for i in range(min(n, tr["x"].shape[1])):
+            axes[i].plot(tr["t"], tr["x"][:, i], lw=1.1, label=label)
+        for j in range(min(m, tr["u0"].shape[1])):
+            axes[n + j].step(tr["t"], tr["u0"][:, j], where="post", lw=1.1, label=label)
+    for i in range(n):
+        axes[i].set_ylabel(f"$x_{i + 1}$")
+    for j in range(m):
+        axes[n + j].set_ylabel(f"$u_{{0,{j + 1}}}$")
+    axes[0].legend(fontsize="small", ncol=min(len(labels), 4))
+    axes[0].set_title("comparison of runs")
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    return fig
+
+
+def save(fig: plt.Figure, path: Path, formats=("png",)) -> list[Path]:
+    out = []
+    for fmt in formats:
+        p = Path(path).with_suffix(f".{fmt}")
+        fig.savefig(p, dpi=130)
+        out.append(p)
+    plt.close(fig)
+    return out

@@ -75,8 +75,11 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True) -> RunOutcome:
     try:
         result = exp.run(writer, controller)
     except BaseException as exc:
-        writer.close(complete=False, status=f"failed: {type(exc).__name__}")
-        summary = {"name": cfg.name, "status": "failed", "error": str(exc) or type(exc).__name__,
+        # an interrupted run is incomplete (a sweep's --resume reruns it); any other
+        # exception is a failure of this configuration
+        status = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+        writer.close(complete=False, status=f"{status}: {type(exc).__name__}")
+        summary = {"name": cfg.name, "status": status, "error": str(exc) or type(exc).__name__,
                    "mmctl_version": __version__}
         _write_json(out / "summary.json", summary)
         raise

@@ -117,13 +117,33 @@ def solve_mu(
     """
     N = H.shape[0]
     mu = np.full(N, 1.0 / N) if mu0 is None else project_simplex(np.asarray(mu0, dtype=float))
+    # V is homogeneous of degree 2 in the state: solve for the state scaled to unit cost, so
+    # that the tolerances mean the same thing at x0 and near the origin.
+    scale2 = float(np.max(c)) if c.size else 0.0
+    if not scale2 > 0.0:  # x = 0: U = 0 and every cost is zero
+        nu = H.shape[1]
+        return MuResult(mu, np.zeros(nu), np.zeros(N), 0.0, 0.0, 0, True)
+    scale = np.sqrt(scale2)
+    res = _solve_scaled(H, f / scale, c / scale2, mu, tol_abs, tol_rel, max_iter, support_tol)
+    return MuResult(res.mu, res.U * scale, res.costs * scale2, res.value * scale2,
+                    res.gap * scale2, res.iterations, res.converged)
+
+
+def _solve_scaled(
+    H: np.ndarray, f: np.ndarray, c: np.ndarray, mu: np.ndarray, tol_abs: float, tol_rel: float,
+    max_iter: int, support_tol: float,
+) -> MuResult:
     cf, U = _minimiser(H, f, mu)
     g = model_costs(H, f, c, U)
     it = 0
     converged = False
 
+    # costs are evaluated as c + f^T U + U^T H U / 2 with c = max cost at U = 0 equal to 1
+    # after scaling: below ~1e3 eps the gap is rounding noise
+    floor = 1e3 * np.finfo(float).eps * float(np.max(np.abs(c)))
+
     def tolerance(value: float) -> float:
-        return tol_abs + tol_rel * abs(value)
+        return tol_abs + tol_rel * abs(value) + floor
 
     while True:
         value = float(mu @ g)
@@ -146,9 +166,13 @@ def solve_mu(
             trial /= trial.sum()
             cf_t, U_t = _minimiser(H, f, trial)
             g_t = model_costs(H, f, c, U_t)
-            if trial @ g_t >= value + 1e-4 * step * slope or step < 1e-12:
+            if trial @ g_t >= value + 1e-4 * step * slope:
                 break
             step *= 0.5
+            if step < 1e-10:
+                break
+        if step < 1e-10:  # no ascent left at this precision: stop with the current certificate
+            break
         mu, cf, U, g = trial, cf_t, U_t, g_t
 
     # Clean the support: weights that are zero to solver accuracy become exactly zero when

@@ -1,0 +1,319 @@
+"""What a sweep is: the grammar of ``-p`` values, sweep files, the list of runs, a fingerprint.
+
+Values follow Hydra's multirun conventions: ``-p mpc.Np=4,6,8`` (comma-separated YAML
+values; commas inside brackets or quotes do not split), ``range(start,stop[,step])`` (stop
+excluded) and ``linspace(a,b,n)`` (both ends included). Nothing is evaluated as code: the
+two functions are recognised by a regular expression and their arguments read as numbers.
+
+A sweep file (``--sweep-file``) may hold a ``grid`` (key -> list of values or one of the
+strings above) and/or ``random`` (``samples``, ``seed``, ``params``: key -> one of
+``{uniform: [a, b]}``, ``{loguniform: [a, b]}``, ``{randint: [a, b]}`` (b included),
+``{choice: [v1, v2, ...]}``). The runs are the product of the grid with the random samples:
+every grid point is combined with each of the ``samples`` draws (the same draws for every
+point, so grid effects are compared on equal footing).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import yaml
+
+from mmctl import __version__
+from mmctl.errors import ConfigError
+
+_FUNC = re.compile(r"^\s*(range|linspace)\s*\((.*)\)\s*$", re.S)
+MAX_RUNS = 100_000
+
+
+def split_values(text: str) -> list[str]:
+    """Split ``a,b,[c,d],'e,f'`` on top-level commas."""
+    parts, depth, quote, cur = [], 0, None, []
+    for ch in text:
+        if quote:
+            cur.append(ch)
+            if ch == quote:
+                quote = None
+            continue
+        if ch in "'\"":
+            quote = ch
+        elif ch in "[{(":
+            depth += 1
+        elif ch in "]})":
+            depth -= 1
+            if depth < 0:
+                raise ValueError("unbalanced brackets")
+        elif ch == "," and depth == 0:
+            parts.append("".join(cur))
+            cur = []
+            continue
+        cur.append(ch)
+    if quote or depth:
+        raise ValueError("unbalanced brackets or quotes")
+    parts.append("".join(cur))
+    return [p.strip() for p in parts]
+
+
+def _number(text: str, key: str) -> float:
+    try:
+        v = yaml.safe_load(text)
+    except yaml.YAMLError:
+        v = None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(key, "numeric arguments", text)
+    return v
+
+
+def _function_values(name: str, args_text: str, key: str) -> list[Any]:
+    args = [_number(a, key) for a in split_values(args_text)]
+    if name == "range":
+        if not 1 <= len(args) <= 3:
+            raise ConfigError(key, "range(stop), range(start,stop) or range(start,stop,step)",
+                              args_text)
+        if len(args) == 1:
+            start, stop, step = 0, args[0], 1
+        else:
+            start, stop, step = args[0], args[1], args[2] if len(args) == 3 else 1
+        if step == 0:
+            raise ConfigError(key, "a non-zero range step", step)
+        count = math.ceil((stop - start) / step - 1e-12)
+        if count > MAX_RUNS:
+            raise ConfigError(key, f"at most {MAX_RUNS} values", count)
+        vals = [start + i * step for i in range(max(count, 0))]
+        if all(isinstance(a, int) for a in (start, stop, step)):
+            return [int(v) for v in vals]
+        return [float(round(v, 12)) for v in vals]
+    if len(args) != 3 or not float(args[2]).is_integer() or args[2] < 1:
+        raise ConfigError(key, "linspace(a,b,n) with an integer n >= 1", args_text)
+    n = int(args[2])
+    if n > MAX_RUNS:
+        raise ConfigError(key, f"at most {MAX_RUNS} values", n)
+    return [float(v) for v in np.linspace(args[0], args[1], n)]
+
+
+def parse_values(text: str, key: str) -> list[Any]:
+    """The list of values of one swept key (``-p KEY=...`` right-hand side)."""
+    m = _FUNC.match(text)
+    if m:
+        return _function_values(m.group(1), m.group(2), key)
+    try:
+        items = split_values(text)
+    except ValueError as exc:
+        raise ConfigError(key, f"comma-separated values ({exc})", text) from None
+    out = []
+    for item in items:
+        if item == "":
+            raise ConfigError(key, "no empty value between commas", text)
+        try:
+            out.append(yaml.safe_load(item))
+        except yaml.YAMLError:
+            raise ConfigError(key, "YAML values", item) from None
+    return out
+
+
+def parse_param(item: str) -> tuple[str, list[Any]]:
+    """``KEY=V1,V2`` -> (KEY, [V1, V2])."""
+    if "=" not in item:
+        raise ConfigError("-p", "KEY=V1,V2,... (e.g. mpc.Np=4,6,8)", item)
+    key, _, text = item.partition("=")
+    key = key.strip()
+    if not key or any(not p for p in key.split(".")):
+        raise ConfigError("-p", "a dotted key such as mpc.Np", item)
+    return key, parse_values(text, key)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: its overrides (key -> value), name, id (config hash), folder."""
+
+    index: int
+    overrides: dict[str, Any]
+    name: str
+    run_id: str
+    dirname: str
+    error: str | None = None
+
+
+@dataclass
+class SweepSpec:
+    base: dict
+    grid: dict[str, list[Any]]
+    random: dict | None
+    runs: list[RunSpec] = field(default_factory=list)
+    fingerprint: str = ""
+
+    @property
+    def keys(self) -> list[str]:
+        keys = list(self.grid)
+        if self.random:
+            keys += [k for k in self.random["params"] if k not in keys]
+        return keys
+
+    def to_yaml(self, config_path: str) -> str:
+        doc = {
+            "mmctl_version": __version__,
+            "config": config_path,
+            "fingerprint": self.fingerprint,
+            "keys": self.keys,
+            "grid": self.grid,
+            "random": self.random,
+            "runs": [{"id": r.run_id, "name": r.name, "dir": r.dirname,
+                      "overrides": r.overrides} for r in self.runs],
+            "base": self.base,
+        }
+        return yaml.safe_dump(_plain(doc), sort_keys=False, width=100)
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def read_sweep_file(data: Any) -> tuple[dict[str, list[Any]], dict | None]:
+    if not isinstance(data, dict):
+        raise ConfigError("<sweep-file>", "a mapping with grid and/or random", type(data).__name__)
+    extra = set(data) - {"grid", "random"}
+    if extra:
+        raise ConfigError(f"<sweep-file>.{sorted(map(str, extra))[0]}", "only grid and random", None)
+    grid: dict[str, list[Any]] = {}
+    for key, vals in (data.get("grid") or {}).items():
+        k = f"grid.{key}"
+        if isinstance(vals, str):
+            vals = parse_values(vals, k)
+        if not isinstance(vals, list) or not vals:
+            raise ConfigError(k, "a non-empty list of values or a range()/linspace() string", vals)
+        grid[str(key)] = vals
+    random = data.get("random")
+    if random is not None:
+        random = _check_random(random)
+    if not grid and not random:
+        raise ConfigError("<sweep-file>", "a grid or random section with at least one key", None)
+    return grid, random
+
+
+_DISTS = ("uniform", "loguniform", "randint", "choice")
+
+
+def _check_random(r: Any) -> dict:
+    if not isinstance(r, dict):
+        raise ConfigError("random", "a mapping with samples, seed and params", r)
+    extra = set(r) - {"samples", "seed", "params"}
+    if extra:
+        raise ConfigError(f"random.{sorted(map(str, extra))[0]}", "only samples, seed, params", None)
+    samples = r.get("samples")
+    if isinstance(samples, bool) or not isinstance(samples, int) or not 1 <= samples <= MAX_RUNS:
+        raise ConfigError("random.samples", f"an integer in 1..{MAX_RUNS}", samples)
+    seed = r.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError("random.seed", "a non-negative integer", seed)
+    params = r.get("params")
+    if not isinstance(params, dict) or not params:
+        raise ConfigError("random.params", "a mapping key -> distribution", params)
+    for key, dist in params.items():
+        k = f"random.params.{key}"
+        if not isinstance(dist, dict) or len(dist) != 1 or next(iter(dist)) not in _DISTS:
+            raise ConfigError(k, "one of {uniform: [a, b]}, {loguniform: [a, b]}, "
+                              "{randint: [a, b]}, {choice: [...]}", dist)
+        kind, args = next(iter(dist.items()))
+        if kind == "choice":
+            if not isinstance(args, list) or not args:
+                raise ConfigError(f"{k}.choice", "a non-empty list", args)
+            continue
+        ok = isinstance(args, list) and len(args) == 2 and all(
+            isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in args)
+        if not ok or args[0] > args[1]:
+            raise ConfigError(f"{k}.{kind}", "[low, high] numbers with low <= high", args)
+        if kind == "loguniform" and args[0] <= 0:
+            raise ConfigError(f"{k}.loguniform", "positive bounds", args)
+        if kind == "randint" and not all(float(a).is_integer() for a in args):
+            raise ConfigError(f"{k}.randint", "integer bounds", args)
+    return {"samples": samples, "seed": seed, "params": {str(k): v for k, v in params.items()}}
+
+
+def draw_samples(random: dict) -> list[dict[str, Any]]:
+    rng = np.random.default_rng(random["seed"])
+    out = []
+    for _ in range(random["samples"]):
+        row = {}
+        for key, dist in random["params"].items():
+            kind, args = next(iter(dist.items()))
+            if kind == "uniform":
+                row[key] = float(rng.uniform(args[0], args[1]))
+            elif kind == "loguniform":
+                row[key] = float(np.exp(rng.uniform(np.log(args[0]), np.log(args[1]))))
+            elif kind == "randint":
+                row[key] = int(rng.integers(int(args[0]), int(args[1]) + 1))
+            else:
+                row[key] = args[int(rng.integers(len(args)))]
+        out.append(row)
+    return out
+
+
+def format_value(v: Any) -> str:
+    """A value as it appears in run names and in summary.csv (YAML flow style)."""
+    text = yaml.safe_dump(_plain(v), default_flow_style=True, width=10_000).strip()
+    return text.removesuffix("...").strip()
+
+
+def config_hash(raw: dict) -> str:
+    blob = json.dumps(_plain(raw), sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> SweepSpec:
+    """Expand the grid x random samples into runs; validate each run's config."""
+    from mmctl.config import set_path, validate
+
+    if random:
+        clash = set(grid) & set(random["params"])
+        if clash:
+            raise ConfigError(sorted(clash)[0], "a key either in the grid or in random.params, not both",
+                              None)
+    points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] \
+        if grid else [{}]
+    draws = draw_samples(random) if random else [{}]
+    total = len(points) * len(draws)
+    if total > MAX_RUNS:
+        raise ConfigError("-p", f"at most {MAX_RUNS} runs", total)
+    spec = SweepSpec(base=base, grid=grid, random=random)
+    seen: dict[str, int] = {}
+    for i, (p, d) in enumerate(itertools.product(points, draws)):
+        ov = {**p, **d}
+        raw = json.loads(json.dumps(base))
+        error = None
+        try:
+            for k, v in ov.items():
+                set_path(raw, k, v)
+            resolved = validate(raw).raw
+        except ConfigError as exc:
+            resolved, error = raw, f"invalid config: {exc}"
+        rid = config_hash(resolved)
+        name = ",".join(f"{k}={format_value(v)}" for k, v in ov.items()) or "base"
+        if rid in seen:
+            raise ConfigError("-p", "runs with different resolved configs (two runs are identical: "
+                              f"{name} and run {seen[rid]})", None)
+        seen[rid] = i
+        dirname = f"{i:04d}-{_safe(name)}-{rid[:8]}"
+        spec.runs.append(RunSpec(i, ov, name, rid, dirname, error))
+    spec.fingerprint = hashlib.sha256(
+        json.dumps(_plain({"base": base, "runs": [(r.run_id, r.overrides) for r in spec.runs]}),
+                   sort_keys=True, default=str).encode()
+    ).hexdigest()[:16]
+    return spec
+
+
+def _safe(name: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9_.=,+-]+", "_", name).strip("._")
+    return s[:90] or "run"
