@@ -218,7 +218,8 @@ def compare_plot(traces: list[Trace], labels: list[str]) -> plt.Figure:
 def save(fig: plt.Figure, path: Path, formats=("png",)) -> list[Path]:
     out = []
     for fmt in formats:
-        p = Path(path).with_suffix(f".{fmt}")
+        p = Path(path)
+        p = p.with_name(f"{p.name}.{fmt}")
         fig.savefig(p, dpi=130)
         out.append(p)
     plt.close(fig)

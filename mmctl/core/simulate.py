@@ -20,6 +20,7 @@ import numpy as np
 from mmctl.core.controller import STATUSES, ControllerStep
 from mmctl.core.discretize import zoh
 from mmctl.core.ism import ISMLaw
+from mmctl.core.kernel import get_kernel
 from mmctl.core.models import MultiModel
 
 
@@ -123,6 +124,8 @@ def simulate(
     ctrl_time = 0.0
     fine_time = 0.0
     gain, offset, bmax, enabled = ism.gain, ism.offset, ism.beta_max, ism.enabled
+    kernel, kernel_name = get_kernel()
+    Bp = np.ascontiguousarray(Bp, dtype=float)
     k = 0
     i0 = 0
     while i0 < total:
@@ -144,22 +147,7 @@ def simulate(
         S = np.empty((nk, m))
         U1 = np.empty((nk, m))
         f0 = time.perf_counter()
-        for j in range(nk):
-            s = Bp @ (x - x0) - int_u0
-            ns = float(np.sqrt(s @ s))
-            if enabled and ns > 0.0:
-                beta = gain * float(np.sqrt(x @ x)) + offset
-                if beta > bmax:
-                    beta = bmax
-                u1 = (-beta / ns) * s
-            else:
-                u1 = np.zeros(m)
-            X[j] = x
-            S[j] = s
-            U1[j] = u1
-            a = alpha[j]
-            x = Ad[a] @ x + Bd[a] @ (u0 + u1 + phi[j])
-            int_u0 = int_u0 + u0 * tau
+        kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled, X, S, U1)
         fine_time += time.perf_counter() - f0
         ise += float(np.sum(X * X)) * tau
         max_s = max(max_s, float(np.abs(S).max()))
@@ -188,6 +176,7 @@ def simulate(
         x_final=x, ise=ise, max_abs_s=max_s, max_violation=max(max_viol, 0.0),
         max_violation_all=max(max_viol_all, 0.0), status_counts=counts, samples=k,
         fine_steps=total, controller_time=ctrl_time, fine_time=fine_time,
+        extra={"kernel": kernel_name},
     )
 
 
