@@ -82,7 +82,7 @@ def run(
         f"{s['max_abs_s']:.2e}, max state violation = {s['max_state_violation']:.2e}"
     )
     typer.echo(f"  samples: {counts}; wall time {s['wall_time']:.1f} s "
-               f"({1e6 * s['time_per_fine_step']:.1f} us per fine step, "
+               f"({1e9 * s['time_per_fine_step']:.0f} ns per fine step, "
                f"{1e3 * s['time_per_sample']:.2f} ms per sample)")
 
 

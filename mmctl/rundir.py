@@ -104,6 +104,8 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True) -> RunOutcome:
         "time_per_sample": result.controller_time / max(result.samples, 1),
         "time_per_fine_step": result.fine_time / max(result.fine_steps, 1),
         "write_time": write_time,
+        "kernel": result.extra.get("kernel"),
+        "jit_time": result.extra.get("jit_time"),
     }
     if plots:
         from mmctl.plots import save_figures

@@ -117,3 +117,22 @@ def test_record_every_keeps_every_kth_step(small_linear_cfg):
     t = rec["t"]
     assert np.allclose(np.diff(t), 7 * 0.01)
     assert len(t) == -(-res.fine_steps // 7)
+
+
+def test_compiled_kernel_is_bit_identical_to_interpreted(paper_raw, monkeypatch):
+    """The numba kernel performs exactly the interpreted arithmetic (no reordering, no FMA)."""
+    import mmctl.core.simulate as sim
+    from mmctl.core import kernel
+
+    compiled, name = kernel.get_kernel()
+    if name != "numba":
+        pytest.skip("numba not available")
+    traces = []
+    for fn in (kernel.fine_steps, compiled):
+        monkeypatch.setattr(sim, "get_kernel", lambda fn=fn: (fn, "test"))
+        _, rec, res = simulate(short_paper(paper_raw, 15.0, 1e-3))
+        traces.append((rec, res))
+    (a, ra), (b, rb) = traces
+    for k in ("x", "s", "u1", "u"):
+        assert np.array_equal(a[k], b[k]), k
+    assert np.array_equal(ra.x_final, rb.x_final)

@@ -146,7 +146,8 @@ def test_dry_run_lists_runs(tiny):
     assert "mpc.Np=4,ism.enabled=false" in res.output
 
 
-@pytest.mark.parametrize("args", [["-p", "mpc.Np"], ["-p", "mpc.Np=1,,2"], ["--executor", "slurm", "-p", "mpc.Np=2"],
+@pytest.mark.parametrize("args", [["-p", "mpc.Np"], ["-p", "mpc.Np=1,,2"],
+                                  ["--executor", "slurm", "-p", "mpc.Np=2"],
                                   [], ["-p", "mpc.Np=2", "-p", "mpc.Np=3"]])
 def test_bad_sweep_arguments_exit_2(tiny, args):
     res = runner.invoke(app, ["sweep", str(tiny), *args, "--dry-run"])

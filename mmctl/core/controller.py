@@ -221,25 +221,38 @@ class MinMaxMPC:
         Gam = np.stack([c.Gam for c in d.condensed])
         lo = np.tile(st.x_lower, (1, Np)).reshape(N, Np * n)
         hi = np.tile(st.x_upper, (1, Np)).reshape(N, Np * n)
-        # one slack per constrained (model, stage, component); rows with no finite bound dropped
-        keep = np.isfinite(lo) | np.isfinite(hi)
-        self._keep = keep
-        self._lo = lo[keep]
-        self._hi = hi[keep]
-        Gx = Gam[keep]  # (ns, nu)
-        ns = Gx.shape[0]
         nu = m * Np
+        # Soft state constraints (25a): one slack per (stage, state component), shared by the
+        # N models' boxes and by both sides, so that the QP stays small (Np*n slacks):
+        #   Gam_a U - eps <= hi_a - Phi_a w0,   Gam_a U + eps >= lo_a - Phi_a w0.
+        up = np.isfinite(hi)  # (N, Np*n) rows with an upper bound
+        dn = np.isfinite(lo)
+        used = (up | dn).any(axis=0)  # slack columns that some row uses
+        col = np.cumsum(used) - 1
+        ns = int(used.sum())
+        self._up, self._dn = up, dn
+        self._hi, self._lo = hi[up], lo[dn]
+        rows_up = Gam[up]
+        rows_dn = Gam[dn]
+        E_up = np.zeros((rows_up.shape[0], ns))
+        E_up[np.arange(rows_up.shape[0]), col[np.nonzero(up)[1]]] = 1.0
+        E_dn = np.zeros((rows_dn.shape[0], ns))
+        E_dn[np.arange(rows_dn.shape[0]), col[np.nonzero(dn)[1]]] = 1.0
+        G = np.block([[rows_up, -E_up], [rows_dn, E_dn]])
         self.ns = ns
+        self._n_up = rows_up.shape[0]
         eye = np.eye(ns)
-        G = np.block([[Gx, -eye], [Gx, eye]])
         Pqp = np.zeros((nu + ns, nu + ns))
         Pqp[:nu, :nu] = self.H.mean(axis=0)
         Pqp[nu:, nu:] = st.slack_quadratic * eye
         c = np.concatenate([np.zeros(nu), np.full(ns, st.slack_penalty)])
         self._x_l = np.concatenate([np.tile(st.u0_lower, Np), np.zeros(ns)])
         self._x_u = np.concatenate([np.tile(st.u0_upper, Np), np.full(ns, np.inf)])
-        h_l = np.concatenate([np.full(ns, -np.inf), np.zeros(ns)])
-        h_u = np.concatenate([np.zeros(ns), np.full(ns, np.inf)])
+        self._h_l = np.full(G.shape[0], -np.inf)
+        self._h_u = np.full(G.shape[0], np.inf)
+        h_l, h_u = self._h_l.copy(), self._h_u.copy()
+        h_u[: self._n_up] = 0.0
+        h_l[self._n_up :] = 0.0
         self._Pqp = Pqp
         self._c = c
         self.qp = DenseQP(QPProblem(Pqp, c, G, h_l, h_u, self._x_l, self._x_u))
@@ -281,10 +294,10 @@ class MinMaxMPC:
         Hm = np.tensordot(mu, self.H, axes=1)
         self._Pqp[: self.nu, : self.nu] = Hm
         self._c[: self.nu] = mu @ f
-        free = np.einsum("aij,aj->ai", self._Phi, w0)[self._keep]
-        ns = self.ns
-        h_l = np.concatenate([np.full(ns, -np.inf), self._lo - free])
-        h_u = np.concatenate([self._hi - free, np.full(ns, np.inf)])
+        free = np.einsum("aij,aj->ai", self._Phi, w0)
+        h_l, h_u = self._h_l, self._h_u
+        h_u[: self._n_up] = self._hi - free[self._up]
+        h_l[self._n_up :] = self._lo - free[self._dn]
         self.qp.update(P=self._Pqp, c=self._c, h_l=h_l, h_u=h_u)
         sol = self.qp.solve()
         t2 = time.perf_counter()

@@ -4,8 +4,8 @@ One call advances the plant over the fine steps of one sample interval (Section 
 s = B+(x - x0) - int u0 (5), u1 = -beta(x) s/||s|| (6), x+ = Ad x + Bd (u0 + u1 + phi) with
 the exact ZOH matrices of the active model alpha. The disturbance samples ``phi`` and the
 model indices ``alpha`` are computed beforehand (vectorised), so any expression stays
-allowed. The compiled kernel is the default; ``MMCTL_JIT=0`` selects the numpy one (the
-reference the tests compare it with).
+allowed. The numba-compiled kernel is the default; ``MMCTL_JIT=0`` runs the same function
+interpreted (slow; the reference the tests compare the compiled one with).
 """
 
 from __future__ import annotations
@@ -18,31 +18,13 @@ import numpy as np
 Kernel = Callable[..., None]
 
 
-def fine_steps_numpy(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
-                     enabled, X, S, U1) -> None:  # noqa: ANN001
-    """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps; fill X, S, U1."""
-    m = u0.shape[0]
-    for j in range(alpha.shape[0]):
-        s = Bp @ (x - x0) - int_u0
-        ns = float(np.sqrt(s @ s))
-        if enabled and ns > 0.0:
-            beta = gain * float(np.sqrt(x @ x)) + offset
-            if beta > bmax:
-                beta = bmax
-            u1 = (-beta / ns) * s
-        else:
-            u1 = np.zeros(m)
-        X[j] = x
-        S[j] = s
-        U1[j] = u1
-        a = alpha[j]
-        x[:] = Ad[a] @ x + Bd[a] @ (u0 + u1 + phi[j])
-        int_u0 += u0 * tau
+def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
+                      enabled, X, S, U1) -> None:
+    """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps; fill X, S, U1.
 
-
-def _fine_steps_loops(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
-                      enabled, X, S, U1) -> None:  # noqa: ANN001
-    """Same arithmetic as :func:`fine_steps_numpy`, written as loops for numba."""
+    Written as scalar loops so that the interpreted and the compiled version perform the
+    same floating-point operations in the same order (their traces are bit-identical).
+    """
     n = x.shape[0]
     m = u0.shape[0]
     s = np.empty(m)
@@ -90,14 +72,14 @@ _COMPILED: Kernel | None = None
 
 
 def get_kernel() -> tuple[Kernel, str]:
-    """The compiled kernel when numba is available and MMCTL_JIT is not 0, else numpy."""
+    """The compiled kernel when numba is available and MMCTL_JIT is not 0, else interpreted."""
     global _COMPILED
     if os.environ.get("MMCTL_JIT", "1") == "0":
-        return fine_steps_numpy, "numpy"
+        return fine_steps, "python"
     if _COMPILED is None:
         try:
             import numba
         except ImportError:
-            return fine_steps_numpy, "numpy"
-        _COMPILED = numba.njit(cache=True, fastmath=False, nogil=True)(_fine_steps_loops)
+            return fine_steps, "python"
+        _COMPILED = numba.njit(cache=True, fastmath=False, nogil=True)(fine_steps)
     return _COMPILED, "numba"

@@ -126,6 +126,11 @@ def simulate(
     gain, offset, bmax, enabled = ism.gain, ism.offset, ism.beta_max, ism.enabled
     kernel, kernel_name = get_kernel()
     Bp = np.ascontiguousarray(Bp, dtype=float)
+    j0 = time.perf_counter()  # compile (or load from numba's cache) outside the timed loop
+    kernel(x.copy(), x0, int_u0.copy(), np.zeros(m), tau, Bp, Ad, Bd, np.zeros(0, dtype=np.int64),
+           np.zeros((0, m)), gain, offset, bmax, enabled, np.zeros((0, n)), np.zeros((0, m)),
+           np.zeros((0, m)))
+    jit_time = time.perf_counter() - j0
     k = 0
     i0 = 0
     while i0 < total:
@@ -176,7 +181,7 @@ def simulate(
         x_final=x, ise=ise, max_abs_s=max_s, max_violation=max(max_viol, 0.0),
         max_violation_all=max(max_viol_all, 0.0), status_counts=counts, samples=k,
         fine_steps=total, controller_time=ctrl_time, fine_time=fine_time,
-        extra={"kernel": kernel_name},
+        extra={"kernel": kernel_name, "jit_time": jit_time},
     )
 
 
