@@ -111,7 +111,8 @@ class LocalExecutor(Executor):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+        method = "fork" if sys.platform.startswith("linux") else "spawn"
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(method),
                                          initializer=_worker_init, initargs=(os.getpid(),))
         self._futures: dict = {}
 

@@ -18,9 +18,14 @@ import numpy as np
 Kernel = Callable[..., None]
 
 
-def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
-                      enabled, X, S, U1) -> None:
-    """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps; fill X, S, U1.
+def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled,
+               j0, rec, lo, hi, lo_all, hi_all, X, S, U1, acc) -> None:  # noqa: ANN001
+    """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps.
+
+    Steps j = j0, j0 + rec, ... are written to the rows of X, S, U1 (state, sliding variable and
+    u1 at the start of the step). ``acc`` accumulates the run metrics over every step:
+    acc[0] += ||x||^2 tau (ISE), acc[1] = max |s_i|, acc[2] = max violation of the active
+    model's box (lo[alpha], hi[alpha]), acc[3] = max violation of the box (lo_all, hi_all).
 
     Written as scalar loops so that the interpreted and the compiled version perform the
     same floating-point operations in the same order (their traces are bit-identical).
@@ -30,40 +35,56 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     s = np.empty(m)
     v = np.empty(m)
     xn = np.empty(n)
+    r = 0
     for j in range(alpha.shape[0]):
+        a = alpha[j]
         ss = 0.0
         for i in range(m):
-            acc = 0.0
+            acc_i = 0.0
             for k in range(n):
-                acc += Bp[i, k] * (x[k] - x0[k])
-            s[i] = acc - int_u0[i]
+                acc_i += Bp[i, k] * (x[k] - x0[k])
+            s[i] = acc_i - int_u0[i]
             ss += s[i] * s[i]
+            if abs(s[i]) > acc[1]:
+                acc[1] = abs(s[i])
         ns = np.sqrt(ss)
         xx = 0.0
         for k in range(n):
-            xx += x[k] * x[k]
-            X[j, k] = x[k]
+            xk = x[k]
+            xx += xk * xk
+            viol = max(xk - hi[a, k], lo[a, k] - xk)
+            if viol > acc[2]:
+                acc[2] = viol
+            viol = max(xk - hi_all[k], lo_all[k] - xk)
+            if viol > acc[3]:
+                acc[3] = viol
+        acc[0] += xx * tau
         coef = 0.0
         if enabled and ns > 0.0:
             beta = gain * np.sqrt(xx) + offset
             if beta > bmax:
                 beta = bmax
             coef = -beta / ns
+        record = j >= j0 and (j - j0) % rec == 0
         for i in range(m):
-            S[j, i] = s[i]
             u1 = coef * s[i]
-            U1[j, i] = u1
             v[i] = u0[i] + u1 + phi[j, i]
-        a = alpha[j]
-        for r in range(n):
-            acc = 0.0
+            if record:
+                S[r, i] = s[i]
+                U1[r, i] = u1
+        if record:
             for k in range(n):
-                acc += Ad[a, r, k] * x[k]
+                X[r, k] = x[k]
+            r += 1
+        for q in range(n):
+            acc_q = 0.0
+            for k in range(n):
+                acc_q += Ad[a, q, k] * x[k]
             for i in range(m):
-                acc += Bd[a, r, i] * v[i]
-            xn[r] = acc
-        for r in range(n):
-            x[r] = xn[r]
+                acc_q += Bd[a, q, i] * v[i]
+            xn[q] = acc_q
+        for q in range(n):
+            x[q] = xn[q]
         for i in range(m):
             int_u0[i] += u0[i] * tau
 

@@ -114,22 +114,21 @@ def simulate(
     x0 = np.asarray(x0, dtype=float)
     x = x0.copy()
     int_u0 = np.zeros(m)
-    box_lo_all = x_lower.max(axis=0)  # the intersection of all boxes
-    box_hi_all = x_upper.min(axis=0)
-    ise = 0.0
-    max_s = 0.0
-    max_viol = 0.0
-    max_viol_all = 0.0
+    lo = np.ascontiguousarray(x_lower, dtype=float)
+    hi = np.ascontiguousarray(x_upper, dtype=float)
+    lo_all = np.ascontiguousarray(lo.max(axis=0))  # the intersection of all boxes
+    hi_all = np.ascontiguousarray(hi.min(axis=0))
+    acc = np.zeros(4)  # ISE, max |s|, max violation (active box), max violation (all boxes)
     counts = dict.fromkeys(STATUSES, 0)
     ctrl_time = 0.0
     fine_time = 0.0
-    gain, offset, bmax, enabled = ism.gain, ism.offset, ism.beta_max, ism.enabled
+    gain, offset, bmax, enabled = ism.gain, ism.offset, ism.beta_max, bool(ism.enabled)
     kernel, kernel_name = get_kernel()
     Bp = np.ascontiguousarray(Bp, dtype=float)
     j0 = time.perf_counter()  # compile (or load from numba's cache) outside the timed loop
     kernel(x.copy(), x0, int_u0.copy(), np.zeros(m), tau, Bp, Ad, Bd, np.zeros(0, dtype=np.int64),
-           np.zeros((0, m)), gain, offset, bmax, enabled, np.zeros((0, n)), np.zeros((0, m)),
-           np.zeros((0, m)))
+           np.zeros((0, m)), gain, offset, bmax, enabled, 0, rec, lo, hi, lo_all, hi_all,
+           np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), np.zeros(4))
     jit_time = time.perf_counter() - j0
     k = 0
     i0 = 0
@@ -140,46 +139,40 @@ def simulate(
         ctrl_time += time.perf_counter() - c0
         counts[step.status] = counts.get(step.status, 0) + 1
         recorder.sample(tk, x.copy(), step)
-        u0 = step.u0
+        u0 = np.ascontiguousarray(step.u0, dtype=float)
         nk = min(K, total - i0)
-        idx = np.arange(i0, i0 + nk)
-        t = idx * tau
-        phi = disturbance(t)
-        alpha = schedule.at(t)
-        keep = (idx % rec) == 0
-        nrec = int(keep.sum())
-        X = np.empty((nk, n))
-        S = np.empty((nk, m))
-        U1 = np.empty((nk, m))
+        t = np.arange(i0, i0 + nk) * tau
+        phi = np.ascontiguousarray(disturbance(t), dtype=float)
+        alpha = np.ascontiguousarray(schedule.at(t), dtype=np.int64)
+        first = (-i0) % rec  # index in this block of its first recorded step
+        nrec = len(range(first, nk, rec))
+        X = np.empty((nrec, n))
+        S = np.empty((nrec, m))
+        U1 = np.empty((nrec, m))
         f0 = time.perf_counter()
-        kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled, X, S, U1)
+        kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled,
+               first, rec, lo, hi, lo_all, hi_all, X, S, U1, acc)
         fine_time += time.perf_counter() - f0
-        ise += float(np.sum(X * X)) * tau
-        max_s = max(max_s, float(np.abs(S).max()))
-        lo_a, hi_a = x_lower[alpha], x_upper[alpha]
-        v = np.maximum(X - hi_a, lo_a - X)
-        max_viol = max(max_viol, float(np.max(v, initial=0.0)))
-        v_all = np.maximum(X - box_hi_all, box_lo_all - X)
-        max_viol_all = max(max_viol_all, float(np.max(v_all, initial=0.0)))
         if nrec:
+            sel = slice(first, nk, rec)
             U0 = np.broadcast_to(u0, (nrec, m))
             recorder.fine(
                 {
-                    "t": t[keep],
-                    "x": X[keep],
-                    "u": U0 + U1[keep] + 0.0,
+                    "t": t[sel],
+                    "x": X,
+                    "u": U0 + U1,
                     "u0": np.array(U0),
-                    "u1": U1[keep],
-                    "s": S[keep],
-                    "phi": phi[keep],
-                    "alpha": alpha[keep] + 1,
+                    "u1": U1,
+                    "s": S,
+                    "phi": phi[sel],
+                    "alpha": alpha[sel] + 1,
                 }
             )
         i0 += nk
         k += 1
     return SimulationResult(
-        x_final=x, ise=ise, max_abs_s=max_s, max_violation=max(max_viol, 0.0),
-        max_violation_all=max(max_viol_all, 0.0), status_counts=counts, samples=k,
+        x_final=x, ise=float(acc[0]), max_abs_s=float(acc[1]), max_violation=float(acc[2]),
+        max_violation_all=float(acc[3]), status_counts=counts, samples=k,
         fine_steps=total, controller_time=ctrl_time, fine_time=fine_time,
         extra={"kernel": kernel_name, "jit_time": jit_time},
     )
