@@ -84,6 +84,16 @@ def _failed(out: str, message: str, t0: float) -> dict:
 
 
 # ------------------------------------------------------------------------------ executors
+def _drain(futures: dict, as_completed: Callable, what: str) -> Iterator[tuple[Any, dict]]:
+    """Yield (tag, summary) as futures finish; an exception becomes a failed summary."""
+    for fut in as_completed(list(futures)):
+        tag = futures.pop(fut)
+        try:
+            yield tag, fut.result()
+        except Exception as exc:
+            yield tag, {"status": "failed", "error": f"{what}: {type(exc).__name__}: {exc}"}
+
+
 class Executor:
     """Submit callables; iterate over (tag, result) as they complete."""
 
@@ -122,12 +132,7 @@ class LocalExecutor(Executor):
     def as_completed(self) -> Iterator[tuple[Any, dict]]:
         from concurrent.futures import as_completed
 
-        for fut in as_completed(list(self._futures)):
-            tag = self._futures.pop(fut)
-            try:
-                yield tag, fut.result()
-            except Exception as exc:
-                yield tag, {"status": "failed", "error": f"worker died: {type(exc).__name__}: {exc}"}
+        return _drain(self._futures, as_completed, "worker died")
 
     def shutdown(self, cancel: bool) -> None:
         self._pool.shutdown(wait=not cancel, cancel_futures=cancel)
@@ -160,12 +165,7 @@ class DaskExecutor(Executor):
     def as_completed(self) -> Iterator[tuple[Any, dict]]:
         from dask.distributed import as_completed
 
-        for fut in as_completed(list(self._futures)):
-            tag = self._futures.pop(fut)
-            try:
-                yield tag, fut.result()
-            except Exception as exc:
-                yield tag, {"status": "failed", "error": f"task failed: {type(exc).__name__}: {exc}"}
+        return _drain(self._futures, as_completed, "task failed")
 
     def shutdown(self, cancel: bool) -> None:
         if cancel and self._futures:

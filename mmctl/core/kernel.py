@@ -19,7 +19,7 @@ Kernel = Callable[..., None]
 
 
 def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled,
-               j0, rec, lo, hi, lo_all, hi_all, X, S, U1, acc) -> None:  # noqa: ANN001
+               j0, rec, lo, hi, lo_all, hi_all, X, S, U1, acc) -> None:
     """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps.
 
     Steps j = j0, j0 + rec, ... are written to the rows of X, S, U1 (state, sliding variable and
