@@ -20,7 +20,7 @@ import numpy as np
 from mmctl.core.condense import Condensed, condense
 from mmctl.core.discretize import paper_cost, zoh, zoh_cost
 from mmctl.core.ism import left_inverse, projected_dynamics
-from mmctl.core.minmax import model_costs, solve_mu
+from mmctl.core.minmax import model_costs, solve_mu, weighted
 from mmctl.core.models import MultiModel
 from mmctl.core.qp import DenseQP, QPProblem
 from mmctl.core.reduction import ExtendedModel, Formulation, extended_model
@@ -218,6 +218,9 @@ class MinMaxMPC:
         self._F = np.stack([c.F for c in d.condensed])
         self._Y = np.stack([c.Y for c in d.condensed])
         self._Phi = np.stack([c.Phi for c in d.condensed])
+        # the linear map x -> (w0^1, ..., w0^N) through the stacked state z of (17)-(18)
+        Z = np.stack([d.ext.from_state(e) for e in np.eye(n)], axis=1)  # (ne, n)
+        self._W0 = d.ext.E @ Z  # (N, n, n)
         Gam = np.stack([c.Gam for c in d.condensed])
         lo = np.tile(st.x_lower, (1, Np)).reshape(N, Np * n)
         hi = np.tile(st.x_upper, (1, Np)).reshape(N, Np * n)
@@ -267,11 +270,9 @@ class MinMaxMPC:
 
     def model_data(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-model linear terms f_alpha = F_alpha w0^alpha and constants c_alpha at state x."""
-        ext = self.design.ext
-        z = ext.from_state(x)
-        w0 = np.einsum("aij,j->ai", ext.E, z)
-        f = np.einsum("aij,aj->ai", self._F, w0)
-        c = 0.5 * np.einsum("ai,aij,aj->a", w0, self._Y, w0)
+        w0 = self._W0 @ x  # w0^alpha = E_alpha z(x) for all models at once: (N, n)
+        f = (self._F @ w0[:, :, None])[:, :, 0]
+        c = 0.5 * np.einsum("ai,ai->a", w0, (self._Y @ w0[:, :, None])[:, :, 0])
         return f, c, w0
 
     def predict(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -291,10 +292,9 @@ class MinMaxMPC:
         mu = mu_res.mu
         self._mu = mu
         # QP (24)-(25) with mu° fixed
-        Hm = np.tensordot(mu, self.H, axes=1)
-        self._Pqp[: self.nu, : self.nu] = Hm
+        self._Pqp[: self.nu, : self.nu] = weighted(mu, self.H)
         self._c[: self.nu] = mu @ f
-        free = np.einsum("aij,aj->ai", self._Phi, w0)
+        free = (self._Phi @ w0[:, :, None])[:, :, 0]
         h_l, h_u = self._h_l, self._h_u
         h_u[: self._n_up] = self._hi - free[self._up]
         h_l[self._n_up :] = self._lo - free[self._dn]

@@ -45,6 +45,9 @@ Evaluator = Callable[[np.ndarray], np.ndarray]
 def compile_expression(text: str) -> Evaluator:
     """Check ``text`` against the grammar and return f(t) evaluating it on an array of times.
 
+    Sub-expressions without ``t`` are folded to numbers once, here; the returned function
+    only runs the numpy operations that depend on t.
+
     Raises
     ------
     ExpressionError
@@ -61,14 +64,27 @@ def compile_expression(text: str) -> Evaluator:
         tree = ast.parse(text.strip(), mode="eval")
     except (SyntaxError, ValueError, MemoryError, RecursionError) as exc:
         raise ExpressionError(f"not a valid expression ({type(exc).__name__})") from None
-    return _build(tree.body, 0)
+    node = _build(tree.body, 0)
+    if isinstance(node, float):
+        value = node
+        return lambda t: np.full(np.shape(t), value)
+    return node
 
 
-def _const(value: float) -> Evaluator:
-    return lambda t: np.full(np.shape(t), value)
+# A built node is either a float (no t inside: folded) or a function of t.
+Node = float | Evaluator
 
 
-def _build(node: ast.AST, depth: int) -> Evaluator:
+def _fold(op: Callable, *args: float) -> float:
+    with np.errstate(all="ignore"):
+        value = float(op(*args))
+    if not np.isfinite(value):
+        raise ExpressionError("a constant part of the expression is not finite (overflow, "
+                              "division by zero or a domain error)")
+    return value
+
+
+def _build(node: ast.AST, depth: int) -> Node:
     if depth > MAX_DEPTH:
         raise ExpressionError(f"expression nested deeper than {MAX_DEPTH}")
     if isinstance(node, ast.Constant):
@@ -77,24 +93,32 @@ def _build(node: ast.AST, depth: int) -> Evaluator:
         value = float(node.value)
         if not np.isfinite(value):
             raise ExpressionError("numbers must be finite")
-        return _const(value)
+        return value
     if isinstance(node, ast.Name):
         if node.id == "t":
-            return lambda t: np.asarray(t, dtype=float)
+            return lambda t: t
         if node.id in CONSTANTS:
-            return _const(CONSTANTS[node.id])
+            return CONSTANTS[node.id]
         raise ExpressionError(f"unknown name {node.id!r} (allowed: t, pi, e)")
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
         inner = _build(node.operand, depth + 1)
-        if isinstance(node.op, ast.USub):
-            return lambda t: -inner(t)
-        return inner
+        if isinstance(node.op, ast.UAdd):
+            return inner
+        if isinstance(inner, float):
+            return -inner
+        return lambda t: -inner(t)
     if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
         op = _BINOPS[type(node.op)]
         if isinstance(node.op, ast.Pow):
             _check_exponent(node.right)
         left = _build(node.left, depth + 1)
         right = _build(node.right, depth + 1)
+        if isinstance(left, float) and isinstance(right, float):
+            return _fold(op, left, right)
+        if isinstance(left, float):
+            return lambda t: op(left, right(t))
+        if isinstance(right, float):
+            return lambda t: op(left(t), right)
         return lambda t: op(left(t), right(t))
     if isinstance(node, ast.Call):
         if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
@@ -106,6 +130,8 @@ def _build(node: ast.AST, depth: int) -> Evaluator:
             raise ExpressionError(f"{node.func.id}() takes exactly one argument")
         fn = FUNCTIONS[node.func.id]
         arg = _build(node.args[0], depth + 1)
+        if isinstance(arg, float):
+            return _fold(fn, arg)
         return lambda t: fn(arg(t))
     raise ExpressionError(f"{type(node).__name__} is not allowed in an expression")
 
@@ -144,5 +170,8 @@ class Disturbance:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         if not self._fns:
             return np.zeros((t.size, self.m))
+        out = np.empty((t.size, self.m))
         with np.errstate(all="ignore"):
-            return np.stack([np.broadcast_to(f(t), t.shape) for f in self._fns], axis=1)
+            for i, f in enumerate(self._fns):
+                out[:, i] = f(t)
+        return out

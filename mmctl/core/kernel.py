@@ -35,37 +35,41 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     s = np.empty(m)
     v = np.empty(m)
     xn = np.empty(n)
+    ise = acc[0]
+    smax = acc[1]
+    vmax = acc[2]
+    vmax_all = acc[3]
     r = 0
+    countdown = j0  # steps until the next recorded one
     for j in range(alpha.shape[0]):
         a = alpha[j]
         ss = 0.0
         for i in range(m):
-            acc_i = 0.0
+            si = -int_u0[i]
             for k in range(n):
-                acc_i += Bp[i, k] * (x[k] - x0[k])
-            s[i] = acc_i - int_u0[i]
-            ss += s[i] * s[i]
-            if abs(s[i]) > acc[1]:
-                acc[1] = abs(s[i])
-        ns = np.sqrt(ss)
+                si += Bp[i, k] * (x[k] - x0[k])
+            s[i] = si
+            ss += si * si
+            if abs(si) > smax:
+                smax = abs(si)
         xx = 0.0
         for k in range(n):
             xk = x[k]
             xx += xk * xk
             viol = max(xk - hi[a, k], lo[a, k] - xk)
-            if viol > acc[2]:
-                acc[2] = viol
+            if viol > vmax:
+                vmax = viol
             viol = max(xk - hi_all[k], lo_all[k] - xk)
-            if viol > acc[3]:
-                acc[3] = viol
-        acc[0] += xx * tau
+            if viol > vmax_all:
+                vmax_all = viol
+        ise += xx * tau
         coef = 0.0
-        if enabled and ns > 0.0:
+        if enabled and ss > 0.0:
             beta = gain * np.sqrt(xx) + offset
             if beta > bmax:
                 beta = bmax
-            coef = -beta / ns
-        record = j >= j0 and (j - j0) % rec == 0
+            coef = -beta / np.sqrt(ss)
+        record = countdown == 0
         for i in range(m):
             u1 = coef * s[i]
             v[i] = u0[i] + u1 + phi[j, i]
@@ -76,17 +80,23 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
             for k in range(n):
                 X[r, k] = x[k]
             r += 1
+            countdown = rec
+        countdown -= 1
         for q in range(n):
-            acc_q = 0.0
+            xq = 0.0
             for k in range(n):
-                acc_q += Ad[a, q, k] * x[k]
+                xq += Ad[a, q, k] * x[k]
             for i in range(m):
-                acc_q += Bd[a, q, i] * v[i]
-            xn[q] = acc_q
+                xq += Bd[a, q, i] * v[i]
+            xn[q] = xq
         for q in range(n):
             x[q] = xn[q]
         for i in range(m):
             int_u0[i] += u0[i] * tau
+    acc[0] = ise
+    acc[1] = smax
+    acc[2] = vmax
+    acc[3] = vmax_all
 
 
 _COMPILED: Kernel | None = None

@@ -58,13 +58,17 @@ class MuResult:
 
 def model_costs(H: np.ndarray, f: np.ndarray, c: np.ndarray, U: np.ndarray) -> np.ndarray:
     """J_alpha(U) = 1/2 U^T H_alpha U + f_alpha^T U + c_alpha for every model."""
-    return 0.5 * np.einsum("i,aij,j->a", U, H, U) + f @ U + c
+    return (0.5 * (H @ U) + f) @ U + c
 
 
-def _minimiser(H: np.ndarray, f: np.ndarray, mu: np.ndarray):
-    Hm = np.tensordot(mu, H, axes=1)
-    cf = cho_factor(Hm, lower=True)
-    U = -cho_solve(cf, mu @ f)
+def weighted(mu: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """sum_alpha mu_alpha H_alpha for a stack H of shape (N, ...)."""
+    return (mu @ H.reshape(H.shape[0], -1)).reshape(H.shape[1:])
+
+
+def _minimiser(H: np.ndarray, f: np.ndarray, mu: np.ndarray):  # noqa: ANN202
+    cf = cho_factor(weighted(mu, H), lower=True, check_finite=False)
+    U = -cho_solve(cf, mu @ f, check_finite=False)
     return cf, U
 
 
@@ -154,8 +158,8 @@ def _solve_scaled(
         if it >= max_iter:
             break
         it += 1
-        G = np.einsum("aij,j->ia", H, U) + f.T
-        W = solve_triangular(cf[0], G, lower=True)
+        G = (H @ U + f).T
+        W = solve_triangular(cf[0], G, lower=True, check_finite=False)
         K = W.T @ W
         nu = _simplex_qp(K, g + K @ mu)
         d = nu - mu
