@@ -66,7 +66,7 @@ def weighted(mu: np.ndarray, H: np.ndarray) -> np.ndarray:
     return (mu @ H.reshape(H.shape[0], -1)).reshape(H.shape[1:])
 
 
-def _minimiser(H: np.ndarray, f: np.ndarray, mu: np.ndarray):  # noqa: ANN202
+def _minimiser(H: np.ndarray, f: np.ndarray, mu: np.ndarray):
     cf = cho_factor(weighted(mu, H), lower=True, check_finite=False)
     U = -cho_solve(cf, mu @ f, check_finite=False)
     return cf, U
