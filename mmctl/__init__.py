@@ -4,4 +4,7 @@ Reproduces Galván-Guerra, Incremona, Fridman, Ferrara, "Robust Multi-Model Pred
 via Integral Sliding Modes", IEEE Control Systems Letters, 2022.
 """
 
+import time as _time
+
 __version__ = "0.1.0"
+IMPORTED_AT = _time.perf_counter()  # for `mmctl run --profile`

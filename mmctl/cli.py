@@ -7,7 +7,9 @@ Every :class:`~mmctl.errors.MmctlError` ends the command with exit code 2 and on
 from __future__ import annotations
 
 import functools
+import os
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -61,19 +63,52 @@ def _main(
 @app.command()
 @_clean_errors
 def run(
-    config: ConfigArg,
+    config: Annotated[Path | None, typer.Argument(help="YAML configuration file.")] = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Run directory (must not "
                                              "exist or be empty). Default: a new folder under "
                                              "runs/.")] = None,
     set_: SetOpt = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the figures.")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing run "
+                         "directory (only one that holds an mmctl run).")] = False,
+    from_: Annotated[Path | None, typer.Option("--from", help="Re-run exactly the run recorded "
+                     "in this run directory (its resolved config.yaml).")] = None,
+    profile: Annotated[bool, typer.Option("--profile", help="Print where the wall time "
+                       "went.")] = False,
 ) -> None:
-    """Simulate the closed loop and write config.yaml, traces.h5, summary.json, fig1-4.png."""
+    """Simulate the closed loop and write config.yaml, traces.h5, summary.json, fig1-4.png.
+
+    Exit code 0 when the run finished, 1 when it diverged, 2 for a bad configuration or
+    command line, 130/143 when interrupted by SIGINT/SIGTERM (the partial trace is kept as
+    traces.h5.partial, marked incomplete).
+    """
     from mmctl.config import load
+    from mmctl.errors import ConfigError
     from mmctl.rundir import run as do_run
 
+    t_cmd = time.perf_counter()
+    if from_ is not None:
+        if config is not None or set_:
+            raise ConfigError("--from", "no CONFIG and no --set (the recorded config is re-run "
+                              "as it is)", str(from_))
+        config = from_ / "config.yaml"
+        if not config.is_file():
+            raise ConfigError("--from", "a run directory holding config.yaml", str(from_))
+    elif config is None:
+        raise ConfigError("CONFIG", "a configuration file (or --from RUN_DIR)", None)
     cfg = load(config, set_ or [])
-    outcome = do_run(cfg, out, plots=not no_plots)
+    if from_ is not None:
+        _warn_provenance(from_)
+
+    from mmctl.errors import Interrupted
+
+    try:
+        outcome = do_run(cfg, out, plots=not no_plots, overwrite=overwrite)
+    except (KeyboardInterrupt, Interrupted) as exc:
+        reason = str(exc) if isinstance(exc, Interrupted) else "SIGINT"
+        typer.echo(f"mmctl: stopped by {reason}: the partial trace is kept as traces.h5.partial",
+                   err=True)
+        raise typer.Exit(143 if reason == "SIGTERM" else 130) from None
     s = outcome.summary
     counts = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items())
     typer.echo(f"run written to {outcome.out}")
@@ -84,6 +119,69 @@ def run(
     typer.echo(f"  samples: {counts}; wall time {s['wall_time']:.1f} s "
                f"({1e9 * s['time_per_fine_step']:.0f} ns per fine step, "
                f"{1e3 * s['time_per_sample']:.2f} ms per sample)")
+    if profile:
+        _print_profile(s, t_cmd)
+    if s["status"] == "diverged":
+        typer.echo(f"mmctl: the run diverged at t = {s['diverged_at']:g} s (state or input beyond "
+                   "simulation.divergence_bound or not finite); the trace stops there", err=True)
+        raise typer.Exit(1)
+
+
+def _process_age() -> float | None:
+    """Seconds since this process started (Linux), to report the interpreter start-up."""
+    try:
+        ticks = os.sysconf("SC_CLK_TCK")
+        start = float(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19]) / ticks
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return uptime - start
+
+
+def _print_profile(s: dict, t_cmd: float) -> None:
+    import mmctl
+
+    age = _process_age()
+    since_import = time.perf_counter() - mmctl.IMPORTED_AT
+    rows = []
+    if age is not None:
+        rows.append(("interpreter start-up and imports", max(age - since_import, 0.0) +
+                     (t_cmd - mmctl.IMPORTED_AT)))
+    else:
+        rows.append(("imports (mmctl and the CLI)", t_cmd - mmctl.IMPORTED_AT))
+    other = s["wall_time"] - s["import_time"] - s["design_time"] - s["jit_time"] - s["controller_time"] - \
+        s["fine_time"] - s["write_time"] - s.get("plot_time", 0.0)
+    rows += [
+        ("imports of the numerical stack (scipy, piqp, h5py)", s["import_time"]),
+        ("controller design (CARE, discretisation, condensing)", s["design_time"]),
+        (f"fine-step kernel: import and compilation or cache load ({s['kernel']})", s["jit_time"]),
+        (f"controller: {s['samples']} samples (mu° + QP)", s["controller_time"]),
+        (f"fine steps: {s['fine_steps']} (kernel)", s["fine_time"]),
+        ("disturbance, recording, HDF5 streaming and the rest of the loop", other),
+        ("closing the trace", s["write_time"]),
+        ("figures", s.get("plot_time", 0.0)),
+    ]
+    total = sum(v for _, v in rows)
+    typer.echo("profile (wall time):")
+    for label, v in rows:
+        typer.echo(f"  {v:8.3f} s  {100 * v / total:5.1f} %  {label}")
+    typer.echo(f"  {total:8.3f} s  total")
+
+
+def _warn_provenance(run_dir: Path) -> None:
+    import json
+
+    from mmctl.rundir import provenance
+
+    try:
+        old = json.loads((run_dir / "summary.json").read_text()).get("provenance") or {}
+    except (OSError, ValueError):
+        return
+    now = provenance(old.get("seed"))
+    diffs = [k for k in ("mmctl_version", "python", "packages") if old.get(k) != now.get(k)]
+    if diffs:
+        typer.echo(f"mmctl: note: {', '.join(diffs)} differ from the recorded run; results may "
+                   "differ in the last digits", err=True)
 
 
 @app.command()

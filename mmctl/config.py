@@ -92,12 +92,17 @@ class MPCCfg(_Strict):
     slack_tol: Positive = 1e-7
     mu_tol: Positive = 1e-10
     mu_max_iter: int = Field(default=50, ge=1, le=10_000)
+    soft_constraints: bool = True
+    qp_max_iter: int = Field(default=200, ge=1, le=100_000)
+    qp_retry: bool = True
+    qp_retry_max_iter: int = Field(default=2000, ge=1, le=100_000)
 
 
 class SimulationCfg(_Strict):
     duration: Positive
     step: Positive
-    record_every: int = Field(default=1, ge=1)
+    record_every: int = Field(default=1, ge=1, le=MAX_FINE_STEPS)
+    divergence_bound: Positive = 1e6
 
 
 class RawConfig(_Strict):

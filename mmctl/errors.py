@@ -42,6 +42,14 @@ class RunError(MmctlError):
     """A run cannot be started or written (e.g. the run directory exists)."""
 
 
+class Interrupted(Exception):  # noqa: N818 - it is the event, not an error
+    """A run was asked to stop (SIGINT/SIGTERM); raised between two samples.
+
+    Not an :class:`MmctlError`: it is no fault of the input, and it maps to exit codes
+    130/143, not 2.
+    """
+
+
 def _short(value: object, limit: int = 80) -> str:
     text = repr(value)
     text = " ".join(text.split())

@@ -36,11 +36,12 @@ class Experiment:
         """Design the controller (CARE, discretisation, condensing) and return it."""
         return MinMaxMPC(design(self.model, self.mpc))
 
-    def run(self, recorder: Recorder, controller: MinMaxMPC | None = None) -> SimulationResult:
+    def run(self, recorder: Recorder, controller: MinMaxMPC | None = None,
+            stop=None) -> SimulationResult:
         ctrl = controller or self.controller()
         return simulate(
             self.model, self.ism, ctrl, self.config.x0, self.schedule, self.disturbance,
-            self.sim, recorder, self.config.x_lower, self.config.x_upper,
+            self.sim, recorder, self.config.x_lower, self.config.x_upper, stop=stop,
         )
 
 
@@ -55,12 +56,13 @@ def build(cfg: Config) -> Experiment:
         cost_discretization=mp.cost_discretization, terminal=mp.terminal,
         formulation=mp.formulation, slack_penalty=mp.slack_penalty,
         slack_quadratic=mp.slack_quadratic, slack_tol=mp.slack_tol, mu_tol=mp.mu_tol,
-        mu_max_iter=mp.mu_max_iter,
+        mu_max_iter=mp.mu_max_iter, soft_constraints=mp.soft_constraints,
+        qp_max_iter=mp.qp_max_iter, qp_retry=mp.qp_retry, qp_retry_max_iter=mp.qp_retry_max_iter,
     )
     exprs = c.disturbance.expr if c.disturbance is not None else []
     sim = SimulationSettings(
         duration=c.simulation.duration, step=c.simulation.step, Ts=mp.Ts,
-        record_every=c.simulation.record_every,
+        record_every=c.simulation.record_every, divergence_bound=c.simulation.divergence_bound,
     )
     return Experiment(
         cfg, model, ism, settings, Schedule(cfg.switch_times, cfg.switch_models),

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
+import shutil
 import time
 from dataclasses import dataclass
 from datetime import datetime
@@ -13,7 +15,7 @@ import numpy as np
 
 from mmctl import __version__
 from mmctl.config import Config, to_yaml
-from mmctl.errors import RunError
+from mmctl.errors import Interrupted, RunError
 
 
 @dataclass
@@ -39,13 +41,26 @@ def fresh_run_dir(name: str, root: Path = Path("runs")) -> Path:
     return out
 
 
-def prepare_out(out: Path | None, name: str) -> Path:
-    """Create the run directory; an existing non-empty directory is never reused."""
+RUN_MARKERS = ("config.yaml", "summary.json", "traces.h5", "traces.h5.partial")
+
+
+def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> Path:
+    """Create the run directory; an existing non-empty directory is never reused.
+
+    With ``overwrite`` an existing *run* directory (one holding only what mmctl writes) is
+    cleared first; any other non-empty directory is still refused, so a mistyped ``--out``
+    cannot wipe unrelated files.
+    """
     if out is None:
         out = fresh_run_dir(name)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise RunError(f"{out} already exists and is not empty: mmctl never overwrites a run; "
-                       "choose another --out")
+        if not overwrite:
+            raise RunError(f"{out} already exists and is not empty: mmctl never overwrites a run "
+                           "(use --overwrite to replace a previous run, or choose another --out)")
+        if not out.is_dir() or not _is_run_dir(out):
+            raise RunError(f"{out} is not an mmctl run directory: --overwrite only replaces a "
+                           "previous run")
+        shutil.rmtree(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -53,15 +68,70 @@ def prepare_out(out: Path | None, name: str) -> Path:
     return out
 
 
-def run(cfg: Config, out: Path | None = None, plots: bool = True) -> RunOutcome:
-    """Simulate ``cfg`` and write the run directory."""
-    from mmctl.experiment import build
-    from mmctl.trace import TraceWriter
+def _is_run_dir(path: Path) -> bool:
+    names = {p.name for p in path.iterdir()}
+    allowed = set(RUN_MARKERS) | {f"fig{k}.{e}" for k in range(1, 5) for e in ("png", "pdf", "svg")}
+    allowed |= {"summary.json.tmp"}
+    return bool(names & set(RUN_MARKERS)) and names <= allowed
 
+
+def provenance(seed: int | None) -> dict:
+    """Versions, platform, seed and (when mmctl runs from a git checkout) the commit."""
+    import platform
+    from importlib import metadata
+
+    packages = {}
+    for name in ("numpy", "scipy", "piqp", "h5py", "numba", "pydantic", "PyYAML", "matplotlib",
+                 "typer"):
+        try:
+            packages[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            packages[name] = None
+    return {
+        "mmctl_version": __version__,
+        "git_commit": _git_commit(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "packages": packages,
+        "seed": seed,
+    }
+
+
+def _git_commit() -> str | None:
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        return None
+    try:
+        res = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if res.returncode != 0:
+        return None
+    dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, timeout=5, check=False).stdout.strip()
+    return res.stdout.strip() + ("-dirty" if dirty else "")
+
+
+def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: bool = False) -> RunOutcome:
+    """Simulate ``cfg`` and write the run directory.
+
+    The trace is written to ``traces.h5.partial`` and renamed to ``traces.h5`` only when the
+    run has ended (finished or diverged); an exception or an interrupt leaves the partial file
+    marked ``complete = False`` with its status, and a summary.json that says what happened.
+    """
     wall0 = time.perf_counter()
-    out = prepare_out(out, cfg.name)
+    from mmctl.experiment import build  # scipy, piqp
+    from mmctl.trace import TraceWriter  # h5py
+
+    import_time = time.perf_counter() - wall0
+    out = prepare_out(out, cfg.name, overwrite)
     config_yaml = to_yaml(cfg.raw)
     (out / "config.yaml").write_text(config_yaml, encoding="utf-8")
+    prov = provenance(cfg.cfg.seed)
     exp = build(cfg)
     t_design = time.perf_counter()
     controller = exp.controller()
@@ -69,26 +139,29 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True) -> RunOutcome:
     writer = TraceWriter(
         out / "traces.h5", n=cfg.n, m=cfg.m, N=cfg.N, Np=exp.mpc.Np, config_yaml=config_yaml,
         attrs={"x_lower": cfg.x_lower, "x_upper": cfg.x_upper, "u_lower": cfg.u_lower,
-               "u_upper": cfg.u_upper, "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed},
+               "u_upper": cfg.u_upper, "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed,
+               "provenance": json.dumps(prov)},
     )
     writer.set_attrs(u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper)
     try:
-        result = exp.run(writer, controller)
+        with graceful_stop() as stop:
+            result = exp.run(writer, controller, stop=stop)
     except BaseException as exc:
         # an interrupted run is incomplete (a sweep's --resume reruns it); any other
         # exception is a failure of this configuration
-        status = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+        status = "interrupted" if isinstance(exc, (KeyboardInterrupt, Interrupted)) else "failed"
         writer.close(complete=False, status=f"{status}: {type(exc).__name__}")
         summary = {"name": cfg.name, "status": status, "error": str(exc) or type(exc).__name__,
-                   "mmctl_version": __version__}
+                   "provenance": prov, "mmctl_version": __version__}
         _write_json(out / "summary.json", summary)
         raise
     t_write = time.perf_counter()
-    writer.close(complete=True)
+    status = "ok" if result.status == "complete" else result.status
+    writer.close(complete=True, status=result.status)
     write_time = time.perf_counter() - t_write
     summary = {
         "name": cfg.name,
-        "status": "ok",
+        "status": status,
         "mmctl_version": __version__,
         "ise": result.ise,
         "final_norm_x": float(np.linalg.norm(result.x_final)),
@@ -98,6 +171,8 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True) -> RunOutcome:
         "status_counts": result.status_counts,
         "samples": result.samples,
         "fine_steps": result.fine_steps,
+        "diverged_at": result.diverged_at,
+        "import_time": import_time,
         "design_time": design_time,
         "controller_time": result.controller_time,
         "fine_time": result.fine_time,
@@ -106,17 +181,46 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True) -> RunOutcome:
         "write_time": write_time,
         "kernel": result.extra.get("kernel"),
         "jit_time": result.extra.get("jit_time"),
+        "provenance": prov,
     }
     if plots:
-        from mmctl.plots import save_figures
+        t_plot = time.perf_counter()
+        from mmctl.plots import save_figures  # matplotlib
         from mmctl.trace import read_trace
 
-        t_plot = time.perf_counter()
         save_figures(read_trace(out / "traces.h5"), out)
         summary["plot_time"] = time.perf_counter() - t_plot
     summary["wall_time"] = time.perf_counter() - wall0
     _write_json(out / "summary.json", summary)
     return RunOutcome(out, summary)
+
+
+@contextlib.contextmanager
+def graceful_stop():
+    """SIGINT and SIGTERM set a flag that the simulation polls between samples.
+
+    Yields the poll function (returns "SIGINT"/"SIGTERM" once a signal arrived). Outside the
+    main thread (e.g. in a Dask worker thread) signals cannot be caught: the poll then always
+    returns None and the default behaviour stays.
+    """
+    import signal
+
+    caught: list[str] = []
+
+    def handler(signum, frame):
+        caught.append(signal.Signals(signum).name)
+
+    previous = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread
+        pass
+    try:
+        yield lambda: caught[0] if caught else None
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
 
 
 def _write_json(path: Path, data: dict) -> None:

@@ -190,11 +190,11 @@ class SweepResult:
 
 
 def run_state(run_dir: Path) -> str:
-    """``complete``, ``failed``, ``incomplete`` or ``missing``."""
+    """``complete`` (finished or diverged), ``failed``, ``incomplete`` or ``missing``."""
     if not run_dir.exists():
         return "missing"
     s = read_summary(run_dir)
-    if s is not None and s.get("status") == "ok" and (run_dir / "traces.h5").is_file():
+    if s is not None and s.get("status") in ("ok", "diverged") and (run_dir / "traces.h5").is_file():
         return "complete"
     if s is not None and s.get("status") == "failed":
         return "failed"
@@ -218,13 +218,16 @@ def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
         row["status"] = "not run"
     elif summary.get("status") == "ok":
         row["status"] = "ok"
+    elif summary.get("status") == "diverged":
+        row["status"] = f"diverged at t = {summary.get('diverged_at')}"
     else:
         row["status"] = f"failed: {summary.get('error', 'unknown error')}"
     s = summary or {}
     counts = s.get("status_counts", {})
     for m in METRICS:
         v = counts.get(m) if m in ("solved", "softened", "failed") else s.get(m)
-        row[m] = "" if v is None or row["status"] != "ok" else v
+        done = row["status"] == "ok" or row["status"].startswith("diverged")
+        row[m] = "" if v is None or not done else v
     return row
 
 

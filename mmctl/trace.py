@@ -56,7 +56,8 @@ class TraceWriter:
         mshapes = {"t": ((), float), "x": ((n,), float), "u0": ((m,), float),
                    "U": ((m * Np,), float), "mu": ((N,), float), "J": ((), float),
                    "J_models": ((N,), float), "V": ((), float), "gap": ((), float),
-                   "status": ((), STR), "qp_status": ((), STR), "slack": ((), float),
+                   "status": ((), STR), "qp_status": ((), STR), "rung": ((), STR),
+                   "slack": ((), float),
                    "iterations": ((), np.int32), "mu_iterations": ((), np.int32),
                    "solve_time": ((), float), "mu_time": ((), float), "qp_time": ((), float)}
         for name, (shape, dtype) in mshapes.items():
@@ -77,7 +78,8 @@ class TraceWriter:
     def sample(self, t: float, x: np.ndarray, step: ControllerStep) -> None:
         row = {"t": t, "x": x, "u0": step.u0, "U": step.U, "mu": step.mu, "J": step.J,
                "J_models": step.J_models, "V": step.V, "gap": step.gap,
-               "status": step.status, "qp_status": step.qp_status, "slack": step.slack,
+               "status": step.status, "qp_status": step.qp_status, "rung": step.rung,
+               "slack": step.slack,
                "iterations": step.iterations, "mu_iterations": step.mu_iterations,
                "solve_time": step.solve_time, "mu_time": step.mu_time,
                "qp_time": step.qp_time}
@@ -113,7 +115,7 @@ class TraceWriter:
             return
         g = self._f["mpc"]
         for k, rows in self._mpc.items():
-            if k in ("status", "qp_status"):
+            if k in ("status", "qp_status", "rung"):
                 data = np.array(rows, dtype=object)
             else:
                 data = np.array(rows)

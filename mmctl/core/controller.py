@@ -22,12 +22,13 @@ from mmctl.core.discretize import paper_cost, zoh, zoh_cost
 from mmctl.core.ism import left_inverse, projected_dynamics
 from mmctl.core.minmax import model_costs, solve_mu, weighted
 from mmctl.core.models import MultiModel
-from mmctl.core.qp import DenseQP, QPProblem
+from mmctl.core.qp import DenseQP, QPProblem, QPSolution
 from mmctl.core.reduction import ExtendedModel, Formulation, extended_model
 from mmctl.core.riccati import care, dare
 from mmctl.errors import DesignError
 
-STATUSES = ("solved", "softened", "failed")
+STATUSES = ("solved", "softened", "fallback", "failed")
+RUNGS = ("", "retry", "shifted_plan", "hold")
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,12 @@ class MPCSettings:
         A sample whose largest slack exceeds this (state units) is reported ``softened``.
     mu_tol
         Relative duality-gap tolerance of (27).
+    soft_constraints
+        False makes the state constraints hard (the slacks are fixed at 0): the QP can then be
+        infeasible and the fallback ladder takes over.
+    qp_max_iter, qp_retry, qp_retry_max_iter
+        piqp iteration limit; whether a failed solve is retried once with a fresh solver,
+        looser tolerances and ``qp_retry_max_iter`` iterations (the first rung of the ladder).
     """
 
     Np: int
@@ -76,6 +83,10 @@ class MPCSettings:
     slack_tol: float = 1e-7
     mu_tol: float = 1e-10
     mu_max_iter: int = 50
+    soft_constraints: bool = True
+    qp_max_iter: int = 200
+    qp_retry: bool = True
+    qp_retry_max_iter: int = 2000
 
 
 @dataclass(frozen=True)
@@ -180,7 +191,12 @@ class ControllerStep:
         V(mu°), its duality gap certificate and iteration count.
     status
         ``solved`` (QP solved, every slack <= slack_tol), ``softened`` (QP solved with state
-        constraints relaxed) or ``failed`` (QP not solved: the shifted previous plan is used).
+        constraints relaxed), ``fallback`` (the first solve failed; a rung of the ladder gave
+        the move: a retried solve or the shifted previous plan) or ``failed`` (no plan: the
+        last input is held).
+    rung
+        Which rung of the fallback ladder gave the move: "" (none needed), "retry",
+        "shifted_plan" or "hold".
     slack
         Largest state-constraint slack.
     iterations
@@ -201,6 +217,7 @@ class ControllerStep:
     status: str
     slack: float
     iterations: int
+    rung: str
     qp_status: str
     solve_time: float
     mu_time: float
@@ -258,7 +275,12 @@ class MinMaxMPC:
         h_l[self._n_up :] = 0.0
         self._Pqp = Pqp
         self._c = c
-        self.qp = DenseQP(QPProblem(Pqp, c, G, h_l, h_u, self._x_l, self._x_u))
+        if not st.soft_constraints:
+            self._x_u[nu:] = 0.0  # slacks fixed at zero: hard state constraints
+        self._G = G
+        self.qp = DenseQP(QPProblem(Pqp, c, G, h_l, h_u, self._x_l, self._x_u),
+                          max_iter=st.qp_max_iter)
+        self._plan_age = 0  # samples since the plan in _U_prev came from a solve
         self._mu = None
         self._U_prev: np.ndarray | None = None
         self.nu = nu
@@ -267,6 +289,7 @@ class MinMaxMPC:
         """Forget warm starts (mu and the previous plan)."""
         self._mu = None
         self._U_prev = None
+        self._plan_age = 0
 
     def model_data(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-model linear terms f_alpha = F_alpha w0^alpha and constants c_alpha at state x."""
@@ -300,16 +323,25 @@ class MinMaxMPC:
         h_l[self._n_up :] = self._lo - free[self._dn]
         self.qp.update(P=self._Pqp, c=self._c, h_l=h_l, h_u=h_u)
         sol = self.qp.solve()
+        rung = ""
+        if not _usable(sol) and st.qp_retry:
+            retry = self._retry(h_l, h_u)
+            if _usable(retry):
+                sol, rung = retry, "retry"
+            else:
+                sol = QPSolution(retry.x, sol.status, sol.iterations + retry.iterations,
+                                 sol.solve_time + retry.solve_time)
         t2 = time.perf_counter()
-        if sol.status == "solved" and np.all(np.isfinite(sol.x)):
+        if _usable(sol):
             U = sol.x[: self.nu]
             eps = sol.x[self.nu :]
             slack = float(eps.max()) if eps.size else 0.0
-            status = "softened" if slack > st.slack_tol else "solved"
+            status = "fallback" if rung else ("softened" if slack > st.slack_tol else "solved")
+            self._plan_age = 0
         else:
-            U = self._fallback_plan()
+            U, rung = self._fallback_plan()
             slack = float("nan")
-            status = "failed"
+            status = "fallback" if rung == "shifted_plan" else "failed"
         self._U_prev = U
         J_models = model_costs(self.H, f, c, U)
         m = self.design.model.m
@@ -317,18 +349,33 @@ class MinMaxMPC:
             u0=U[:m].copy(), U=U.copy(), mu=mu.copy(), J=float(mu @ J_models),
             J_models=J_models, V=mu_res.value, gap=mu_res.gap,
             mu_iterations=mu_res.iterations, mu_converged=mu_res.converged, status=status,
-            slack=slack, iterations=sol.iterations, qp_status=sol.status,
+            slack=slack, iterations=sol.iterations, rung=rung, qp_status=sol.status,
             solve_time=time.perf_counter() - t0, mu_time=t1 - t0, qp_time=t2 - t1,
         )
 
-    def _fallback_plan(self) -> np.ndarray:
-        """Shifted previous plan (last move repeated), clipped into U0; zeros clipped at first."""
+    def _retry(self, h_l: np.ndarray, h_u: np.ndarray) -> QPSolution:
+        """Rung 1: the same QP in a fresh solver, looser tolerances, more iterations."""
+        st = self.design.settings
+        qp = DenseQP(QPProblem(self._Pqp, self._c, self._G, h_l, h_u, self._x_l, self._x_u),
+                     eps_abs=1e-7, eps_rel=1e-8, max_iter=st.qp_retry_max_iter)
+        return qp.solve()
+
+    def _fallback_plan(self) -> tuple[np.ndarray, str]:
+        """Rung 2: the previous plan shifted by one move (the last move repeated), while it is
+        younger than Np samples; rung 3: hold the last applied input (zero at the first
+        sample). Both are clipped into U0."""
         m = self.design.model.m
         st = self.design.settings
-        if self._U_prev is None:
-            U = np.zeros(self.nu)
-        else:
-            U = np.concatenate([self._U_prev[m:], self._U_prev[-m:]])
         lo = np.tile(st.u0_lower, st.Np)
         hi = np.tile(st.u0_upper, st.Np)
-        return np.clip(U, lo, hi)
+        if self._U_prev is not None and self._plan_age < st.Np:
+            self._plan_age += 1
+            U = np.concatenate([self._U_prev[m:], self._U_prev[-m:]])
+            return np.clip(U, lo, hi), "shifted_plan"
+        last = np.zeros(m) if self._U_prev is None else self._U_prev[:m]
+        self._plan_age = st.Np  # a held input is no plan to shift later
+        return np.clip(np.tile(last, st.Np), lo, hi), "hold"
+
+
+def _usable(sol: QPSolution) -> bool:
+    return sol.status == "solved" and bool(np.all(np.isfinite(sol.x)))

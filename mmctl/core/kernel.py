@@ -19,13 +19,16 @@ Kernel = Callable[..., None]
 
 
 def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled,
-               j0, rec, lo, hi, lo_all, hi_all, X, S, U1, acc) -> None:
+               j0, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc) -> int:
     """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps.
 
     Steps j = j0, j0 + rec, ... are written to the rows of X, S, U1 (state, sliding variable and
     u1 at the start of the step). ``acc`` accumulates the run metrics over every step:
     acc[0] += ||x||^2 tau (ISE), acc[1] = max |s_i|, acc[2] = max violation of the active
     model's box (lo[alpha], hi[alpha]), acc[3] = max violation of the box (lo_all, hi_all).
+
+    Returns -1, or the index of the first step whose state is not finite or exceeds ``bound``
+    in absolute value (the loop stops there, before recording that step).
 
     Written as scalar loops so that the interpreted and the compiled version perform the
     same floating-point operations in the same order (their traces are bit-identical).
@@ -41,8 +44,14 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     vmax_all = acc[3]
     r = 0
     countdown = j0  # steps until the next recorded one
+    stop = -1
     for j in range(alpha.shape[0]):
         a = alpha[j]
+        for k in range(n):
+            if not abs(x[k]) <= bound:  # also catches NaN
+                stop = j
+        if stop >= 0:
+            break
         ss = 0.0
         for i in range(m):
             si = -int_u0[i]
@@ -97,6 +106,7 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     acc[1] = smax
     acc[2] = vmax
     acc[3] = vmax_all
+    return stop
 
 
 _COMPILED: Kernel | None = None

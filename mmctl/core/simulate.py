@@ -22,6 +22,7 @@ from mmctl.core.discretize import zoh
 from mmctl.core.ism import ISMLaw
 from mmctl.core.kernel import get_kernel
 from mmctl.core.models import MultiModel
+from mmctl.errors import Interrupted
 
 
 class Controller(Protocol):
@@ -58,6 +59,7 @@ class SimulationSettings:
     step: float
     Ts: float
     record_every: int = 1
+    divergence_bound: float = 1e6
 
     @property
     def steps_per_sample(self) -> int:
@@ -82,6 +84,8 @@ class SimulationResult:
     fine_steps: int
     controller_time: float
     fine_time: float
+    status: str = "complete"
+    diverged_at: float | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -96,11 +100,14 @@ def simulate(
     recorder: Recorder,
     x_lower: np.ndarray,
     x_upper: np.ndarray,
+    stop: Callable[[], str | None] | None = None,
 ) -> SimulationResult:
     """Run the closed loop and stream the trace to ``recorder``.
 
     ``x_lower``/``x_upper`` (N, n) are only used for the violation metrics: ``max_violation``
     against the box of the active model, ``max_violation_all`` against every model's box.
+    ``stop`` is polled before every sample; when it returns a reason, :class:`Interrupted` is
+    raised there, so that the recorder is never interrupted half-way through a write.
     """
     n, m = model.n, model.m
     tau = settings.step
@@ -127,12 +134,17 @@ def simulate(
     Bp = np.ascontiguousarray(Bp, dtype=float)
     j0 = time.perf_counter()  # compile (or load from numba's cache) outside the timed loop
     kernel(x.copy(), x0, int_u0.copy(), np.zeros(m), tau, Bp, Ad, Bd, np.zeros(0, dtype=np.int64),
-           np.zeros((0, m)), gain, offset, bmax, enabled, 0, rec, lo, hi, lo_all, hi_all,
+           np.zeros((0, m)), gain, offset, bmax, enabled, 0, rec, lo, hi, lo_all, hi_all, 1.0,
            np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), np.zeros(4))
+    bound = float(settings.divergence_bound)
+    status = "complete"
+    diverged_at = None
     jit_time = time.perf_counter() - j0
     k = 0
     i0 = 0
     while i0 < total:
+        if stop is not None and (reason := stop()):
+            raise Interrupted(reason)
         tk = i0 * tau
         c0 = time.perf_counter()
         step = controller.step(x)
@@ -150,11 +162,19 @@ def simulate(
         S = np.empty((nrec, m))
         U1 = np.empty((nrec, m))
         f0 = time.perf_counter()
-        kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled,
-               first, rec, lo, hi, lo_all, hi_all, X, S, U1, acc)
+        if not np.all(np.abs(u0) <= bound):  # also catches NaN
+            bad = 0
+        else:
+            bad = kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
+                          enabled, first, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc)
         fine_time += time.perf_counter() - f0
+        if bad >= 0:  # keep what was recorded before the state left the bound
+            status = "diverged"
+            diverged_at = float(t[bad])
+            nrec = len(range(first, bad, rec))
+            X, S, U1 = X[:nrec], S[:nrec], U1[:nrec]
         if nrec:
-            sel = slice(first, nk, rec)
+            sel = slice(first, first + rec * (nrec - 1) + 1, rec)
             U0 = np.broadcast_to(u0, (nrec, m))
             recorder.fine(
                 {
@@ -168,12 +188,15 @@ def simulate(
                     "alpha": alpha[sel] + 1,
                 }
             )
-        i0 += nk
         k += 1
+        if bad >= 0:
+            break
+        i0 += nk
     return SimulationResult(
         x_final=x, ise=float(acc[0]), max_abs_s=float(acc[1]), max_violation=float(acc[2]),
         max_violation_all=float(acc[3]), status_counts=counts, samples=k,
-        fine_steps=total, controller_time=ctrl_time, fine_time=fine_time,
+        fine_steps=total if diverged_at is None else round(diverged_at / tau),
+        controller_time=ctrl_time, fine_time=fine_time, status=status, diverged_at=diverged_at,
         extra={"kernel": kernel_name, "jit_time": jit_time},
     )
 
