@@ -9,6 +9,7 @@ but neither scipy, h5py nor matplotlib, so ``mmctl validate`` stays light.
 from __future__ import annotations
 
 import copy
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -381,8 +382,8 @@ def _box(value: Any, k: int, key: str) -> tuple[np.ndarray, np.ndarray]:
         raise ConfigError(key, "a mapping {lower: [...], upper: [...]}", value)
     extra = set(value) - {"lower", "upper"}
     if extra:
-        raise ConfigError(f"{key}.{sorted(map(str, extra))[0]}", "only the keys lower and upper",
-                          None)
+        raise ConfigError(f"{key}.{_loc((sorted(map(str, extra))[0],))}",
+                          "only the keys lower and upper", None)
     out = []
     for side, default in (("lower", -np.inf), ("upper", np.inf)):
         v = value.get(side)
@@ -440,8 +441,8 @@ def parse_yaml(text: str, origin: str = "<string>") -> dict:
     return data
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that rejects a key given twice in one mapping."""
+class _UniqueKeyLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
+    """Safe loader (libyaml's when available) that rejects a key given twice in one mapping."""
 
 
 def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
@@ -535,13 +536,21 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Config:
     return validate(data)
 
 
+_PLAIN_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
 def _loc(loc: tuple) -> str:
+    """Dotted key path; a key that is not a plain name is shown quoted (invisible characters
+    and spaces become visible)."""
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
         else:
-            out += ("." if out else "") + str(part)
+            text = str(part)
+            if not _PLAIN_KEY.match(text):
+                text = ascii(text)
+            out += ("." if out else "") + text
     return out or "<root>"
 
 

@@ -1,0 +1,138 @@
+"""Property-based fuzzing of the config loader through the CLI (hypothesis, 2,000 cases).
+
+Every generated configuration must end in exit code 0 (it happened to be valid) or 2 with a
+single line ``mmctl: config error: KEY: expected ...`` that names a key of the schema, within
+a time bound, and nothing in it may ever be executed.
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+import os
+import re
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import PAPER_CONFIG
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_sweep import TINY
+from typer.testing import CliRunner
+
+from mmctl.cli import app
+from mmctl.config import read_yaml
+
+runner = CliRunner()
+MARKER = Path("/tmp/mmctl-fuzz-was-executed")
+BASES = [read_yaml(PAPER_CONFIG), TINY]
+TOP = {"name", "seed", "plant", "x0", "disturbance", "switching", "ism", "mpc", "simulation",
+       "<file>", "<root>"}
+LINE = re.compile(r"^mmctl: config error: (.+?): expected .+$")
+HEAD = re.compile(r"""^('(?:[^'\\]|\\.)*'|"(?:[^"\\]|\\.)*"|[^.\[]+)""")
+
+UNSAFE = [
+    "9**9**9", "(9**64)**64", "2**1000", "t**t", "__import__('os').system('touch " + str(MARKER) + "')",
+    "open('" + str(MARKER) + "', 'w')", "[x for x in ().__class__.__bases__[0].__subclasses__()]",
+    "lambda: 0", "exec('1')", "eval('1')", "t.__class__", "sin(" * 80 + "t" + ")" * 80,
+    "1/0", "log(0)", "sqrt(-1)", "exp(1000)", "t" * 5000, "𝑡 + 1", "ｔ", "t\u200b", "\x00",
+    "1e309", "0x10", "1_000", "t if 1 else 0", "(t, t)", "{t}", "t[0]", "t;import os",
+]
+
+
+def _paths(node, prefix=()):
+    yield prefix
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _paths(v, (*prefix, i))
+
+
+scalars = (st.none() | st.booleans() | st.integers(-(10**30), 10**30)
+           | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=12)
+           | st.sampled_from(UNSAFE))
+values = st.recursive(scalars, lambda ch: st.lists(ch, max_size=5)
+                      | st.dictionaries(st.text(max_size=6), ch, max_size=3), max_leaves=16)
+
+
+def deep(depth):
+    v = 0.0
+    for _ in range(depth):
+        v = [v]
+    return v
+
+
+@st.composite
+def mutated(draw):
+    base = copy.deepcopy(draw(st.sampled_from(BASES)))
+    kind = draw(st.sampled_from(["replace", "replace", "replace", "insert", "delete", "expr",
+                                 "deep", "huge", "text"]))
+    if kind == "text":
+        return draw(st.text(max_size=200)), kind
+    paths = [p for p in _paths(base) if p]
+    path = draw(st.sampled_from(paths))
+    parent = base
+    for k in path[:-1]:
+        parent = parent[k]
+    last = path[-1]
+    if kind == "replace":
+        parent[last] = draw(values)
+    elif kind == "insert":
+        target = parent if isinstance(parent, dict) else base
+        target[draw(st.text(min_size=1, max_size=8))] = draw(values)
+    elif kind == "delete":
+        if isinstance(parent, dict):
+            del parent[last]
+        else:
+            parent.pop(last)
+    elif kind == "expr":
+        n = len(base["disturbance"]["expr"])
+        base["disturbance"]["expr"] = [draw(st.sampled_from(UNSAFE)) for _ in range(n)]
+    elif kind == "deep":
+        parent[last] = deep(draw(st.integers(50, 1500)))
+    elif kind == "huge":
+        parent[last] = [draw(st.floats(-1e3, 1e3))] * draw(st.integers(1000, 20_000))
+    return base, kind
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("fuzz")
+
+
+@settings(max_examples=int(os.environ.get("MMCTL_FUZZ_EXAMPLES", "2000")), deadline=None, derandomize=True, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(case=mutated())
+def test_fuzzed_configs_end_in_a_clean_error(workdir, case):
+    doc, kind = case
+    path = workdir / "c.yaml"
+    if isinstance(doc, str):
+        path.write_text(doc, encoding="utf-8", errors="surrogatepass")
+    else:
+        try:
+            dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+            path.write_text(yaml.dump(doc, Dumper=dumper, allow_unicode=True), encoding="utf-8")
+        except (UnicodeEncodeError, RecursionError, yaml.YAMLError):
+            return  # not representable as a YAML file: nothing to feed the loader
+    t0 = time.perf_counter()
+    res = runner.invoke(app, ["validate", str(path)])
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 5.0, (kind, elapsed)
+    assert res.exception is None or isinstance(res.exception, SystemExit), (kind, res.output)
+    assert res.exit_code in (0, 2), (kind, res.output)
+    assert "Traceback" not in res.output
+    if res.exit_code == 2:
+        lines = [ln for ln in res.output.splitlines() if ln.strip()]
+        assert len(lines) == 1, (kind, res.output)
+        m = LINE.match(lines[0])
+        assert m, (kind, lines[0])
+        head = HEAD.match(m.group(1)).group(0)
+        if head[0] in "'\"":
+            head = ast.literal_eval(head)
+        inserted = isinstance(doc, dict) and head in doc
+        assert head in TOP or inserted, (kind, lines[0])
+    assert not MARKER.exists()
