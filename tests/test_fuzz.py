@@ -104,7 +104,10 @@ def workdir(tmp_path_factory):
     return tmp_path_factory.mktemp("fuzz")
 
 
-@settings(max_examples=int(os.environ.get("MMCTL_FUZZ_EXAMPLES", "2000")), deadline=None, derandomize=True, database=None,
+EXAMPLES = int(os.environ.get("MMCTL_FUZZ_EXAMPLES", "2000"))  # CI runs the full 2,000
+
+
+@settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
           suppress_health_check=list(HealthCheck))
 @given(case=mutated())
 def test_fuzzed_configs_end_in_a_clean_error(workdir, case):
