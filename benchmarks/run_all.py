@@ -1,0 +1,13 @@
+"""Run every benchmark, side by side, on this machine:  python benchmarks/run_all.py"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+for script in ("bench_fine_step.py", "bench_controller.py", "sweep_speedup.py"):
+    print(f"== {script}", flush=True)
+    subprocess.run([sys.executable, str(HERE / script)], check=True)
