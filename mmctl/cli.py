@@ -121,6 +121,13 @@ def run(
                f"{1e3 * s['time_per_sample']:.2f} ms per sample)")
     if profile:
         _print_profile(s, t_cmd)
+    if s.get("plot_error"):
+        typer.echo(f"mmctl: warning: no figures ({s['plot_error']}); redraw with mmctl plot",
+                   err=True)
+    bad = s["status_counts"].get("failed", 0) + s["status_counts"].get("fallback", 0)
+    if bad:
+        typer.echo(f"mmctl: warning: {bad} of {s['samples']} samples used the fallback ladder "
+                   "(see mpc/status and mpc/rung in traces.h5)", err=True)
     if s["status"] == "diverged":
         typer.echo(f"mmctl: the run diverged at t = {s['diverged_at']:g} s (state or input beyond "
                    "simulation.divergence_bound or not finite); the trace stops there", err=True)

@@ -333,7 +333,13 @@ def _weights(value: Any, N: int, k: int, key: str, definite: bool) -> np.ndarray
             raise ConfigError(sub, f"a scalar or a {k} x {k} matrix", f"shape {arr.shape}")
         if not np.allclose(W, W.T, rtol=1e-10, atol=1e-12):
             raise ConfigError(sub, "a symmetric matrix", v)
-        eig = np.linalg.eigvalsh(0.5 * (W + W.T))
+        try:
+            with np.errstate(all="ignore"):
+                eig = np.linalg.eigvalsh(0.5 * (W + W.T))
+        except np.linalg.LinAlgError:
+            raise ConfigError(sub, "a matrix of moderate finite numbers", v) from None
+        if not np.all(np.isfinite(eig)):
+            raise ConfigError(sub, "a matrix of moderate finite numbers", v)
         if definite and eig.min() <= 0:
             raise ConfigError(sub, "a positive definite matrix", f"smallest eigenvalue {eig.min():g}")
         if not definite and eig.min() < -1e-12 * max(1.0, abs(eig).max()):
@@ -401,6 +407,10 @@ def _box(value: Any, k: int, key: str) -> tuple[np.ndarray, np.ndarray]:
             raise ConfigError(sub, f"a number or a list of {k} numbers", f"shape {arr.shape}")
         if np.any(np.isnan(arr)):
             raise ConfigError(sub, "numbers (not NaN; .inf is allowed)", v)
+        if side == "lower" and np.any(arr == np.inf):
+            raise ConfigError(sub, "a lower bound below +inf (-.inf means none)", v)
+        if side == "upper" and np.any(arr == -np.inf):
+            raise ConfigError(sub, "an upper bound above -inf (.inf means none)", v)
         out.append(arr)
     lo, hi = out
     bad = np.nonzero(lo > hi)[0]
@@ -438,7 +448,30 @@ def parse_yaml(text: str, origin: str = "<string>") -> dict:
     if not isinstance(data, dict):
         raise ConfigError("<file>", "a YAML mapping of keys (name, plant, mpc, ...)",
                           type(data).__name__)
+    check_size(data, "<file>")
     return data
+
+
+MAX_VALUES = 1_000_000
+MAX_NESTING = 64
+
+
+def check_size(data: Any, key: str) -> None:
+    """Refuse documents with too many values or too deep a nesting (YAML aliases can make a
+    tiny file expand into billions of values); stops counting as soon as a limit is hit."""
+    count = 0
+    stack = [(data, 0)]
+    while stack:
+        node, depth = stack.pop()
+        count += 1
+        if count > MAX_VALUES:
+            raise ConfigError(key, f"at most {MAX_VALUES:,} values (check YAML aliases)", None)
+        if depth > MAX_NESTING:
+            raise ConfigError(key, f"nesting at most {MAX_NESTING} levels deep", None)
+        if isinstance(node, dict):
+            stack.extend((v, depth + 1) for v in node.values())
+        elif isinstance(node, list):
+            stack.extend((v, depth + 1) for v in node)
 
 
 class _UniqueKeyLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
@@ -483,6 +516,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         except yaml.YAMLError:
             raise ConfigError(key, "a YAML value after '='", text) from None
         set_path(out, key, value)
+    check_size(out, "--set")
     return out
 
 
@@ -494,7 +528,7 @@ def set_path(data: Any, key: str, value: Any) -> None:
         last = depth == len(parts) - 1
         here = ".".join(parts[: depth + 1])
         if isinstance(node, list):
-            if not part.isdigit() or int(part) >= len(node):
+            if not (part.isascii() and part.isdecimal()) or int(part) >= len(node):
                 raise ConfigError(here, f"a list index in 0..{len(node) - 1}", part)
             idx = int(part)
             if last:
@@ -525,7 +559,14 @@ def validate(data: dict) -> Config:
         if err.get("type") == "missing":
             raise ConfigError(key, "a value (this key is required)", None) from None
         raise ConfigError(key, msg[0].lower() + msg[1:], err.get("input")) from None
-    return Config(cfg)
+    try:
+        return Config(cfg)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError, ArithmeticError, np.linalg.LinAlgError, RecursionError,
+            MemoryError) as exc:  # a check this module misses: still one line, never a traceback
+        raise ConfigError("<config>", "a configuration mmctl can check",
+                          f"{type(exc).__name__}: {exc}") from None
 
 
 def load(path: str | Path, overrides: list[str] | None = None) -> Config:

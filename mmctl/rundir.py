@@ -69,10 +69,12 @@ def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> Path:
 
 
 def _is_run_dir(path: Path) -> bool:
+    """Only what mmctl writes, and a summary or a trace (a lone config.yaml is the user's)."""
     names = {p.name for p in path.iterdir()}
     allowed = set(RUN_MARKERS) | {f"fig{k}.{e}" for k in range(1, 5) for e in ("png", "pdf", "svg")}
     allowed |= {"summary.json.tmp"}
-    return bool(names & set(RUN_MARKERS)) and names <= allowed
+    evidence = {"summary.json", "traces.h5", "traces.h5.partial"}
+    return bool(names & evidence) and names <= allowed
 
 
 def provenance(seed: int | None) -> dict:
@@ -128,14 +130,20 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     from mmctl.trace import TraceWriter  # h5py
 
     import_time = time.perf_counter() - wall0
-    out = prepare_out(out, cfg.name, overwrite)
-    config_yaml = to_yaml(cfg.raw)
-    (out / "config.yaml").write_text(config_yaml, encoding="utf-8")
-    prov = provenance(cfg.cfg.seed)
+    # everything that can fail on the configuration happens before the folder is touched, so
+    # that a design error neither leaves a half run nor costs a previous one (--overwrite)
     exp = build(cfg)
     t_design = time.perf_counter()
     controller = exp.controller()
     design_time = time.perf_counter() - t_design
+    prov = provenance(cfg.cfg.seed)
+    config_yaml = to_yaml(cfg.raw)
+    out = prepare_out(out, cfg.name, overwrite)
+    try:  # exclusive creation: two runs racing for one folder cannot both get it
+        with (out / "config.yaml").open("x", encoding="utf-8") as fh:
+            fh.write(config_yaml)
+    except FileExistsError:
+        raise RunError(f"{out} was taken by another run meanwhile; choose another --out") from None
     writer = TraceWriter(
         out / "traces.h5", n=cfg.n, m=cfg.m, N=cfg.N, Np=exp.mpc.Np, config_yaml=config_yaml,
         attrs={"x_lower": cfg.x_lower, "x_upper": cfg.x_upper, "u_lower": cfg.u_lower,
@@ -185,10 +193,13 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     }
     if plots:
         t_plot = time.perf_counter()
-        from mmctl.plots import save_figures  # matplotlib
-        from mmctl.trace import read_trace
+        try:
+            from mmctl.plots import save_figures  # matplotlib
+            from mmctl.trace import read_trace
 
-        save_figures(read_trace(out / "traces.h5"), out)
+            save_figures(read_trace(out / "traces.h5"), out)
+        except Exception as exc:  # the results are safe; say why there are no figures
+            summary["plot_error"] = f"{type(exc).__name__}: {exc}"
         summary["plot_time"] = time.perf_counter() - t_plot
     summary["wall_time"] = time.perf_counter() - wall0
     _write_json(out / "summary.json", summary)

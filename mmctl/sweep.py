@@ -55,20 +55,32 @@ def run_lock(path: Path, blocking: bool = True) -> Iterator[bool]:
 
 
 def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: bool) -> dict:
-    """Run one configuration into ``out`` (executed in a worker process). Never raises."""
+    """Run one configuration into ``out`` (executed in a worker process). Never raises.
+
+    Under the run's lock: a run found complete (an orphaned worker finished it) is returned as
+    it is; a folder this worker did not create is never written into.
+    """
     from mmctl.config import set_path, validate
+    from mmctl.errors import Interrupted
     from mmctl.rundir import run
 
     t0 = time.perf_counter()
+    out_p = Path(out)
     with run_lock(Path(lock)):
+        state = run_state(out_p)
+        if state == "complete":
+            return read_summary(out_p) or {"status": "failed", "error": "unreadable summary"}
+        if state != "missing":
+            return {"status": "failed", "error": f"{out} exists already (another worker?)"}
         try:
             raw = json.loads(json.dumps(base))
             for k, v in overrides.items():
                 set_path(raw, k, v)
-            outcome = run(validate(raw), Path(out), plots=plots)
+            outcome = run(validate(raw), out_p, plots=plots)
             return outcome.summary
-        except MmctlError as exc:
-            return _failed(out, f"{type(exc).__name__}: {exc}", t0)
+        except (KeyboardInterrupt, Interrupted):
+            # rundir.run marked the run interrupted: incomplete, so --resume reruns it
+            return {"status": "interrupted", "error": "interrupted"}
         except Exception as exc:
             return _failed(out, f"{type(exc).__name__}: {exc}", t0)
 
@@ -76,7 +88,7 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
 def _failed(out: str, message: str, t0: float) -> dict:
     summary = {"status": "failed", "error": message, "wall_time": time.perf_counter() - t0}
     p = Path(out)
-    if p.is_dir():
+    if p.is_dir() and (p / "config.yaml").is_file():  # a folder this run created
         tmp = p / "summary.json.tmp"
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
         tmp.replace(p / "summary.json")
@@ -214,7 +226,7 @@ def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
         row[k] = format_value(r.overrides[k]) if k in r.overrides else ""
     if r.error:
         row["status"] = r.error
-    elif summary is None:
+    elif summary is None or summary.get("status") == "interrupted":
         row["status"] = "not run"
     elif summary.get("status") == "ok":
         row["status"] = "ok"

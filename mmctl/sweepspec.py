@@ -27,7 +27,7 @@ import numpy as np
 import yaml
 
 from mmctl import __version__
-from mmctl.errors import ConfigError
+from mmctl.errors import ConfigError, MmctlError
 
 _FUNC = re.compile(r"^\s*(range|linspace)\s*\((.*)\)\s*$", re.S)
 MAX_RUNS = 100_000
@@ -83,7 +83,10 @@ def _function_values(name: str, args_text: str, key: str) -> list[Any]:
             start, stop, step = args[0], args[1], args[2] if len(args) == 3 else 1
         if step == 0:
             raise ConfigError(key, "a non-zero range step", step)
-        count = math.ceil((stop - start) / step - 1e-12)
+        span = (stop - start) / step
+        if not math.isfinite(span):
+            raise ConfigError(key, f"at most {MAX_RUNS} values", args_text)
+        count = math.ceil(span - 1e-12)
         if count > MAX_RUNS:
             raise ConfigError(key, f"at most {MAX_RUNS} values", count)
         vals = [start + i * step for i in range(max(count, 0))]
@@ -297,7 +300,7 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
             for k, v in ov.items():
                 set_path(raw, k, v)
             resolved = validate(raw).raw
-        except ConfigError as exc:
+        except MmctlError as exc:
             resolved, error = raw, f"invalid config: {exc}"
         rid = config_hash(resolved)
         name = ",".join(f"{k}={format_value(v)}" for k, v in ov.items()) or "base"

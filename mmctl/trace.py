@@ -109,6 +109,7 @@ class TraceWriter:
             self._append(self._f[k], np.concatenate(self._fine[k]))
             self._fine[k] = []
         self._fine_rows = 0
+        self._f.flush()  # what is on disk stays readable if the process is killed
 
     def _flush_mpc(self) -> None:
         if not self._mpc["t"]:

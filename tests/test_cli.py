@@ -236,3 +236,50 @@ def test_linear_plant_run(tmp_path):
     with h5py.File(out / "traces.h5") as f:
         assert np.allclose(f["mpc"].attrs["u0_lower"], [-3, -3])  # (11): -5 + beta_max
         assert set(f["alpha"][()]) == {1, 2}
+
+
+ALIAS_BOMB = "".join(
+    [f"l{i}: &l{i} [" + ", ".join([f"*l{i - 1}" if i else "1"] * 10) + "]\n" for i in range(8)]
+)
+
+
+@pytest.mark.parametrize(
+    ("text_or_patch", "key"),
+    [
+        (ALIAS_BOMB, "<file>:"),
+        ({"mpc.Q": [[1e308, 1e308, 0, 0], [1e308, 1e308, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "mpc.Q:"),
+        ({"disturbance.expr": ["1" + "0" * 400, "0"]}, "disturbance.expr[0]:"),
+        ({"mpc.x_bounds": {"lower": [float("inf")] * 4, "upper": [1] * 4}}, "mpc.x_bounds.lower:"),
+        ({"mpc.u_bounds": {"lower": [0, 0], "upper": [float("-inf"), 1]}}, "mpc.u_bounds.upper:"),
+    ],
+)
+def test_pathological_inputs_are_clean_errors(tmp_path, paper_raw, text_or_patch, key):
+    if isinstance(text_or_patch, str):
+        p = write(tmp_path, text_or_patch)
+    else:
+        d = copy.deepcopy(paper_raw)
+        for k, v in text_or_patch.items():
+            sec, name = k.split(".")
+            d[sec][name] = v
+        p = write(tmp_path, d)
+    res = runner.invoke(app, ["validate", str(p)])
+    assert res.exit_code == 2, res.output
+    assert key in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_set_with_a_non_ascii_digit_index(tmp_path, small_paper):
+    res = runner.invoke(app, ["validate", str(small_paper), "--set", "x0.\u00b2=1"])
+    assert res.exit_code == 2 and "x0.\u00b2:" in res.output
+
+
+def test_overwrite_keeps_the_old_run_when_the_new_one_cannot_be_designed(tmp_path, small_paper):
+    out = tmp_path / "run"
+    assert runner.invoke(app, ["run", str(small_paper), "--out", str(out), "--no-plots"]).exit_code == 0
+    before = (out / "traces.h5").read_bytes()
+    broken = [[[-1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 0.0, 0.0, -1.0]]]
+    d = yaml.safe_load(small_paper.read_text())
+    d["plant"] = {"kind": "linear", "A": broken * 4, "B": [[1, 0], [0, 0], [0, 0], [0, 1]]}
+    p = write(tmp_path, d, "broken.yaml")
+    res = runner.invoke(app, ["run", str(p), "--out", str(out), "--no-plots", "--overwrite"])
+    assert res.exit_code == 2 and "Riccati" in res.output
+    assert (out / "traces.h5").read_bytes() == before

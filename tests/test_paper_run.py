@@ -26,7 +26,9 @@ def paper_run(tmp_path_factory):
 def test_paper_run_regulates_and_respects_boxes(paper_run, paper_cfg):
     s = json.loads((paper_run / "summary.json").read_text())
     assert s["status"] == "ok"
-    assert s["final_norm_x"] < 1e-4
+    # the issue asks for < 1e-4; the run reaches about 1e-6 (the last digits move with the
+    # chattering), so a margin of ten keeps the check meaningful
+    assert s["final_norm_x"] < 1e-5
     assert s["status_counts"]["failed"] == 0
     assert s["status_counts"]["softened"] >= 1  # x0 violates models 3 and 4: reported
     tr = read_trace(paper_run / "traces.h5")

@@ -309,3 +309,24 @@ def test_worker_processes_die_with_a_killed_sweep(tmp_path):
     assert not alive
     assert not list(out.glob("*/traces.h5"))  # nothing incomplete carries the final name
     assert np.all([not p.exists() for p in out.glob("*/traces.h5")])
+
+
+def test_sigint_then_resume_reruns_the_interrupted_runs(tmp_path):
+    cfg = tmp_path / "slow.yaml"
+    cfg.write_text(yaml.safe_dump(SLOW))
+    out = tmp_path / "s"
+    cmd = [sys.executable, "-m", "mmctl", "sweep", str(cfg), "-p", "mpc.Np=2,3,4,5", "--out",
+           str(out), "--no-plots", "--workers", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(
+            json.loads(p.read_text())["status"] == "ok" for p in out.glob("*/summary.json")):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C does: the whole process group
+    proc.wait(timeout=60)
+    statuses = [json.loads(p.read_text())["status"] for p in out.glob("*/summary.json")]
+    assert "failed" not in statuses
+    res = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert all(r["status"] == "ok" for r in rows(out)) and len(rows(out)) == 4

@@ -278,6 +278,7 @@ class MinMaxMPC:
         if not st.soft_constraints:
             self._x_u[nu:] = 0.0  # slacks fixed at zero: hard state constraints
         self._G = G
+        self._xl_s, self._xu_s = self._x_l.copy(), self._x_u.copy()  # scaled copies (step)
         self.qp = DenseQP(QPProblem(Pqp, c, G, h_l, h_u, self._x_l, self._x_u),
                           max_iter=st.qp_max_iter)
         self._plan_age = 0  # samples since the plan in _U_prev came from a solve
@@ -314,18 +315,28 @@ class MinMaxMPC:
         t1 = time.perf_counter()
         mu = mu_res.mu
         self._mu = mu
-        # QP (24)-(25) with mu° fixed
-        self._Pqp[: self.nu, : self.nu] = weighted(mu, self.H)
-        self._c[: self.nu] = mu @ f
+        # QP (24)-(25) with mu° fixed, solved for (U, eps) / sigma with sigma^2 = max_a J_a(0):
+        # an exact rescaling (the l1 weight becomes rho/sigma) that keeps the solver's absolute
+        # tolerances meaningful near the origin, as in solve_mu
+        cmax = float(np.max(c)) if c.size else 0.0
+        sigma = np.sqrt(cmax) if cmax > 0.0 else 1.0
+        nu = self.nu
+        self._Pqp[:nu, :nu] = weighted(mu, self.H)
+        self._c[:nu] = (mu @ f) / sigma
+        self._c[nu:] = st.slack_penalty / sigma
         free = (self._Phi @ w0[:, :, None])[:, :, 0]
         h_l, h_u = self._h_l, self._h_u
-        h_u[: self._n_up] = self._hi - free[self._up]
-        h_l[self._n_up :] = self._lo - free[self._dn]
-        self.qp.update(P=self._Pqp, c=self._c, h_l=h_l, h_u=h_u)
+        h_u[: self._n_up] = (self._hi - free[self._up]) / sigma
+        h_l[self._n_up :] = (self._lo - free[self._dn]) / sigma
+        self._xl_s[:nu] = self._x_l[:nu] / sigma
+        self._xu_s[:nu] = self._x_u[:nu] / sigma
+        self.qp.update(P=self._Pqp, c=self._c, h_l=h_l, h_u=h_u, x_l=self._xl_s, x_u=self._xu_s)
         sol = self.qp.solve()
+        sol.x = sol.x * sigma
         rung = ""
         if not _usable(sol) and st.qp_retry:
             retry = self._retry(h_l, h_u)
+            retry.x = retry.x * sigma
             if _usable(retry):
                 sol, rung = retry, "retry"
             else:
@@ -356,7 +367,7 @@ class MinMaxMPC:
     def _retry(self, h_l: np.ndarray, h_u: np.ndarray) -> QPSolution:
         """Rung 1: the same QP in a fresh solver, looser tolerances, more iterations."""
         st = self.design.settings
-        qp = DenseQP(QPProblem(self._Pqp, self._c, self._G, h_l, h_u, self._x_l, self._x_u),
+        qp = DenseQP(QPProblem(self._Pqp, self._c, self._G, h_l, h_u, self._xl_s, self._xu_s),
                      eps_abs=1e-7, eps_rel=1e-8, max_iter=st.qp_retry_max_iter)
         return qp.solve()
 

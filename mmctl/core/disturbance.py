@@ -90,7 +90,10 @@ def _build(node: ast.AST, depth: int) -> Node:
     if isinstance(node, ast.Constant):
         if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
             raise ExpressionError(f"only numbers are allowed as constants, got {node.value!r}")
-        value = float(node.value)
+        try:
+            value = float(node.value)
+        except OverflowError:
+            value = float("inf")
         if not np.isfinite(value):
             raise ExpressionError("numbers must be finite")
         return value

@@ -72,18 +72,22 @@ def _minimiser(H: np.ndarray, f: np.ndarray, mu: np.ndarray):
     return cf, U
 
 
-def _simplex_qp(K: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _simplex_qp(K: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """argmin 1/2 v^T K v - b^T v over the simplex (K positive semidefinite)."""
     N = b.size
     solver = piqp.DenseSolver()
     solver.settings.eps_abs = 1e-12
     solver.settings.eps_rel = 1e-12
+    solver.settings.eps_duality_gap_abs = 1e-14
+    solver.settings.eps_duality_gap_rel = 1e-14
     solver.settings.verbose = False
     solver.setup(
         np.asfortranarray(K + 1e-14 * np.eye(N)), -b, np.ones((1, N)), np.ones(1), None,
         None, None, np.zeros(N), np.full(N, np.inf),
     )
-    solver.solve()
+    status = solver.solve()
+    if status != piqp.PIQP_SOLVED:
+        return None
     v = np.clip(np.asarray(solver.result.x), 0.0, None)
     total = v.sum()
     return v / total if total > 0 else np.full(N, 1.0 / N)
@@ -162,8 +166,12 @@ def _solve_scaled(
         W = solve_triangular(cf[0], G, lower=True, check_finite=False)
         K = W.T @ W
         nu = _simplex_qp(K, g + K @ mu)
+        if nu is None:  # the subproblem failed: stop with the current certificate
+            break
         d = nu - mu
         slope = float(g @ d)
+        if not slope > 0.0:  # no ascent direction left at this precision
+            break
         step = 1.0
         while True:
             trial = np.clip(mu + step * d, 0.0, None)

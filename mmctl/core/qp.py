@@ -66,10 +66,11 @@ class DenseQP:
         return self._solver.settings
 
     def update(self, P: np.ndarray | None = None, c: np.ndarray | None = None,
-               h_l: np.ndarray | None = None, h_u: np.ndarray | None = None) -> None:
-        """Update the cost and the constraint bounds in place."""
+               h_l: np.ndarray | None = None, h_u: np.ndarray | None = None,
+               x_l: np.ndarray | None = None, x_u: np.ndarray | None = None) -> None:
+        """Update the cost and the bounds in place (the sparsity structure stays)."""
         self._solver.update(
-            P=None if P is None else np.asfortranarray(P), c=c, h_l=h_l, h_u=h_u
+            P=None if P is None else np.asfortranarray(P), c=c, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u
         )
 
     def solve(self) -> QPSolution:

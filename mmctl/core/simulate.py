@@ -29,6 +29,9 @@ class Controller(Protocol):
     def step(self, x: np.ndarray) -> ControllerStep: ...
 
 
+CHUNK = 1 << 16  # fine steps handled at once (bounds the memory of one sample interval)
+
+
 class Recorder(Protocol):
     """Receives the trace as it is produced (the core keeps no files)."""
 
@@ -146,52 +149,59 @@ def simulate(
         if stop is not None and (reason := stop()):
             raise Interrupted(reason)
         tk = i0 * tau
+        if not np.all(np.abs(x) <= bound):  # never hand a non-finite state to the controller
+            status, diverged_at = "diverged", tk
+            break
         c0 = time.perf_counter()
         step = controller.step(x)
         ctrl_time += time.perf_counter() - c0
         counts[step.status] = counts.get(step.status, 0) + 1
         recorder.sample(tk, x.copy(), step)
         u0 = np.ascontiguousarray(step.u0, dtype=float)
-        nk = min(K, total - i0)
-        t = np.arange(i0, i0 + nk) * tau
-        phi = np.ascontiguousarray(disturbance(t), dtype=float)
-        alpha = np.ascontiguousarray(schedule.at(t), dtype=np.int64)
-        first = (-i0) % rec  # index in this block of its first recorded step
-        nrec = len(range(first, nk, rec))
-        X = np.empty((nrec, n))
-        S = np.empty((nrec, m))
-        U1 = np.empty((nrec, m))
-        f0 = time.perf_counter()
-        if not np.all(np.abs(u0) <= bound):  # also catches NaN
-            bad = 0
-        else:
-            bad = kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
-                          enabled, first, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc)
-        fine_time += time.perf_counter() - f0
-        if bad >= 0:  # keep what was recorded before the state left the bound
-            status = "diverged"
-            diverged_at = float(t[bad])
-            nrec = len(range(first, bad, rec))
-            X, S, U1 = X[:nrec], S[:nrec], U1[:nrec]
-        if nrec:
-            sel = slice(first, first + rec * (nrec - 1) + 1, rec)
-            U0 = np.broadcast_to(u0, (nrec, m))
-            recorder.fine(
-                {
-                    "t": t[sel],
-                    "x": X,
-                    "u": U0 + U1,
-                    "u0": np.array(U0),
-                    "u1": U1,
-                    "s": S,
-                    "phi": phi[sel],
-                    "alpha": alpha[sel] + 1,
-                }
-            )
         k += 1
-        if bad >= 0:
+        end = min(i0 + K, total)
+        # the sample interval in chunks, so that memory stays bounded whatever Ts/step is
+        while i0 < end and status == "complete":
+            nk = min(CHUNK, end - i0)
+            t = np.arange(i0, i0 + nk) * tau
+            phi = np.ascontiguousarray(disturbance(t), dtype=float)
+            alpha = np.ascontiguousarray(schedule.at(t), dtype=np.int64)
+            first = (-i0) % rec  # index in this chunk of its first recorded step
+            nrec = len(range(first, nk, rec))
+            X = np.empty((nrec, n))
+            S = np.empty((nrec, m))
+            U1 = np.empty((nrec, m))
+            f0 = time.perf_counter()
+            if not np.all(np.abs(u0) <= bound):  # also catches NaN
+                bad = 0
+            else:
+                bad = kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
+                             enabled, first, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc)
+            fine_time += time.perf_counter() - f0
+            if bad >= 0:  # keep what was recorded before the state left the bound
+                status, diverged_at = "diverged", float(t[bad])
+                nrec = len(range(first, bad, rec))
+                X, S, U1 = X[:nrec], S[:nrec], U1[:nrec]
+            if nrec:
+                sel = slice(first, first + rec * (nrec - 1) + 1, rec)
+                U0 = np.broadcast_to(u0, (nrec, m))
+                recorder.fine(
+                    {
+                        "t": t[sel],
+                        "x": X,
+                        "u": U0 + U1,
+                        "u0": np.array(U0),
+                        "u1": U1,
+                        "s": S,
+                        "phi": phi[sel],
+                        "alpha": alpha[sel] + 1,
+                    }
+                )
+            i0 += nk
+        if status != "complete":
             break
-        i0 += nk
+    if status == "complete" and not np.all(np.abs(x) <= bound):  # the state after the last step
+        status, diverged_at = "diverged", total * tau
     return SimulationResult(
         x_final=x, ise=float(acc[0]), max_abs_s=float(acc[1]), max_violation=float(acc[2]),
         max_violation_all=float(acc[3]), status_counts=counts, samples=k,
