@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from mmctl.errors import ConfigError, MmctlError, RunError
+from mmctl.errors import ConfigError, RunError
 from mmctl.sweepspec import RunSpec, SweepSpec, format_value
 
 METRICS = (
