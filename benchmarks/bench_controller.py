@@ -40,7 +40,7 @@ def main() -> None:
     bare.settings.verbose = False
     ctrl.step(states[0])
     bare.setup(np.asfortranarray(ctrl._Pqp), ctrl._c, None, None, np.asfortranarray(ctrl._G),
-               ctrl._h_l, ctrl._h_u, ctrl._x_l, ctrl._x_u)
+               ctrl._h_l, ctrl._h_u, ctrl._xl_s, ctrl._xu_s)
     step_t, mu_t, bare_t = [], [], []
     for _ in range(args.repeats):
         ctrl.reset()
@@ -49,11 +49,14 @@ def main() -> None:
             s = ctrl.step(x)
             step_t.append(time.perf_counter() - t0)
             mu_t.append(s.mu_time)
-            bare.update(P=np.asfortranarray(ctrl._Pqp), c=ctrl._c, h_l=ctrl._h_l, h_u=ctrl._h_u)
+            bare.update(P=np.asfortranarray(ctrl._Pqp), c=ctrl._c, h_l=ctrl._h_l, h_u=ctrl._h_u,
+                        x_l=ctrl._xl_s, x_u=ctrl._xu_s)
             t0 = time.perf_counter()
             bare.solve()
             bare_t.append(time.perf_counter() - t0)
-            assert np.allclose(np.asarray(bare.result.x)[: ctrl.nu], s.U, atol=1e-6)
+            c = ctrl.model_data(x)[1]
+            sigma = np.sqrt(c.max()) if c.max() > 0 else 1.0  # the QP is solved for U / sigma
+            assert np.allclose(np.asarray(bare.result.x)[: ctrl.nu] * sigma, s.U, atol=1e-6)
     ms = lambda v: 1e3 * statistics.median(v)  # noqa: E731
     print(f"QP: {ctrl.nu} inputs + {ctrl.ns} slacks, {ctrl._G.shape[0]} constraint rows; "
           f"{len(states)} states x {args.repeats} repeats")

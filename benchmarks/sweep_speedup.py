@@ -45,7 +45,7 @@ def main() -> None:
                 out = Path(tmp) / f"w{workers}-r{rep}"
                 t0 = time.perf_counter()
                 res = run_sweep(spec, out, "four_tank.yaml", workers=workers, plots=not args.no_plots,
-                                stream=open(os.devnull, "w"))  # noqa: SIM115
+                                stream=open(os.devnull, "w"))
                 times[workers].append(time.perf_counter() - t0)
                 assert res.all_ok, [r["status"] for r in res.rows]
     m1, m2 = statistics.median(times[1]), statistics.median(times[2])
