@@ -2,6 +2,9 @@
 
     python benchmarks/bench_controller.py [--repeats 5]
 
+Also, when do-mpc is installed (`pip install do-mpc`, an optional benchmark dependency), its
+robust multi-stage MPC on the same problem (see dompc_step_time).
+
 States: the 80 sample states x(t_k) of the paper run (configs/four_tank.yaml, simulated once
 here). For each, `MinMaxMPC.step(x)` is timed whole (state -> mu° by (27) -> QP update ->
 piqp solve -> first move); the bare reference is a separate piqp DenseSolver, set up once
@@ -65,9 +68,68 @@ def main() -> None:
     print(f"ratio controller / piqp  : {statistics.median(step_t) / statistics.median(bare_t):6.2f}x "
           "(target <= 2x)")
     try:
-        import do_mpc  # noqa: F401
+        t_dompc = dompc_step_time(exp, states)
     except ImportError:
         print("do-mpc: not installed (pip install do-mpc); the 10x comparison is not run")
+        return
+    print(f"do-mpc robust multi-stage: {1e3 * t_dompc:6.3f} ms  (IPOPT, 4 scenarios, n_robust=1)")
+    print(f"ratio do-mpc / controller: {t_dompc / statistics.median(step_t):6.2f}x (target >= 10x)")
+
+
+def dompc_step_time(exp, states) -> float:
+    """do-mpc's robust multi-stage MPC on the same problem: the four sliding-mode models
+    discretised exactly with Ts as the scenarios (n_robust = 1), the same stage weights
+    (Ts/2 (|x|^2 + R |u|^2), right end point), terminal P^1, u0 box, per-model state boxes as
+    soft constraints (penalty 1e4). Median time of make_step over the same states."""
+    import warnings
+
+    warnings.filterwarnings("ignore")
+    import casadi as ca
+    import do_mpc
+
+    from mmctl.core.controller import design
+    from mmctl.core.discretize import zoh
+
+    cfg = exp.config
+    d = design(exp.model, exp.mpc)
+    Ts, n, m, N = exp.mpc.Ts, cfg.n, cfg.m, cfg.N
+    pairs = [zoh(d.Abar[a], cfg.B, Ts) for a in range(N)]
+    model = do_mpc.model.Model("discrete")
+    x = model.set_variable("_x", "x", (n, 1))
+    u = model.set_variable("_u", "u", (m, 1))
+    alpha = model.set_variable("_p", "alpha")
+
+    def select(mats):
+        expr = ca.DM(mats[-1])
+        for a in range(N - 2, -1, -1):
+            expr = ca.if_else(alpha == a, ca.DM(mats[a]), expr)
+        return expr
+
+    model.set_rhs("x", select([p[0] for p in pairs]) @ x + select([p[1] for p in pairs]) @ u)
+    r = float(cfg.R[0][0, 0])
+    model.set_expression("cost", 0.5 * Ts * (ca.sumsqr(x) + r * ca.sumsqr(u)))
+    model.setup()
+    mpc = do_mpc.controller.MPC(model)
+    mpc.set_param(n_horizon=exp.mpc.Np, t_step=Ts, n_robust=1, store_full_solution=False,
+                  nlpsol_opts={"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes"})
+    mpc.set_objective(lterm=model.aux["cost"], mterm=0.5 * ca.bilin(ca.DM(d.P[0]), x, x))
+    mpc.set_rterm(u=0.0)
+    mpc.bounds["lower", "_u", "u"] = cfg.u0_lower
+    mpc.bounds["upper", "_u", "u"] = cfg.u0_upper
+    hi = select([h.reshape(-1, 1) for h in cfg.x_upper])
+    lo = select([v.reshape(-1, 1) for v in cfg.x_lower])
+    mpc.set_nl_cons("x_upper", x - hi, ub=0, soft_constraint=True, penalty_term_cons=1e4)
+    mpc.set_nl_cons("x_lower", lo - x, ub=0, soft_constraint=True, penalty_term_cons=1e4)
+    mpc.set_uncertainty_values(alpha=np.arange(N, dtype=float))
+    mpc.setup()
+    mpc.x0 = states[0].reshape(-1, 1)
+    mpc.set_initial_guess()
+    times = []
+    for xk in states:
+        t0 = time.perf_counter()
+        mpc.make_step(xk.reshape(-1, 1))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 if __name__ == "__main__":
