@@ -42,6 +42,9 @@ def _clean_errors(fn):
             kind = "config error" if type(exc).__name__ == "ConfigError" else "error"
             typer.echo(f"mmctl: {kind}: {exc}", err=True)
             raise typer.Exit(2) from None
+        except OSError as exc:  # the system, not the input: disk full, permissions, ...
+            typer.echo(f"mmctl: system error: {exc}", err=True)
+            raise typer.Exit(3) from None
 
     return wrapper
 
@@ -79,8 +82,8 @@ def run(
     """Simulate the closed loop and write config.yaml, traces.h5, summary.json, fig1-4.png.
 
     Exit code 0 when the run finished, 1 when it diverged, 2 for a bad configuration or
-    command line, 130/143 when interrupted by SIGINT/SIGTERM (the partial trace is kept as
-    traces.h5.partial, marked incomplete).
+    command line, 3 for a system error (disk full, permissions), 130/143 when interrupted by
+    SIGINT/SIGTERM (the partial trace is kept as traces.h5.partial, marked incomplete).
     """
     from mmctl.config import load
     from mmctl.errors import ConfigError
@@ -353,7 +356,7 @@ def read_yaml_any(path: Path) -> object:
         return yaml.load(path.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)
     except FileNotFoundError:
         raise ConfigError("--sweep-file", "an existing YAML file", str(path)) from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError) as exc:
         raise ConfigError("--sweep-file", "a readable YAML file", f"{path} ({type(exc).__name__})") from None
 
 

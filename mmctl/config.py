@@ -512,9 +512,10 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         if not key or any(not part for part in key.split(".")):
             raise ConfigError("--set", "a dotted key such as mpc.Np", item)
         try:
-            value = yaml.safe_load(text) if text.strip() else None
-        except yaml.YAMLError:
-            raise ConfigError(key, "a YAML value after '='", text) from None
+            value = yaml.load(text, Loader=_UniqueKeyLoader) if text.strip() else None
+        except (yaml.YAMLError, RecursionError):
+            raise ConfigError(key, "a YAML value after '='", text[:40]) from None
+        check_size(value, key)
         set_path(out, key, value)
     check_size(out, "--set")
     return out

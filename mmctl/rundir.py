@@ -200,6 +200,11 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
             save_figures(read_trace(out / "traces.h5"), out)
         except Exception as exc:  # the results are safe; say why there are no figures
             summary["plot_error"] = f"{type(exc).__name__}: {exc}"
+        except BaseException:  # interrupted while drawing: the run itself is complete
+            summary["plot_error"] = "interrupted"
+            summary["wall_time"] = time.perf_counter() - wall0
+            _write_json(out / "summary.json", summary)
+            raise
         summary["plot_time"] = time.perf_counter() - t_plot
     summary["wall_time"] = time.perf_counter() - wall0
     _write_json(out / "summary.json", summary)
@@ -220,6 +225,8 @@ def graceful_stop():
 
     def handler(signum, frame):
         caught.append(signal.Signals(signum).name)
+        for sig, h in previous.items():  # a second Ctrl-C acts at once, as usual
+            signal.signal(sig, h)
 
     previous = {}
     try:

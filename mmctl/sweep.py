@@ -87,11 +87,11 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
 
 def _failed(out: str, message: str, t0: float) -> dict:
     summary = {"status": "failed", "error": message, "wall_time": time.perf_counter() - t0}
-    p = Path(out)
-    if p.is_dir() and (p / "config.yaml").is_file():  # a folder this run created
-        tmp = p / "summary.json.tmp"
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
-        tmp.replace(p / "summary.json")
+    p = Path(out)  # run_one holds the run's lock and found no folder: it is ours to write
+    p.mkdir(parents=True, exist_ok=True)
+    tmp = p / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    tmp.replace(p / "summary.json")
     return summary
 
 

@@ -110,14 +110,17 @@ def parse_values(text: str, key: str) -> list[Any]:
         items = split_values(text)
     except ValueError as exc:
         raise ConfigError(key, f"comma-separated values ({exc})", text) from None
+    from mmctl.config import _UniqueKeyLoader, check_size
+
     out = []
     for item in items:
         if item == "":
             raise ConfigError(key, "no empty value between commas", text)
         try:
-            out.append(yaml.safe_load(item))
-        except yaml.YAMLError:
-            raise ConfigError(key, "YAML values", item) from None
+            out.append(yaml.load(item, Loader=_UniqueKeyLoader))
+        except (yaml.YAMLError, RecursionError):
+            raise ConfigError(key, "YAML values", item[:40]) from None
+    check_size(out, key)
     return out
 
 
@@ -185,6 +188,9 @@ def _plain(v: Any) -> Any:
 
 
 def read_sweep_file(data: Any) -> tuple[dict[str, list[Any]], dict | None]:
+    from mmctl.config import check_size
+
+    check_size(data, "<sweep-file>")
     if not isinstance(data, dict):
         raise ConfigError("<sweep-file>", "a mapping with grid and/or random", type(data).__name__)
     extra = set(data) - {"grid", "random"}

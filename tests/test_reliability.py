@@ -222,3 +222,14 @@ def test_run_names_cannot_escape_the_runs_folder(tmp_path, monkeypatch):
     made = [p for p in (tmp_path / "runs").iterdir()]
     assert len(made) == 1 and made[0].parent == tmp_path / "runs"
     assert ".." not in made[0].name and "/" not in made[0].name
+
+
+@pytest.mark.parametrize("scale", [1e-12, 1e-30])
+def test_tiny_states_are_solved_cleanly(paper_raw, scale):
+    """The QP is rescaled by the cost scale, with a floor: no solver trouble near the origin."""
+    d = short_paper(paper_raw, 150.0, 0.05)
+    d["x0"] = [scale] * 4
+    d.pop("disturbance")
+    d["ism"]["enabled"] = False
+    _, rec, res = simulate(d)
+    assert res.status_counts["solved"] == len(rec.samples)

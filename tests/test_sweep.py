@@ -238,6 +238,10 @@ def test_failed_run_is_recorded_and_others_go_on(tmp_path, tiny):
     assert [r["status"] == "ok" for r in rs] == [True, True, False, False]
     assert all("DesignError" in r["status"] for r in rs[2:])
     assert all(r["ise"] == "" for r in rs[2:])
+    # the failures are recorded on disk: --resume does not rerun them (only --retry-failed)
+    res = runner.invoke(app, ["sweep", str(tiny), "--sweep-file", str(sweep_file), "--out", str(out),
+                              "--no-plots", "--resume"])
+    assert res.exit_code == 1 and "0 run now, 4 already done" in res.output
     # fail-fast stops before running everything
     out2 = tmp_path / "s2"
     sweep_file.write_text(yaml.safe_dump({"grid": {"plant.A": [BROKEN_A, TINY["plant"]["A"]],

@@ -319,7 +319,8 @@ class MinMaxMPC:
         # an exact rescaling (the l1 weight becomes rho/sigma) that keeps the solver's absolute
         # tolerances meaningful near the origin, as in solve_mu
         cmax = float(np.max(c)) if c.size else 0.0
-        sigma = np.sqrt(cmax) if cmax > 0.0 else 1.0
+        # clipped so that the scaled bounds and l1 weight stay far from piqp's infinity
+        sigma = float(np.clip(np.sqrt(cmax), 1e-6, 1e6)) if np.isfinite(cmax) and cmax > 0 else 1.0
         nu = self.nu
         self._Pqp[:nu, :nu] = weighted(mu, self.H)
         self._c[:nu] = (mu @ f) / sigma

@@ -162,6 +162,8 @@ def simulate(
         end = min(i0 + K, total)
         # the sample interval in chunks, so that memory stays bounded whatever Ts/step is
         while i0 < end and status == "complete":
+            if stop is not None and (reason := stop()):  # chunk boundaries are safe too
+                raise Interrupted(reason)
             nk = min(CHUNK, end - i0)
             t = np.arange(i0, i0 + nk) * tau
             phi = np.ascontiguousarray(disturbance(t), dtype=float)
