@@ -114,8 +114,19 @@ class Executor:
     def shutdown(self, cancel: bool) -> None: ...
 
 
+_LIMITS = None  # keeps the thread-pool limits of a worker alive
+
+
 def _worker_init(parent: int) -> None:
-    """Make a pool worker die with the sweep process (so a killed sweep leaves no orphans)."""
+    """Make a pool worker die with the sweep process (so a killed sweep leaves no orphans) and
+    give it one BLAS/OpenMP thread: the pool already has one process per core, and nested
+    threads only make the workers compete (measured: 1.73x -> 1.83x on 2 workers)."""
+    global _LIMITS
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"  # for the libraries this worker loads later (scipy, piqp, ...)
+    from threadpoolctl import threadpool_limits
+
+    _LIMITS = threadpool_limits(limits=1)  # for those already loaded (numpy, via fork)
     if sys.platform.startswith("linux"):
         import ctypes
         import signal
