@@ -106,6 +106,17 @@ class SimulationCfg(_Strict):
     divergence_bound: Positive = 1e6
 
 
+CONTROLLER_KINDS = ("ism_minmax", "ism_minmax_full", "minmax", "ism_nominal", "nominal")
+
+
+class ControllerCfg(_Strict):
+    """Which controller runs (the paper's is ism_minmax); the others are baselines."""
+
+    kind: Literal["ism_minmax", "ism_minmax_full", "minmax", "ism_nominal", "nominal"] = (
+        "ism_minmax")
+    nominal_model: int = Field(default=1, ge=1)
+
+
 class RawConfig(_Strict):
     name: str = Field(min_length=1, max_length=200)
     seed: int | None = None
@@ -114,6 +125,7 @@ class RawConfig(_Strict):
     disturbance: DisturbanceCfg | None = None
     switching: SwitchingCfg | None = None
     ism: ISMCfg = Field(default_factory=ISMCfg)
+    controller: ControllerCfg = Field(default_factory=ControllerCfg)
     mpc: MPCCfg
     simulation: SimulationCfg
 
@@ -178,6 +190,9 @@ class Config:
                     raise ConfigError(f"disturbance.expr[{i}]", f"a safe expression in t ({exc})",
                                       e) from None
         self._switching(N)
+        if c.controller.nominal_model > N:
+            raise ConfigError("controller.nominal_model", f"a model index in 1..{N}",
+                              c.controller.nominal_model)
         mp = c.mpc
         self.Q = _weights(mp.Q, N, n, "mpc.Q", definite=False)
         self.R = _weights(mp.R, N, m, "mpc.R", definite=True)
@@ -185,7 +200,8 @@ class Config:
         ul, uu = _boxes(mp.u_bounds, 1, m, "mpc.u_bounds", per_model=False)
         self.u_lower, self.u_upper = ul[0], uu[0]
         if mp.u0_bounds is None:
-            shrink = c.ism.beta_max if c.ism.enabled else 0.0
+            with_ism = c.ism.enabled and c.controller.kind.startswith("ism_")
+            shrink = c.ism.beta_max if with_ism else 0.0
             self.u0_lower = self.u_lower + shrink
             self.u0_upper = self.u_upper - shrink
             self.u0_source = "derived from mpc.u_bounds by (11)"

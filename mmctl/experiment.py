@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from mmctl.config import Config
-from mmctl.core.controller import MinMaxMPC, MPCSettings, design
+from mmctl.core.controller import MinMaxMPC, MPCSettings, SubsetController, design
 from mmctl.core.disturbance import Disturbance
 from mmctl.core.ism import ISMLaw, left_inverse
 from mmctl.core.models import MultiModel
@@ -32,8 +32,20 @@ class Experiment:
     disturbance: Disturbance
     sim: SimulationSettings
 
-    def controller(self) -> MinMaxMPC:
-        """Design the controller (CARE, discretisation, condensing) and return it."""
+    def controller(self) -> MinMaxMPC | SubsetController:
+        """Design the controller (CARE, discretisation, condensing) and return it.
+
+        ``controller.kind``: ism_minmax (the paper), ism_minmax_full (the same on the nN
+        extended system), minmax (min-max MPC on the plant models, no ISM), ism_nominal (ISM +
+        MPC on one nominal model), nominal (plain MPC on one model, no ISM).
+        """
+        kind = self.config.cfg.controller.kind
+        if kind in ("ism_nominal", "nominal"):
+            k = self.config.cfg.controller.nominal_model - 1
+            sub = MultiModel(self.model.A[k : k + 1], self.model.B)
+            st = replace(self.mpc, Q=self.mpc.Q[k : k + 1], R=self.mpc.R[k : k + 1],
+                         x_lower=self.mpc.x_lower[k : k + 1], x_upper=self.mpc.x_upper[k : k + 1])
+            return SubsetController(MinMaxMPC(design(sub, st)), [k], self.model.N)
         return MinMaxMPC(design(self.model, self.mpc))
 
     def run(self, recorder: Recorder, controller: MinMaxMPC | None = None,
@@ -47,14 +59,21 @@ class Experiment:
 
 def build(cfg: Config) -> Experiment:
     c = cfg.cfg
+    kind = c.controller.kind
+    with_ism = kind.startswith("ism_")
     model = MultiModel(cfg.A, cfg.B)
-    ism = ISMLaw(left_inverse(cfg.B), c.ism.gain, c.ism.offset, c.ism.beta_max, c.ism.enabled)
+    ism = ISMLaw(left_inverse(cfg.B), c.ism.gain, c.ism.offset, c.ism.beta_max,
+                 c.ism.enabled and with_ism)
     mp = c.mpc
+    formulation = mp.formulation
+    if kind == "ism_minmax_full" or not with_ism:
+        formulation = "full"
     settings = MPCSettings(
         Np=mp.Np, Ts=mp.Ts, Q=cfg.Q, R=cfg.R, x_lower=cfg.x_lower, x_upper=cfg.x_upper,
         u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper,
         cost_discretization=mp.cost_discretization, terminal=mp.terminal,
-        formulation=mp.formulation, slack_penalty=mp.slack_penalty,
+        formulation=formulation, dynamics="sliding" if with_ism else "plant",
+        slack_penalty=mp.slack_penalty,
         slack_quadratic=mp.slack_quadratic, slack_tol=mp.slack_tol, mu_tol=mp.mu_tol,
         mu_max_iter=mp.mu_max_iter, soft_constraints=mp.soft_constraints,
         qp_max_iter=mp.qp_max_iter, qp_retry=mp.qp_retry, qp_retry_max_iter=mp.qp_retry_max_iter,

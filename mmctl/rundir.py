@@ -148,7 +148,7 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
         out / "traces.h5", n=cfg.n, m=cfg.m, N=cfg.N, Np=exp.mpc.Np, config_yaml=config_yaml,
         attrs={"x_lower": cfg.x_lower, "x_upper": cfg.x_upper, "u_lower": cfg.u_lower,
                "u_upper": cfg.u_upper, "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed,
-               "provenance": json.dumps(prov)},
+               "provenance": json.dumps(prov), "controller_kind": cfg.cfg.controller.kind},
     )
     writer.set_attrs(u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper)
     try:
@@ -171,6 +171,7 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
         "name": cfg.name,
         "status": status,
         "mmctl_version": __version__,
+        "controller": cfg.cfg.controller.kind,
         "ise": result.ise,
         "final_norm_x": float(np.linalg.norm(result.x_final)),
         "max_abs_s": result.max_abs_s,

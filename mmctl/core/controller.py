@@ -12,7 +12,7 @@ Online (:meth:`MinMaxMPC.step`): mu° by (27) with a duality-gap certificate, th
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -52,6 +52,11 @@ class MPCSettings:
         of the discretised stage cost).
     formulation
         ``"reduced"`` ((n-m)N+m states, the paper) or ``"full"`` (nN states).
+    dynamics
+        ``"sliding"``: predict with the sliding-mode dynamics Abar^alpha of (8) and the cost
+        (13) (the paper: an ISM removes the matched terms). ``"plant"``: predict with A^alpha
+        itself and the plain cost x^T Q x + u^T R u (a baseline without ISM; full form only,
+        since the reduction needs B+ Abar = 0).
     slack_penalty, slack_quadratic
         l1 and quadratic weights of the state-constraint slacks (exact penalty when the l1
         weight exceeds the constraint multipliers).
@@ -78,6 +83,7 @@ class MPCSettings:
     cost_discretization: Literal["exact", "paper"] = "exact"
     terminal: Literal["care", "dare"] = "care"
     formulation: Formulation = "reduced"
+    dynamics: Literal["sliding", "plant"] = "sliding"
     slack_penalty: float = 1e4
     slack_quadratic: float = 1.0
     slack_tol: float = 1e-7
@@ -96,7 +102,7 @@ class MPCDesign:
     settings: MPCSettings
     model: MultiModel
     Bplus: np.ndarray
-    Abar: np.ndarray
+    Abar: np.ndarray  # the prediction dynamics: Abar^alpha (sliding) or A^alpha (plant)
     Qbar: np.ndarray
     S: np.ndarray
     P: np.ndarray
@@ -135,8 +141,15 @@ def design(model: MultiModel, settings: MPCSettings) -> MPCDesign:
     st = settings
     N, n, m = model.N, model.n, model.m
     Bplus = left_inverse(model.B)
-    Abar = projected_dynamics(model.A, model.B, Bplus)
-    Qbar, S = cost_weights(Abar, Bplus, st.Q, st.R)
+    if st.dynamics == "sliding":
+        Abar = projected_dynamics(model.A, model.B, Bplus)
+        Qbar, S = cost_weights(Abar, Bplus, st.Q, st.R)
+    else:
+        if st.formulation != "full":
+            raise DesignError("prediction with the plant dynamics needs mpc.formulation: full "
+                              "(the reduction (17)-(22) relies on B+ Abar = 0)")
+        Abar = model.A.copy()
+        Qbar, S = st.Q.copy(), np.zeros((N, n, m))
     P = np.stack([care(Abar[a], model.B, Qbar[a], S[a], st.R[a]) for a in range(N)])
 
     ext = extended_model(st.formulation, Abar, model.B, Bplus)
@@ -391,3 +404,29 @@ class MinMaxMPC:
 
 def _usable(sol: QPSolution) -> bool:
     return sol.status == "solved" and bool(np.all(np.isfinite(sol.x)))
+
+
+class SubsetController:
+    """An MPC designed on some of the models (e.g. one nominal model), reporting in the
+    trace's N-model layout: mu is one-hot on the models it uses (weights over them), and the
+    costs of the models it does not predict are NaN."""
+
+    def __init__(self, inner: MinMaxMPC, models: list[int], N: int) -> None:
+        self.inner = inner
+        self.models = list(models)
+        self.N = N
+
+    @property
+    def design(self) -> MPCDesign:
+        return self.inner.design
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, x: np.ndarray) -> ControllerStep:
+        s = self.inner.step(x)
+        mu = np.zeros(self.N)
+        mu[self.models] = s.mu
+        J = np.full(self.N, np.nan)
+        J[self.models] = s.J_models
+        return replace(s, mu=mu, J_models=J)

@@ -1,0 +1,80 @@
+"""controller.kind: the paper's controller and its baselines share the pipeline and trace."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from conftest import linear_raw, random_multimodel, short_paper
+
+from mmctl.config import CONTROLLER_KINDS, validate
+from mmctl.core.simulate import MemoryRecorder
+from mmctl.experiment import build
+
+
+def run(raw, kind, nominal=1):
+    d = copy.deepcopy(raw)
+    d["controller"] = {"kind": kind, "nominal_model": nominal}
+    exp = build(validate(d))
+    rec = MemoryRecorder()
+    res = exp.run(rec)
+    return exp, rec, res
+
+
+@pytest.fixture(scope="module")
+def linear_raw_cfg():
+    A, B = random_multimodel(np.random.default_rng(11), 4, 2, 3)
+    d = linear_raw(A, B)
+    d["disturbance"] = {"expr": ["0.1*sin(3*t)", "0.05"]}
+    d["switching"] = {"times": [0, 1.0], "models": [1, 3]}
+    d["mpc"]["x_bounds"] = {"lower": -2, "upper": 2}
+    d["mpc"]["u_bounds"] = {"lower": -6, "upper": 6}
+    return d
+
+
+@pytest.mark.parametrize("kind", CONTROLLER_KINDS)
+def test_every_kind_runs_on_the_paper_example(paper_raw, kind):
+    _, rec, res = run(short_paper(paper_raw, 90.0, 0.01), kind, nominal=3)
+    assert res.status == "complete" and res.status_counts["failed"] == 0
+    u1 = rec["u1"]
+    if kind.startswith("ism_"):
+        assert np.abs(u1).max() > 0
+    else:
+        assert np.all(u1 == 0)
+    for _, _, s in rec.samples:
+        assert s.mu.shape == (4,) and abs(s.mu.sum() - 1) < 1e-12 and s.mu.min() >= 0
+        if kind.endswith("nominal"):
+            assert s.mu[2] == 1.0 and np.isnan(s.J_models[[0, 1, 3]]).all()
+
+
+@pytest.mark.parametrize("kind", CONTROLLER_KINDS)
+def test_every_kind_runs_on_a_random_linear_multimodel(linear_raw_cfg, kind):
+    _, rec, res = run(linear_raw_cfg, kind, nominal=2)
+    assert res.status == "complete" and len(rec.samples) == 4
+
+
+def test_full_and_reduced_paper_controllers_give_the_same_first_move(paper_raw):
+    d = short_paper(paper_raw, 15.0, 0.01)
+    _, rec_r, _ = run(d, "ism_minmax")
+    _, rec_f, _ = run(d, "ism_minmax_full")
+    assert np.allclose(rec_r.samples[0][2].u0, rec_f.samples[0][2].u0, atol=1e-7)
+
+
+def test_baselines_without_ism_predict_with_the_plant_dynamics(paper_raw):
+    exp = build(validate({**copy.deepcopy(paper_raw), "controller": {"kind": "minmax"}}))
+    d = exp.controller().design
+    assert d.settings.dynamics == "plant" and d.ext.formulation == "full"
+    assert np.array_equal(d.Abar, exp.model.A)
+    assert not exp.ism.enabled
+    exp = build(validate(copy.deepcopy(paper_raw)))
+    d = exp.controller().design
+    assert d.settings.dynamics == "sliding" and d.ext.formulation == "reduced"
+    assert not np.allclose(d.Abar, exp.model.A)
+
+
+def test_nominal_model_out_of_range_is_a_config_error(paper_raw):
+    from mmctl.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"controller\.nominal_model"):
+        validate({**copy.deepcopy(paper_raw), "controller": {"kind": "nominal", "nominal_model": 5}})
