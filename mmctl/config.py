@@ -106,14 +106,15 @@ class SimulationCfg(_Strict):
     divergence_bound: Positive = 1e6
 
 
-CONTROLLER_KINDS = ("ism_minmax", "ism_minmax_full", "minmax", "ism_nominal", "nominal")
+CONTROLLER_KINDS = ("ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax", "ism_nominal",
+                    "nominal")
 
 
 class ControllerCfg(_Strict):
     """Which controller runs (the paper's is ism_minmax); the others are baselines."""
 
-    kind: Literal["ism_minmax", "ism_minmax_full", "minmax", "ism_nominal", "nominal"] = (
-        "ism_minmax")
+    kind: Literal["ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax", "ism_nominal",
+                  "nominal"] = "ism_minmax"
     nominal_model: int = Field(default=1, ge=1)
 
 

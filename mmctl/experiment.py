@@ -36,7 +36,8 @@ class Experiment:
         """Design the controller (CARE, discretisation, condensing) and return it.
 
         ``controller.kind``: ism_minmax (the paper), ism_minmax_full (the same on the nN
-        extended system), minmax (min-max MPC on the plant models, no ISM), ism_nominal (ISM +
+        extended system), ism_minmax_exact (the exact constrained min-max, a Clarabel SOCP per
+        sample, its multipliers as mu), minmax (min-max MPC on the plant models, no ISM), ism_nominal (ISM +
         MPC on one nominal model), nominal (plain MPC on one model, no ISM).
         """
         kind = self.config.cfg.controller.kind
@@ -46,6 +47,10 @@ class Experiment:
             st = replace(self.mpc, Q=self.mpc.Q[k : k + 1], R=self.mpc.R[k : k + 1],
                          x_lower=self.mpc.x_lower[k : k + 1], x_upper=self.mpc.x_upper[k : k + 1])
             return SubsetController(MinMaxMPC(design(sub, st)), [k], self.model.N)
+        if kind == "ism_minmax_exact":
+            from mmctl.core.exact import ExactMinMaxMPC
+
+            return ExactMinMaxMPC(design(self.model, self.mpc))
         return MinMaxMPC(design(self.model, self.mpc))
 
     def run(self, recorder: Recorder, controller: MinMaxMPC | None = None,

@@ -78,3 +78,54 @@ def test_nominal_model_out_of_range_is_a_config_error(paper_raw):
 
     with pytest.raises(ConfigError, match=r"controller\.nominal_model"):
         validate({**copy.deepcopy(paper_raw), "controller": {"kind": "nominal", "nominal_model": 5}})
+
+
+def _exact_and_paper(n, m, N, seed, **kw):
+    from test_minmax import settings
+
+    from mmctl.core.controller import MinMaxMPC, design
+    from mmctl.core.exact import ExactMinMaxMPC
+    from mmctl.core.models import MultiModel
+
+    rng = np.random.default_rng(seed)
+    A, B = random_multimodel(rng, n, m, N)
+    st = settings(n, m, N, **kw)
+    d = design(MultiModel(A, B), st)
+    return ExactMinMaxMPC(d), MinMaxMPC(d), rng
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_exact_minmax_equals_the_paper_method_without_active_constraints(seed):
+    exact, paper, rng = _exact_and_paper(4, 2, 3, seed)
+    x = rng.standard_normal(4)
+    se, sp_ = exact.step(x), paper.step(x)
+    assert se.status == sp_.status == "solved"
+    # the min-max value, both ways (the paper's U agrees with an independent epigraph solution
+    # to ~1e-9, test_minmax)
+    v_star = sp_.J_models.max()
+    excess = se.J_models.max() - v_star
+    assert -1e-9 * v_star <= excess <= 1e-8 * v_star
+    # strong convexity of sum mu° J_a: max_a J_a(U) - V* >= lambda_min(H(mu°))/2 |U - U*|^2,
+    # so the interior point's move is as close to U* as its cost excess allows
+    lam = np.linalg.eigvalsh(np.tensordot(sp_.mu, paper.H, axes=1)).min()
+    bound = np.sqrt(2 * max(excess, 0.0) / lam) + 1e-9
+    assert np.linalg.norm(se.U - sp_.U) <= bound
+    assert np.linalg.norm(se.u0 - sp_.u0) <= 1e-4
+    assert se.mu.min() >= 0 and se.mu.sum() == pytest.approx(1.0)
+    top = se.J_models.max()
+    assert np.all(se.J_models[se.mu > 1e-6] >= top * (1 - 1e-5))  # weight on maximal models
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_exact_minmax_is_never_worse_in_the_worst_case_with_constraints(seed):
+    """Over the same feasible set, the exact min-max plan has a worst-case cost no higher than
+    the paper's two-stage plan (mu° from the unconstrained problem, then the QP)."""
+    n, m, N = 4, 2, 3
+    kw = dict(x_lower=np.full((N, n), -0.45), x_upper=np.full((N, n), 0.45),
+              u0_lower=np.full(m, -0.8), u0_upper=np.full(m, 0.8))
+    exact, paper, rng = _exact_and_paper(n, m, N, seed, **kw)
+    x = 0.5 * np.sign(rng.standard_normal(n)) * 0.8
+    se, sp_ = exact.step(x), paper.step(x)
+    if se.status != "solved" or sp_.status != "solved":
+        pytest.skip("an active soft constraint: the worst-case costs are not comparable")
+    assert se.J_models.max() <= sp_.J_models.max() * (1 + 1e-6) + 1e-12
