@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import re
 
+import pytest
+
 from conftest import ROOT
 
 
@@ -31,8 +33,11 @@ def test_dockerfile_is_slim_non_root_and_pinned():
     pins = [ln for ln in lock if ln and not ln.startswith("#")]
     assert pins and all(re.fullmatch(r"[A-Za-z0-9_.\-]+==[0-9][A-Za-z0-9_.+\-]*", p) for p in pins)
     names = {p.split("==")[0].lower().replace("_", "-") for p in pins}
-    for dep in ("numpy", "scipy", "piqp", "h5py", "numba", "matplotlib", "pydantic", "typer", "pyyaml"):
-        assert dep in names, dep
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    for dep in deps:  # every runtime dependency of the package is pinned for the image
+        name = re.split(r"[<>=!~\[ ]", dep, maxsplit=1)[0].lower().replace("_", "-")
+        assert name in names, dep
     assert "--no-deps ." in install_line()  # everything else comes pinned from the lock
 
 
