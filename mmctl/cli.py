@@ -312,7 +312,7 @@ def sweep(
     grid: dict = {}
     random = None
     if sweep_file is not None:
-        grid, random = read_sweep_file(read_yaml_any(sweep_file))
+        grid, random = read_sweep_file(read_yaml(sweep_file, "--sweep-file", mapping=False))
     for item in param or []:
         key, values = parse_param(item)
         if key in grid:
@@ -343,21 +343,6 @@ def sweep(
         typer.echo(f"  {r['name']}: {r['status']}")
     if bad:
         raise typer.Exit(1)
-
-
-def read_yaml_any(path: Path) -> object:
-    """A YAML document of any shape (the sweep file), with the config loader's safety."""
-    import yaml
-
-    from mmctl.config import _UniqueKeyLoader
-    from mmctl.errors import ConfigError
-
-    try:
-        return yaml.load(path.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)
-    except FileNotFoundError:
-        raise ConfigError("--sweep-file", "an existing YAML file", str(path)) from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError) as exc:
-        raise ConfigError("--sweep-file", "a readable YAML file", f"{path} ({type(exc).__name__})") from None
 
 
 @app.command()

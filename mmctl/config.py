@@ -438,19 +438,31 @@ def _box(value: Any, k: int, key: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 # -------------------------------------------------------------------------------------------
-def read_yaml(path: str | Path) -> dict:
-    """Read a YAML mapping; any problem is a ConfigError on the key ``<file>``."""
+def read_yaml(path: str | Path, key: str = "<file>", mapping: bool = True) -> Any:
+    """Read a YAML file (a mapping unless ``mapping`` is False); any problem is a ConfigError
+    on ``key``."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError("<file>", "an existing YAML file", str(path)) from None
+        raise ConfigError(key, "an existing YAML file", str(path)) from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError("<file>", "a readable UTF-8 YAML file", f"{path} ({exc})") from None
-    return parse_yaml(text, str(path))
+        raise ConfigError(key, "a readable UTF-8 YAML file", f"{path} ({exc})") from None
+    return parse_yaml(text, str(path), key, mapping)
 
 
-def parse_yaml(text: str, origin: str = "<string>") -> dict:
+def parse_value(text: str, key: str) -> Any:
+    """One YAML value (of --set or -p), with the loader's safety and the size limits."""
+    try:
+        value = yaml.load(text, Loader=_UniqueKeyLoader)
+    except (yaml.YAMLError, RecursionError):
+        raise ConfigError(key, "a YAML value", text[:40]) from None
+    check_size(value, key)
+    return value
+
+
+def parse_yaml(text: str, origin: str = "<string>", key: str = "<file>",
+               mapping: bool = True) -> Any:
     try:
         data = yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as exc:
@@ -459,13 +471,13 @@ def parse_yaml(text: str, origin: str = "<string>") -> dict:
         if mark is not None:
             where = f" at line {mark.line + 1}, column {mark.column + 1}"
         problem = getattr(exc, "problem", None) or type(exc).__name__
-        raise ConfigError("<file>", f"valid YAML ({problem}{where})", origin) from None
+        raise ConfigError(key, f"valid YAML ({problem}{where})", origin) from None
     except RecursionError:
-        raise ConfigError("<file>", "YAML nested less deeply", origin) from None
-    if not isinstance(data, dict):
-        raise ConfigError("<file>", "a YAML mapping of keys (name, plant, mpc, ...)",
+        raise ConfigError(key, "YAML nested less deeply", origin) from None
+    if mapping and not isinstance(data, dict):
+        raise ConfigError(key, "a YAML mapping of keys (name, plant, mpc, ...)",
                           type(data).__name__)
-    check_size(data, "<file>")
+    check_size(data, key)
     return data
 
 
@@ -528,11 +540,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         key = key.strip()
         if not key or any(not part for part in key.split(".")):
             raise ConfigError("--set", "a dotted key such as mpc.Np", item)
-        try:
-            value = yaml.load(text, Loader=_UniqueKeyLoader) if text.strip() else None
-        except (yaml.YAMLError, RecursionError):
-            raise ConfigError(key, "a YAML value after '='", text[:40]) from None
-        check_size(value, key)
+        value = parse_value(text, key) if text.strip() else None
         set_path(out, key, value)
     check_size(out, "--set")
     return out

@@ -110,16 +110,13 @@ def parse_values(text: str, key: str) -> list[Any]:
         items = split_values(text)
     except ValueError as exc:
         raise ConfigError(key, f"comma-separated values ({exc})", text) from None
-    from mmctl.config import _UniqueKeyLoader, check_size
+    from mmctl.config import check_size, parse_value
 
     out = []
     for item in items:
         if item == "":
             raise ConfigError(key, "no empty value between commas", text)
-        try:
-            out.append(yaml.load(item, Loader=_UniqueKeyLoader))
-        except (yaml.YAMLError, RecursionError):
-            raise ConfigError(key, "YAML values", item[:40]) from None
+        out.append(parse_value(item, key))
     check_size(out, key)
     return out
 

@@ -252,6 +252,7 @@ class MinMaxMPC:
         Z = np.stack([d.ext.from_state(e) for e in np.eye(n)], axis=1)  # (ne, n)
         self._W0 = d.ext.E @ Z  # (N, n, n)
         Gam = np.stack([c.Gam for c in d.condensed])
+        self._Gam = Gam
         lo = np.tile(st.x_lower, (1, Np)).reshape(N, Np * n)
         hi = np.tile(st.x_upper, (1, Np)).reshape(N, Np * n)
         nu = m * Np
@@ -315,9 +316,7 @@ class MinMaxMPC:
     def predict(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Predicted states x^alpha_1..x^alpha_Np of every model, shape (N, Np, n)."""
         _, _, w0 = self.model_data(x)
-        X = np.einsum("aij,aj->ai", self._Phi, w0)
-        Gam = np.stack([c.Gam for c in self.design.condensed])
-        X = X + Gam @ U
+        X = (self._Phi @ w0[:, :, None])[:, :, 0] + self._Gam @ U
         return X.reshape(self.design.model.N, self.design.settings.Np, -1)
 
     def step(self, x: np.ndarray) -> ControllerStep:
@@ -331,9 +330,7 @@ class MinMaxMPC:
         # QP (24)-(25) with mu° fixed, solved for (U, eps) / sigma with sigma^2 = max_a J_a(0):
         # an exact rescaling (the l1 weight becomes rho/sigma) that keeps the solver's absolute
         # tolerances meaningful near the origin, as in solve_mu
-        cmax = float(np.max(c)) if c.size else 0.0
-        # clipped so that the scaled bounds and l1 weight stay far from piqp's infinity
-        sigma = float(np.clip(np.sqrt(cmax), 1e-6, 1e6)) if np.isfinite(cmax) and cmax > 0 else 1.0
+        sigma = cost_scale(c)
         nu = self.nu
         self._Pqp[:nu, :nu] = weighted(mu, self.H)
         self._c[:nu] = (mu @ f) / sigma
@@ -400,6 +397,13 @@ class MinMaxMPC:
         last = np.zeros(m) if self._U_prev is None else self._U_prev[:m]
         self._plan_age = st.Np  # a held input is no plan to shift later
         return np.clip(np.tile(last, st.Np), lo, hi), "hold"
+
+
+def cost_scale(c: np.ndarray) -> float:
+    """sigma = sqrt(max_a J_a(0)), clipped to [1e-6, 1e6] so that bounds and weights divided by
+    it stay far from the solvers' infinity; 1 at the origin."""
+    cmax = float(np.max(c)) if c.size else 0.0
+    return float(np.clip(np.sqrt(cmax), 1e-6, 1e6)) if np.isfinite(cmax) and cmax > 0 else 1.0
 
 
 def _usable(sol: QPSolution) -> bool:

@@ -21,7 +21,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from mmctl.core.controller import ControllerStep, MinMaxMPC, MPCDesign
+from mmctl.core.controller import ControllerStep, MinMaxMPC, MPCDesign, cost_scale
 from mmctl.core.minmax import model_costs
 
 TOL = 1e-9  # Clarabel gap and feasibility tolerances (1e-10 often ends "AlmostSolved")
@@ -39,8 +39,7 @@ class ExactMinMaxMPC(MinMaxMPC):
         t0 = time.perf_counter()
         f, c, w0 = self.model_data(x)
         N, nu, ns = self.H.shape[0], self.nu, self.ns
-        cmax = float(np.max(c)) if c.size else 0.0
-        sigma = float(np.clip(np.sqrt(cmax), 1e-6, 1e6)) if np.isfinite(cmax) and cmax > 0 else 1.0
+        sigma = cost_scale(c)
         fs, cs = f / sigma, c / sigma**2
         nv = nu + ns + 1
         free = (self._Phi @ w0[:, :, None])[:, :, 0]
