@@ -25,6 +25,7 @@ from mmctl.core.controller import ControllerStep, MinMaxMPC, MPCDesign, cost_sca
 from mmctl.core.minmax import model_costs
 
 TOL = 1e-9  # Clarabel gap and feasibility tolerances (1e-10 often ends "AlmostSolved")
+TOL_RETRY = 1e-7  # the retry rung (the paper run once ends "AlmostSolved" at TOL)
 
 
 class ExactMinMaxMPC(MinMaxMPC):
@@ -74,17 +75,17 @@ class ExactMinMaxMPC(MinMaxMPC):
         P = sp.csc_matrix(np.diag(np.concatenate([np.zeros(nu), np.full(ns, st.slack_quadratic),
                                                   [0.0]])))
         q = np.concatenate([np.zeros(nu), np.full(ns, st.slack_penalty / sigma), [1.0]])
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        settings.max_iter = st.qp_max_iter
-        settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = TOL
         t1 = time.perf_counter()
-        sol = clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+        sol = _solve(P, q, A, b, cones, TOL, st.qp_max_iter)
+        rung = ""
+        if not _usable(sol, nv) and st.qp_retry:  # first rung: looser tolerances, more iterations
+            retry = _solve(P, q, A, b, cones, TOL_RETRY, st.qp_retry_max_iter)
+            if _usable(retry, nv):
+                sol, rung = retry, "retry"
         t2 = time.perf_counter()
         status = str(sol.status)
         xs = np.asarray(sol.x, dtype=float)
-        ok = status == "Solved" and xs.size == nv and np.all(np.isfinite(xs))
-        rung = ""
+        ok = _usable(sol, nv)
         if ok:
             U = xs[:nu] * sigma
             eps = xs[nu : nu + ns] * sigma
@@ -92,7 +93,7 @@ class ExactMinMaxMPC(MinMaxMPC):
             z = np.asarray(sol.z, dtype=float)[A_lin.shape[0] :].reshape(N, nu + 2)
             mu = np.clip(z[:, 0] + z[:, -1], 0.0, None)
             mu = mu / mu.sum() if mu.sum() > 0 else np.full(N, 1.0 / N)
-            step_status = "softened" if slack > st.slack_tol else "solved"
+            step_status = "fallback" if rung else ("softened" if slack > st.slack_tol else "solved")
             self._plan_age = 0
             value = float(xs[-1]) * sigma**2
         else:
@@ -111,3 +112,16 @@ class ExactMinMaxMPC(MinMaxMPC):
             iterations=int(sol.iterations), rung=rung, qp_status=status,
             solve_time=time.perf_counter() - t0, mu_time=t1 - t0, qp_time=t2 - t1,
         )
+
+
+def _solve(P, q, A, b, cones, tol: float, max_iter: int):
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.max_iter = max_iter
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = tol
+    return clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+
+
+def _usable(sol, nv: int) -> bool:
+    xs = np.asarray(sol.x, dtype=float)
+    return str(sol.status) == "Solved" and xs.size == nv and bool(np.all(np.isfinite(xs)))
