@@ -1,4 +1,4 @@
-"""Command-line interface: ``mmctl run | validate | info``.
+"""Command-line interface: ``mmctl run | validate | info | sweep | compare | plot | summarize``.
 
 Heavy modules (scipy, h5py, matplotlib) are imported inside the commands that need them.
 Every :class:`~mmctl.errors.MmctlError` ends the command with exit code 2 and one line.
@@ -258,6 +258,19 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
         for a in range(N):
             ev = np.linalg.eigvals(cfg.A[a])
             out(f"eigenvalues of A^{a + 1}: {np.array2string(ev, precision=4)}")
+    if cfg.tank is not None:
+        from mmctl.core.ism import left_inverse
+
+        tk = cfg.tank
+        drift = tk.rhs(tk.h_ref, tk.q_ref)  # dh/dt at x = 0, u = 0
+        matched = left_inverse(cfg.B) @ drift
+        unmatched = drift - cfg.B @ matched
+        out(f"nonlinear plant around operating point {c.plant.reference} "
+            f"({c.plant.reference_levels} levels): h_ref = {tk.h_ref} m, q_ref = {tk.q_ref}, "
+            f"q in [0, {tk.q_max}]")
+        out(f"  drift at x = 0, u = 0: matched B+ f = {matched} (input units; the ISM rejects it "
+            f"with the disturbance), unmatched ||(I - B B+) f|| = {np.linalg.norm(unmatched):.3e} "
+            "m/s (a steady offset)")
     K = exp.sim.steps_per_sample
     out(f"sampling: Ts = {exp.sim.Ts:g} s, fine step = {exp.sim.step:g} s ({K} per sample), "
         f"{exp.sim.total_steps} fine steps, {-(-exp.sim.total_steps // K)} samples")

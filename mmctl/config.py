@@ -57,6 +57,11 @@ class PlantCfg(_Strict):
     )
     flow_unit: Literal["m3/h", "m3/s"] = "m3/h"
     operating_points: list[OperatingPointCfg] | None = Field(default=None, min_length=1)
+    # what the closed loop integrates: the multi-model itself, or (four_tank) the physical tanks
+    simulate: Literal["linear", "nonlinear"] = "linear"
+    reference: int | None = Field(default=None, ge=1)  # nonlinear: x = h - h_ref, u = q - q_s
+    reference_levels: Literal["table", "equilibrium"] = "table"
+    q_max: list[Positive] | None = Field(default=None, min_length=2, max_length=2)
 
 
 class DisturbanceCfg(_Strict):
@@ -179,6 +184,9 @@ class Config:
         self._plant()
         N, n, m = self.N, self.n, self.m
         self.x0 = _vector(c.x0, n, "x0")
+        if self.tank is not None and np.any(self.tank.h_ref + self.x0 < 0):
+            raise ConfigError("x0", "initial levels h_ref + x0 >= 0 (plant.simulate: nonlinear, "
+                              f"h_ref = {np.round(self.tank.h_ref, 4).tolist()} m)", c.x0)
         d = c.disturbance
         if d is not None and d.expr:
             if len(d.expr) != m:
@@ -257,6 +265,13 @@ class Config:
                 raise ConfigError("plant.B", f"an n x m matrix with n = {A.shape[1]}",
                                   f"shape {B.shape}")
             self.operating_points = None
+            for key in ("reference", "q_max"):
+                if getattr(p, key) is not None:
+                    raise ConfigError(f"plant.{key}", "no nonlinear-plant key with plant.kind: "
+                                      "linear", getattr(p, key))
+            if p.simulate != "linear":
+                raise ConfigError("plant.simulate", "linear (a nonlinear plant exists only for "
+                                  "plant.kind: four_tank)", p.simulate)
         else:
             for key in ("A", "B"):
                 if getattr(p, key) is not None:
@@ -276,6 +291,45 @@ class Config:
             raise ConfigError("plant.B", f"full column rank (rank m = {m}, Assumption A3)",
                               f"rank {np.linalg.matrix_rank(B)}")
         self.A, self.B = A, B
+        self.tank = self._nonlinear_tank() if p.kind == "four_tank" else None
+
+    def _nonlinear_tank(self):
+        """The physical four-tank plant for ``plant.simulate: nonlinear``, else None."""
+        p = self.cfg.plant
+        if p.simulate == "linear":
+            for key in ("reference", "q_max"):
+                if getattr(p, key) is not None:
+                    raise ConfigError(f"plant.{key}", "plant.simulate: nonlinear (this key is "
+                                      "only used by the nonlinear plant)", getattr(p, key))
+            return None
+        from mmctl.core.models import NonlinearFourTank, four_tank_equilibrium
+
+        if self.cfg.switching is not None:
+            raise ConfigError("switching", "no switching signal with plant.simulate: nonlinear "
+                              "(one physical plant; its linearisation follows its levels): remove "
+                              "the key", "a schedule")
+        N = len(p.operating_points)
+        if p.reference is None:
+            raise ConfigError("plant.reference", f"the operating point 1..{N} whose levels and "
+                              "flows the deviations x, u are taken from (required for plant."
+                              "simulate: nonlinear)", None)
+        if p.reference > N:
+            raise ConfigError("plant.reference", f"an operating point in 1..{N}", p.reference)
+        if p.q_max is None:
+            raise ConfigError("plant.q_max", "the two pump limits (flows are saturated to "
+                              "[0, q_max]; required for plant.simulate: nonlinear)", None)
+        op = p.operating_points[p.reference - 1]
+        params = self.four_tank_parameters()
+        q_ref = np.array(op.q_s, dtype=float)
+        q_max = np.array(p.q_max, dtype=float)
+        if np.any(q_ref < 0) or np.any(q_ref > q_max):
+            raise ConfigError("plant.q_max", f"pump limits above the reference flows q_s = "
+                              f"{q_ref.tolist()}", p.q_max)
+        if p.reference_levels == "table":
+            h_ref = np.array(op.h_s, dtype=float)
+        else:
+            h_ref = four_tank_equilibrium(params, q_ref)
+        return NonlinearFourTank(params, h_ref, q_ref, q_max)
 
     def four_tank_parameters(self):
         from mmctl.core.models import FourTankParameters

@@ -59,6 +59,7 @@ class Experiment:
         return simulate(
             self.model, self.ism, ctrl, self.config.x0, self.schedule, self.disturbance,
             self.sim, recorder, self.config.x_lower, self.config.x_upper, stop=stop,
+            plant=self.config.tank,
         )
 
 
@@ -88,8 +89,12 @@ def build(cfg: Config) -> Experiment:
         duration=c.simulation.duration, step=c.simulation.step, Ts=mp.Ts,
         record_every=c.simulation.record_every, divergence_bound=c.simulation.divergence_bound,
     )
+    if cfg.tank is not None:  # one physical plant: alpha only labels the reference point
+        schedule = Schedule(np.array([0.0]), np.array([c.plant.reference - 1]))
+    else:
+        schedule = Schedule(cfg.switch_times, cfg.switch_models)
     return Experiment(
-        cfg, model, ism, settings, Schedule(cfg.switch_times, cfg.switch_models),
+        cfg, model, ism, settings, schedule,
         Disturbance(exprs, cfg.m), sim,
     )
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from mmctl.trace import Trace
 
-FIGURES = (1, 2, 3, 4)
+FIGURES = (1, 2, 3, 4, 5)  # 5: levels and flows, only for the nonlinear plant
 
 
 def _bounds_over_time(trace: Trace, key: str) -> np.ndarray | None:
@@ -140,7 +140,35 @@ def fig4(trace: Trace) -> plt.Figure:
     return fig
 
 
-_DRAW = {1: fig1, 2: fig2, 3: fig3, 4: fig4}
+def fig5(trace: Trace) -> plt.Figure:
+    """Nonlinear plant: levels h(t) (dotted: reference levels) and saturated pump flows q(t)
+    (dashed red: the pump limits), in physical units."""
+    t, h, q = trace["t"], trace["h"], trace["q"]
+    unit = trace.plant_attrs.get("flow_unit", "")
+    href = trace.plant_attrs.get("h_ref")
+    qmax = trace.plant_attrs.get("q_max")
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
+    for i in range(h.shape[1]):
+        (line,) = ax1.plot(t, h[:, i], lw=1.2, label=f"$h_{i + 1}$")
+        if href is not None:
+            ax1.axhline(float(np.asarray(href)[i]), color=line.get_color(), ls=":", lw=0.9)
+    ax1.set_ylabel("level [m]")
+    ax1.legend(fontsize="small", ncol=4)
+    ax1.set_title("Fig. 5: nonlinear plant, levels (dotted: reference) and pump flows")
+    for j in range(q.shape[1]):
+        ax2.plot(t, q[:, j], lw=0.6, label=f"$q_{'ab'[j] if q.shape[1] == 2 else j + 1}$")
+    if qmax is not None:
+        for b in np.asarray(qmax, dtype=float):
+            ax2.axhline(b, color="r", ls="--", lw=0.9)
+    ax2.axhline(0.0, color="r", ls="--", lw=0.9)
+    ax2.set_ylabel(f"flow [{unit}]")
+    ax2.set_xlabel("t [s]")
+    ax2.legend(fontsize="small", ncol=2)
+    fig.tight_layout()
+    return fig
+
+
+_DRAW = {1: fig1, 2: fig2, 3: fig3, 4: fig4, 5: fig5}
 
 
 def save_figures(trace: Trace, out: str | Path, figures=FIGURES, formats=("png",)) -> list[Path]:
@@ -149,6 +177,8 @@ def save_figures(trace: Trace, out: str | Path, figures=FIGURES, formats=("png",
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for k in figures:
+        if k == 5 and not trace.nonlinear:
+            continue
         fig = _DRAW[k](trace)
         for fmt in formats:
             p = out / f"fig{k}.{fmt}"
@@ -194,20 +224,73 @@ def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -
     return fig
 
 
+_SIGNAL_LABELS = {
+    "x": ("x_{{{i}}}", "state x (deviation)"),
+    "u0": ("u_{{0,{i}}}", "MPC input u0"),
+    "u": ("u_{{{i}}}", "total input u = u0 + u1 (recorded steps)"),
+    "s": ("s_{{{i}}}", "sliding variable s"),
+    "h": ("h_{{{i}}}", "levels h [m]"),
+    "q": ("q_{{{i}}}", "pump flows q"),
+}
+
+
+def _overlay_axes(axes, traces: list[Trace], labels: list[str], key: str) -> None:
+    """Draw signal ``key`` of every trace, one component per axis."""
+    sym, _ = _SIGNAL_LABELS[key]
+    for tr, label in zip(traces, labels, strict=True):
+        if key not in tr.data:
+            continue
+        y = tr[key]
+        for i in range(min(len(axes), y.shape[1])):
+            if key == "u0":
+                axes[i].step(tr["t"], y[:, i], where="post", lw=1.1, label=label)
+            else:
+                axes[i].plot(tr["t"], y[:, i], lw=0.6 if key in ("u", "s") else 1.1, label=label)
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(f"${sym.format(i=i + 1)}$")
+
+
+def overlay_plot(traces: list[Trace], labels: list[str], key: str) -> plt.Figure:
+    """One signal of several runs overlaid: x, u0, u, s, h, q (a panel per component) or J."""
+    if key == "J":
+        fig, ax = plt.subplots(figsize=(8, 3.6))
+        positive = True
+        for tr, label in zip(traces, labels, strict=True):
+            J = tr.mpc["J"]
+            positive &= bool(np.all(J > 0))
+            ax.step(tr.mpc["t"], J, where="post", lw=1.1, label=label)
+        if positive:
+            ax.set_yscale("log")
+        ax.set_ylabel("J")
+        ax.set_xlabel("t [s]")
+        ax.set_title("cost J(t_k) of the applied plan")
+        ax.legend(fontsize="small", ncol=min(len(labels), 3))
+        fig.tight_layout()
+        return fig
+    k = max(tr[key].shape[1] for tr in traces if key in tr.data)
+    fig, axes = plt.subplots(k, 1, figsize=(8, 1.5 * k + 1.0), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    _overlay_axes(axes, traces, labels, key)
+    if key == "h":
+        for tr in traces[:1]:
+            ref = tr.plant_attrs.get("h_ref")
+            if ref is not None:
+                for i, ax in enumerate(axes):
+                    ax.axhline(float(np.asarray(ref)[i]), color="0.5", ls=":", lw=0.9)
+    axes[0].legend(fontsize="small", ncol=min(len(labels), 3))
+    axes[0].set_title(_SIGNAL_LABELS[key][1])
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    return fig
+
+
 def compare_plot(traces: list[Trace], labels: list[str]) -> plt.Figure:
     """Overlay the states and inputs u0 of several runs."""
     n = traces[0]["x"].shape[1]
     m = traces[0]["u0"].shape[1]
     fig, axes = plt.subplots(n + m, 1, figsize=(8, 1.5 * (n + m) + 0.8), sharex=True)
-    for tr, label in zip(traces, labels, strict=True):
-        for i in range(min(n, tr["x"].shape[1])):
-            axes[i].plot(tr["t"], tr["x"][:, i], lw=1.1, label=label)
-        for j in range(min(m, tr["u0"].shape[1])):
-            axes[n + j].step(tr["t"], tr["u0"][:, j], where="post", lw=1.1, label=label)
-    for i in range(n):
-        axes[i].set_ylabel(f"$x_{i + 1}$")
-    for j in range(m):
-        axes[n + j].set_ylabel(f"$u_{{0,{j + 1}}}$")
+    _overlay_axes(axes[:n], traces, labels, "x")
+    _overlay_axes(axes[n:], traces, labels, "u0")
     axes[0].legend(fontsize="small", ncol=min(len(labels), 4))
     axes[0].set_title("comparison of runs")
     axes[-1].set_xlabel("t [s]")

@@ -1,4 +1,5 @@
-"""One run on disk: DIR/config.yaml, DIR/traces.h5, DIR/summary.json, DIR/fig1..4.png."""
+"""One run on disk: DIR/config.yaml, DIR/traces.h5, DIR/summary.json, DIR/fig1..4.png (and
+fig5.png, levels and flows, for the nonlinear plant)."""
 
 from __future__ import annotations
 
@@ -71,7 +72,7 @@ def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> Path:
 def _is_run_dir(path: Path) -> bool:
     """Only what mmctl writes, and a summary or a trace (a lone config.yaml is the user's)."""
     names = {p.name for p in path.iterdir()}
-    allowed = set(RUN_MARKERS) | {f"fig{k}.{e}" for k in range(1, 5) for e in ("png", "pdf", "svg")}
+    allowed = set(RUN_MARKERS) | {f"fig{k}.{e}" for k in range(1, 6) for e in ("png", "pdf", "svg")}
     allowed |= {"summary.json.tmp"}
     evidence = {"summary.json", "traces.h5", "traces.h5.partial"}
     return bool(names & evidence) and names <= allowed
@@ -149,6 +150,9 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
         attrs={"x_lower": cfg.x_lower, "x_upper": cfg.x_upper, "u_lower": cfg.u_lower,
                "u_upper": cfg.u_upper, "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed,
                "provenance": json.dumps(prov), "controller_kind": cfg.cfg.controller.kind},
+        plant=None if cfg.tank is None else {
+            "h_ref": cfg.tank.h_ref, "q_ref": cfg.tank.q_ref, "q_max": cfg.tank.q_max,
+            "flow_unit": cfg.cfg.plant.flow_unit, "h_unit": "m"},
     )
     writer.set_attrs(u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper)
     try:
@@ -172,7 +176,10 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
         "status": status,
         "mmctl_version": __version__,
         "controller": cfg.cfg.controller.kind,
+        "plant": "nonlinear" if cfg.tank is not None else "linear",
         "ise": result.ise,
+        "input_effort": result.input_effort,
+        "input_effort_u0": result.input_effort_u0,
         "final_norm_x": float(np.linalg.norm(result.x_final)),
         "max_abs_s": result.max_abs_s,
         "max_state_violation": result.max_violation,

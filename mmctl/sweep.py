@@ -31,7 +31,8 @@ from mmctl.errors import ConfigError, RunError
 from mmctl.sweepspec import RunSpec, SweepSpec, format_value
 
 METRICS = (
-    "ise", "final_norm_x", "max_abs_s", "max_state_violation", "max_state_violation_all_models",
+    "ise", "input_effort", "input_effort_u0", "final_norm_x", "max_abs_s", "max_state_violation",
+    "max_state_violation_all_models",
     "samples", "solved", "softened", "failed", "fine_steps", "wall_time", "time_per_sample",
     "time_per_fine_step",
 )

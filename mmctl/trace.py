@@ -7,13 +7,16 @@ Layout (a contract other tools rely on):
   iterations, solve_time`` and also ``U, V, gap, mu_iterations, mu_time, qp_time, qp_status``;
   attributes ``u0_lower, u0_upper``;
 * root attributes ``config`` (resolved YAML), ``mmctl_version``, ``complete`` (true only once
-  the run finished), plus ``x_lower, x_upper`` (per-model boxes) and ``status``.
+  the run finished), plus ``x_lower, x_upper`` (per-model boxes) and ``status``;
+* group ``plant``, only with the nonlinear four-tank plant - rows aligned with ``t``:
+  ``h`` levels (m), ``q`` saturated pump flows and ``q_out`` tank outflows (input unit,
+  attribute ``flow_unit``); attributes ``h_ref, q_ref, q_max``.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
@@ -23,6 +26,7 @@ from mmctl import __version__
 from mmctl.core.controller import ControllerStep
 
 FINE_FIELDS = ("t", "x", "u", "u0", "u1", "s", "phi", "alpha")
+PLANT_FIELDS = ("h", "q", "q_out")
 STR = h5py.string_dtype("utf-8")
 
 
@@ -34,7 +38,7 @@ class TraceWriter:
     """
 
     def __init__(self, path: str | Path, *, n: int, m: int, N: int, Np: int, config_yaml: str,
-                 attrs: dict | None = None, chunk: int = 8192) -> None:
+                 attrs: dict | None = None, chunk: int = 8192, plant: dict | None = None) -> None:
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         self._f = h5py.File(self.partial, "w")
@@ -52,6 +56,15 @@ class TraceWriter:
             dtype = np.int16 if name == "alpha" else np.float64
             f.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
                              chunks=(chunk, *shape))
+        self._fields = {k: k for k in FINE_FIELDS}
+        if plant is not None:  # physical levels and flows of the nonlinear plant
+            gp = f.create_group("plant")
+            for k, v in plant.items():
+                gp.attrs[k] = v
+            for name, shape in (("h", (n,)), ("q", (m,)), ("q_out", (n,))):
+                gp.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape),
+                                  dtype=np.float64, chunks=(chunk, *shape))
+                self._fields[name] = f"plant/{name}"
         g = f.create_group("mpc")
         mshapes = {"t": ((), float), "x": ((n,), float), "u0": ((m,), float),
                    "U": ((m * Np,), float), "mu": ((N,), float), "J": ((), float),
@@ -63,13 +76,13 @@ class TraceWriter:
         for name, (shape, dtype) in mshapes.items():
             g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
                              chunks=(256, *shape))
-        self._fine: dict[str, list[np.ndarray]] = {k: [] for k in FINE_FIELDS}
+        self._fine: dict[str, list[np.ndarray]] = {k: [] for k in self._fields}
         self._fine_rows = 0
         self._mpc: dict[str, list] = {k: [] for k in mshapes}
 
     # Recorder protocol ------------------------------------------------------------------
     def fine(self, block: dict[str, np.ndarray]) -> None:
-        for k in FINE_FIELDS:
+        for k in self._fields:
             self._fine[k].append(np.asarray(block[k]))
         self._fine_rows += len(block["t"])
         if self._fine_rows >= self._chunk:
@@ -105,8 +118,8 @@ class TraceWriter:
     def _flush_fine(self) -> None:
         if not self._fine_rows:
             return
-        for k in FINE_FIELDS:
-            self._append(self._f[k], np.concatenate(self._fine[k]))
+        for k, where in self._fields.items():
+            self._append(self._f[where], np.concatenate(self._fine[k]))
             self._fine[k] = []
         self._fine_rows = 0
         self._f.flush()  # what is on disk stays readable if the process is killed
@@ -145,6 +158,12 @@ class Trace:
     mpc: dict[str, np.ndarray]
     attrs: dict
     mpc_attrs: dict
+    plant_attrs: dict = field(default_factory=dict)
+
+    @property
+    def nonlinear(self) -> bool:
+        """Whether the trace holds the levels and flows of the nonlinear plant."""
+        return "h" in self.data
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.data[key]
@@ -154,6 +173,10 @@ def read_trace(path: str | Path) -> Trace:
     path = Path(path)
     with h5py.File(path, "r") as f:
         data = {k: f[k][()] for k in FINE_FIELDS if k in f}
+        plant_attrs = {}
+        if "plant" in f:
+            data.update({k: f["plant"][k][()] for k in PLANT_FIELDS if k in f["plant"]})
+            plant_attrs = {k: _attr(v) for k, v in f["plant"].attrs.items()}
         mpc = {}
         for k, ds in f["mpc"].items():
             v = ds[()]
@@ -162,7 +185,7 @@ def read_trace(path: str | Path) -> Trace:
             mpc[k] = v
         attrs = {k: _attr(v) for k, v in f.attrs.items()}
         mpc_attrs = {k: _attr(v) for k, v in f["mpc"].attrs.items()}
-    return Trace(data, mpc, attrs, mpc_attrs)
+    return Trace(data, mpc, attrs, mpc_attrs, plant_attrs)
 
 
 def _attr(v: object) -> object:

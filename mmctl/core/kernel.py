@@ -2,10 +2,13 @@
 
 One call advances the plant over the fine steps of one sample interval (Section III-A):
 s = B+(x - x0) - int u0 (5), u1 = -beta(x) s/||s|| (6), x+ = Ad x + Bd (u0 + u1 + phi) with
-the exact ZOH matrices of the active model alpha. The disturbance samples ``phi`` and the
-model indices ``alpha`` are computed beforehand (vectorised), so any expression stays
-allowed. The numba-compiled kernel is the default; ``MMCTL_JIT=0`` runs the same function
-interpreted (slow; the reference the tests compare the compiled one with).
+the exact ZOH matrices of the active model alpha. With ``tank`` set, the plant is instead the
+nonlinear tank cascade of :class:`~mmctl.core.models.NonlinearFourTank`, stepped by explicit
+Euler on the levels h = href + x with saturated pump flows and mass-conserving outflows.
+The disturbance samples ``phi`` and the model indices ``alpha`` are computed beforehand
+(vectorised), so any expression stays allowed. The numba-compiled kernel is the default;
+``MMCTL_JIT=0`` runs the same function interpreted (slow; the reference the tests compare
+the compiled one with).
 """
 
 from __future__ import annotations
@@ -19,13 +22,23 @@ Kernel = Callable[..., None]
 
 
 def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled,
-               j0, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc) -> int:
+               j0, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc,
+               tank, area, aout, drain, G, href, qref, qlo, qhi, fscale, H, QP, QO) -> int:
     """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps.
 
     Steps j = j0, j0 + rec, ... are written to the rows of X, S, U1 (state, sliding variable and
     u1 at the start of the step). ``acc`` accumulates the run metrics over every step:
     acc[0] += ||x||^2 tau (ISE), acc[1] = max |s_i|, acc[2] = max violation of the active
-    model's box (lo[alpha], hi[alpha]), acc[3] = max violation of the box (lo_all, hi_all).
+    model's box (lo[alpha], hi[alpha]), acc[3] = max violation of the box (lo_all, hi_all),
+    acc[4] += ||u0 + u1||^2 tau (input effort), acc[5] += ||u0||^2 tau (that of the MPC part).
+
+    Nonlinear tanks (``tank`` true; the Ad, Bd arguments are then unused): the pump flows
+    q = clip(qref + u0 + u1 + phi, qlo, qhi) (input unit) enter tank k at the rate
+    (G q)_k (m^3/s, G = Gamma * flow scale); tank k loses aout_k sqrt(h_k) (aout = a sqrt(2g)),
+    never more than it holds plus what enters it during the step, into tank drain[k] (or out
+    of the process when -1; drain[k] < k); then h_k += tau (inflow_k - outflow_k) / area_k.
+    So the volume of every tank changes by exactly tau times its net flow (mass balance).
+    Recorded rows also get H = levels (m), QP = pump flows and QO = outflows (input unit).
 
     Returns -1, or the index of the first step whose state is not finite or exceeds ``bound``
     in absolute value (the loop stops there, before recording that step).
@@ -38,7 +51,12 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     s = np.empty(m)
     v = np.empty(m)
     xn = np.empty(n)
+    qv = np.empty(m)
+    fin = np.empty(n)
+    fout = np.empty(n)
     ise = acc[0]
+    effort = acc[4]
+    effort0 = acc[5]
     smax = acc[1]
     vmax = acc[2]
     vmax_all = acc[3]
@@ -81,23 +99,64 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
         record = countdown == 0
         for i in range(m):
             u1 = coef * s[i]
-            v[i] = u0[i] + u1 + phi[j, i]
+            ui = u0[i] + u1
+            effort += ui * ui * tau
+            effort0 += u0[i] * u0[i] * tau
+            v[i] = ui + phi[j, i]
             if record:
                 S[r, i] = s[i]
                 U1[r, i] = u1
+        if tank:
+            for i in range(m):
+                qi = qref[i] + v[i]
+                if qi < qlo[i]:
+                    qi = qlo[i]
+                if qi > qhi[i]:
+                    qi = qhi[i]
+                qv[i] = qi
+            for k in range(n):
+                f = 0.0
+                for i in range(m):
+                    f += G[k, i] * qv[i]
+                fin[k] = f
+            for kk in range(n):
+                k = n - 1 - kk
+                hk = href[k] + x[k]
+                out = 0.0
+                if hk > 0.0:
+                    out = aout[k] * np.sqrt(hk)
+                    cap = area[k] * hk / tau + fin[k]
+                    if out > cap:
+                        out = cap
+                fout[k] = out
+                if drain[k] >= 0:
+                    fin[drain[k]] += out
         if record:
             for k in range(n):
                 X[r, k] = x[k]
+            if tank:
+                for k in range(n):
+                    H[r, k] = href[k] + x[k]
+                    QO[r, k] = fout[k] / fscale
+                for i in range(m):
+                    QP[r, i] = qv[i]
             r += 1
             countdown = rec
         countdown -= 1
-        for q in range(n):
-            xq = 0.0
+        if tank:
             for k in range(n):
-                xq += Ad[a, q, k] * x[k]
-            for i in range(m):
-                xq += Bd[a, q, i] * v[i]
-            xn[q] = xq
+                xk = x[k] + tau * (fin[k] - fout[k]) / area[k]
+                if href[k] + xk < 0.0:  # only by rounding: the outflow is capped
+                    xk = -href[k]
+                xn[k] = xk
+        else:
+            for q in range(n):
+                xq = 0.0
+                for k in range(n):
+                    xq += Ad[a, q, k] * x[k]
+                for i in range(m):
+                    xq += Bd[a, q, i] * v[i]
+                xn[q] = xq
         for q in range(n):
             x[q] = xn[q]
         for i in range(m):
@@ -106,6 +165,8 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     acc[1] = smax
     acc[2] = vmax
     acc[3] = vmax_all
+    acc[4] = effort
+    acc[5] = effort0
     return stop
 
 

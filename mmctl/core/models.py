@@ -126,3 +126,75 @@ def four_tank_multimodel(
     """
     A = np.stack([four_tank_A(p, op.h_s) for op in points])
     return MultiModel(A=A, B=four_tank_B(p))
+
+
+@dataclass(frozen=True)
+class NonlinearFourTank:
+    """The physical quadruple-tank process behind the linearisations of Section IV.
+
+    With levels h (m) and pump flows q (in the input unit, m^3/h by default),
+
+        S h_1' = -a_1 sqrt(2 g h_1) + a_3 sqrt(2 g h_3) + gamma_a q_a c
+        S h_2' = -a_2 sqrt(2 g h_2) + a_4 sqrt(2 g h_4) + gamma_b q_b c
+        S h_3' = -a_3 sqrt(2 g h_3) + (1 - gamma_b) q_b c
+        S h_4' = -a_4 sqrt(2 g h_4) + (1 - gamma_a) q_a c
+
+    with c = ``flow_scale`` (1/3600 for m^3/h). Its Jacobian at (h_s, q) is exactly the
+    A^alpha, B of :func:`four_tank_A` and :func:`four_tank_B`. The deviation variables the
+    controller sees are x = h - h_ref and u = q - q_ref around one reference point.
+
+    Attributes
+    ----------
+    params
+        Physical parameters.
+    h_ref, q_ref
+        Levels (4,) and flows (2,) the deviations x and u are taken from.
+    q_max
+        Pump limits (2,), input unit; the flows are saturated to [0, q_max].
+    """
+
+    params: FourTankParameters
+    h_ref: np.ndarray
+    q_ref: np.ndarray
+    q_max: np.ndarray
+
+    # tank k drains into tank DRAIN[k] (-1: out of the process); upper tanks have the
+    # higher indices, so processing the tanks from the last one down sees every inflow
+    DRAIN = (-1, -1, 0, 1)
+
+    @property
+    def split(self) -> np.ndarray:
+        """Valve matrix Gamma (4, 2): the share of each pump's flow that enters each tank."""
+        ga, gb = self.params.gamma_a, self.params.gamma_b
+        return np.array([[ga, 0.0], [0.0, gb], [0.0, 1.0 - gb], [1.0 - ga, 0.0]])
+
+    def outflows(self, h: np.ndarray) -> np.ndarray:
+        """Torricelli outflows a_i sqrt(2 g h_i), m^3/s (zero for an empty tank)."""
+        p = self.params
+        return np.asarray(p.a) * np.sqrt(2.0 * p.g * np.maximum(np.asarray(h, float), 0.0))
+
+    def rhs(self, h: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """dh/dt (m/s) at levels ``h`` and pump flows ``q`` (input unit), no saturation."""
+        out = self.outflows(h)
+        inflow = self.split @ np.asarray(q, float) * self.params.flow_scale
+        for k, d in enumerate(self.DRAIN):
+            if d >= 0:
+                inflow[d] += out[k]
+        return (inflow - out) / self.params.S
+
+
+def four_tank_equilibrium(p: FourTankParameters, q: Sequence[float]) -> np.ndarray:
+    """Levels (4,) at which constant pump flows ``q`` hold the nonlinear plant at rest.
+
+    Closed form: the lower tanks 3, 4 balance their pump share, then tanks 1, 2 their pump
+    share plus the flow from above (a_i sqrt(2 g h_i) = inflow_i).
+    """
+    a = np.asarray(p.a)
+    c = p.flow_scale
+    qa, qb = float(q[0]), float(q[1])
+    f3 = (1.0 - p.gamma_b) * qb * c
+    f4 = (1.0 - p.gamma_a) * qa * c
+    f1 = p.gamma_a * qa * c + f3
+    f2 = p.gamma_b * qb * c + f4
+    flows = np.array([f1, f2, f3, f4])
+    return (flows / a) ** 2 / (2.0 * p.g)

@@ -6,6 +6,10 @@ recomputed at every fine step tau_i from s = B+(x - x0) - int u0 (5). Over one f
 plant x' = A^alpha x + B(u + phi) is integrated exactly under a zero-order hold of u and phi
 (x+ = Ad x + Bd (u + phi(t_i))), so the only discretisation error is that of holding the
 switching term and the disturbance for tau_i, which is the ISM's own sampling.
+
+With a :class:`~mmctl.core.models.NonlinearFourTank` the plant is the physical tank cascade
+instead (explicit Euler on the levels, flows saturated, levels kept >= 0); the controller and
+the ISM are unchanged and see x = h - h_ref.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from mmctl.core.controller import STATUSES, ControllerStep
 from mmctl.core.discretize import zoh
 from mmctl.core.ism import ISMLaw
 from mmctl.core.kernel import get_kernel
-from mmctl.core.models import MultiModel
+from mmctl.core.models import MultiModel, NonlinearFourTank
 from mmctl.errors import Interrupted
 
 
@@ -36,7 +40,8 @@ class Recorder(Protocol):
     """Receives the trace as it is produced (the core keeps no files)."""
 
     def fine(self, block: dict[str, np.ndarray]) -> None:
-        """Recorded fine steps: t (K,), x (K,n), u, u0, u1 (K,m), s (K,m), phi (K,m), alpha (K,)."""
+        """Recorded fine steps: t (K,), x (K,n), u, u0, u1 (K,m), s (K,m), phi (K,m), alpha (K,);
+        with the nonlinear plant also h (K,n) levels, q (K,m) pump flows, q_out (K,n) outflows."""
 
     def sample(self, t: float, x: np.ndarray, step: ControllerStep) -> None:
         """One controller sample."""
@@ -79,6 +84,8 @@ class SimulationResult:
 
     x_final: np.ndarray
     ise: float
+    input_effort: float
+    input_effort_u0: float
     max_abs_s: float
     max_violation: float
     max_violation_all: float
@@ -104,6 +111,7 @@ def simulate(
     x_lower: np.ndarray,
     x_upper: np.ndarray,
     stop: Callable[[], str | None] | None = None,
+    plant: NonlinearFourTank | None = None,
 ) -> SimulationResult:
     """Run the closed loop and stream the trace to ``recorder``.
 
@@ -111,6 +119,8 @@ def simulate(
     against the box of the active model, ``max_violation_all`` against every model's box.
     ``stop`` is polled before every sample; when it returns a reason, :class:`Interrupted` is
     raised there, so that the recorder is never interrupted half-way through a write.
+    ``plant``: simulate this nonlinear four-tank process instead of the linear ``model``
+    (which the controller was designed on); ``schedule`` then only labels the trace.
     """
     n, m = model.n, model.m
     tau = settings.step
@@ -128,7 +138,25 @@ def simulate(
     hi = np.ascontiguousarray(x_upper, dtype=float)
     lo_all = np.ascontiguousarray(lo.max(axis=0))  # the intersection of all boxes
     hi_all = np.ascontiguousarray(hi.min(axis=0))
-    acc = np.zeros(4)  # ISE, max |s|, max violation (active box), max violation (all boxes)
+    acc = np.zeros(6)  # ISE, max |s|, max violation (active box, all), effort of u and of u0
+    tank = plant is not None
+    if tank:
+        pp = plant.params
+        area = np.full(n, float(pp.S))
+        aout = np.asarray(pp.a, dtype=float) * np.sqrt(2.0 * pp.g)
+        drain = np.array(plant.DRAIN, dtype=np.int64)
+        G = np.ascontiguousarray(plant.split * pp.flow_scale)
+        href = np.asarray(plant.h_ref, dtype=float)
+        qref = np.asarray(plant.q_ref, dtype=float)
+        qlo, qhi = np.zeros(m), np.asarray(plant.q_max, dtype=float)
+        fscale = float(pp.flow_scale)
+    else:
+        area = aout = href = np.zeros(n)
+        drain = np.zeros(n, dtype=np.int64)
+        G = np.zeros((n, m))
+        qref = qlo = qhi = np.zeros(m)
+        fscale = 1.0
+    nl = (tank, area, aout, drain, G, href, qref, qlo, qhi, fscale)
     counts = dict.fromkeys(STATUSES, 0)
     ctrl_time = 0.0
     fine_time = 0.0
@@ -138,7 +166,8 @@ def simulate(
     j0 = time.perf_counter()  # compile (or load from numba's cache) outside the timed loop
     kernel(x.copy(), x0, int_u0.copy(), np.zeros(m), tau, Bp, Ad, Bd, np.zeros(0, dtype=np.int64),
            np.zeros((0, m)), gain, offset, bmax, enabled, 0, rec, lo, hi, lo_all, hi_all, 1.0,
-           np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), np.zeros(4))
+           np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), np.zeros(6), *nl,
+           np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, n)))
     bound = float(settings.divergence_bound)
     status = "complete"
     diverged_at = None
@@ -173,39 +202,46 @@ def simulate(
             X = np.empty((nrec, n))
             S = np.empty((nrec, m))
             U1 = np.empty((nrec, m))
+            H = np.empty((nrec if tank else 0, n))
+            QP = np.empty((nrec if tank else 0, m))
+            QO = np.empty((nrec if tank else 0, n))
             f0 = time.perf_counter()
             if not np.all(np.abs(u0) <= bound):  # also catches NaN
                 bad = 0
             else:
                 bad = kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
-                             enabled, first, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc)
+                             enabled, first, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc,
+                             *nl, H, QP, QO)
             fine_time += time.perf_counter() - f0
             if bad >= 0:  # keep what was recorded before the state left the bound
                 status, diverged_at = "diverged", float(t[bad])
                 nrec = len(range(first, bad, rec))
                 X, S, U1 = X[:nrec], S[:nrec], U1[:nrec]
+                H, QP, QO = H[:nrec], QP[:nrec], QO[:nrec]
             if nrec:
                 sel = slice(first, first + rec * (nrec - 1) + 1, rec)
                 U0 = np.broadcast_to(u0, (nrec, m))
-                recorder.fine(
-                    {
-                        "t": t[sel],
-                        "x": X,
-                        "u": U0 + U1,
-                        "u0": np.array(U0),
-                        "u1": U1,
-                        "s": S,
-                        "phi": phi[sel],
-                        "alpha": alpha[sel] + 1,
-                    }
-                )
+                block = {
+                    "t": t[sel],
+                    "x": X,
+                    "u": U0 + U1,
+                    "u0": np.array(U0),
+                    "u1": U1,
+                    "s": S,
+                    "phi": phi[sel],
+                    "alpha": alpha[sel] + 1,
+                }
+                if tank:
+                    block.update(h=H, q=QP, q_out=QO)
+                recorder.fine(block)
             i0 += nk
         if status != "complete":
             break
     if status == "complete" and not np.all(np.abs(x) <= bound):  # the state after the last step
         status, diverged_at = "diverged", total * tau
     return SimulationResult(
-        x_final=x, ise=float(acc[0]), max_abs_s=float(acc[1]), max_violation=float(acc[2]),
+        x_final=x, ise=float(acc[0]), input_effort=float(acc[4]),
+        input_effort_u0=float(acc[5]), max_abs_s=float(acc[1]), max_violation=float(acc[2]),
         max_violation_all=float(acc[3]), status_counts=counts, samples=k,
         fine_steps=total if diverged_at is None else round(diverged_at / tau),
         controller_time=ctrl_time, fine_time=fine_time, status=status, diverged_at=diverged_at,
