@@ -360,6 +360,49 @@ def sweep(
 
 @app.command()
 @_clean_errors
+def compare(
+    config: ConfigArg,
+    controllers: Annotated[str, typer.Option("--controllers", "-c", help="Comma-separated "
+                           "controller kinds: ism_minmax, ism_minmax_full, ism_minmax_exact, "
+                           "minmax, ism_nominal, nominal.")] = "ism_minmax,minmax,ism_nominal,nominal",
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Comparison folder (default: "
+                   "a new folder under runs/).")] = None,
+    set_: SetOpt = None,
+    workers: Annotated[int, typer.Option("--workers", "-w", min=1, help="Parallel runs.")] = 1,
+    resume: Annotated[bool, typer.Option("--resume", help="Complete an interrupted comparison.")] = False,
+    run_figures: Annotated[bool, typer.Option("--run-figures", help="Also draw Fig. 1-4 of "
+                           "every run.")] = False,
+    format_: Annotated[str, typer.Option("--format", help="png,pdf,svg")] = "png",
+) -> None:
+    """Run several controllers on the same plant, disturbance and schedule; write overlay
+    figures (compare_x, _u0, _u, _s, _J, and _h, _q for the nonlinear plant) and a metrics
+    table (compare.md, compare.csv: ISE, max violation, max |s|, input effort, time per sample).
+
+    Exit code 0 when every controller finished, 1 when one diverged or failed.
+    """
+    from mmctl.compare import markdown_table, parse_kinds, run_compare
+    from mmctl.config import apply_overrides, read_yaml, validate
+
+    kinds = parse_kinds(controllers)
+    formats = _csv_list(format_, "--format", {"png", "pdf", "svg"}) or ["png"]
+    base = apply_overrides(read_yaml(config), set_ or [])
+    cfg = validate(base)
+    if out is None:
+        from mmctl.rundir import fresh_run_dir
+
+        out = fresh_run_dir(f"compare-{cfg.name}")
+    res = run_compare(base, kinds, out, str(config), workers=workers, resume=resume,
+                      run_figures=run_figures, formats=formats)
+    typer.echo(f"comparison written to {res.out}")
+    typer.echo(markdown_table(res.rows), nl=False)
+    for p in res.figures:
+        typer.echo(str(p))
+    if any(r["status"] != "ok" for r in res.rows):
+        raise typer.Exit(1)
+
+
+@app.command()
+@_clean_errors
 def plot(
     paths: Annotated[list[Path], typer.Argument(help="A traces.h5 or run folder; a sweep folder "
                      "(with --x/--metric); or several runs (with --compare).")],

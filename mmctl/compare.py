@@ -1,0 +1,153 @@
+"""``mmctl compare``: several controller kinds on the same plant, disturbance and schedule.
+
+A comparison is a sweep over ``controller.kind`` (so it runs in parallel, resumes and keeps
+one ordinary run folder per controller), followed by one overlay figure per signal and a
+metrics table, ``compare.csv`` and ``compare.md``:
+
+* ISE = int ||x||^2 dt, input effort = int ||u0 + u1||^2 dt and the MPC's share
+  int ||u0||^2 dt, over every fine step (the ISM's u1 chatters with amplitude beta, so its
+  effort is about beta^2 times the duration);
+* max violation of the active model's state box and of every model's box (the intersection);
+* max |s_i| (only with an ISM; s is not a sliding variable without one), final ||x||;
+* time per sample (the controller's mean wall time per MPC sample) and the sample statuses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mmctl.config import CONTROLLER_KINDS, validate
+from mmctl.errors import ConfigError
+
+# (column, header, format) of the metrics table
+COLUMNS = (
+    ("controller", "controller", "{}"),
+    ("status", "status", "{}"),
+    ("ise", "ISE", "{:.4g}"),
+    ("max_state_violation", "max violation", "{:.3g}"),
+    ("max_state_violation_all_models", "max violation (all boxes)", "{:.3g}"),
+    ("max_abs_s", "max abs(s)", "{:.3g}"),
+    ("input_effort", "input effort", "{:.4g}"),
+    ("input_effort_u0", "effort of u0", "{:.4g}"),
+    ("time_per_sample_ms", "time per sample [ms]", "{:.2f}"),
+    ("final_norm_x", "final norm(x)", "{:.3g}"),
+    ("samples", "samples (solved/softened/fallback/failed)", "{}"),
+)
+SIGNALS = ("x", "u0", "u", "s", "J")
+PLANT_SIGNALS = ("h", "q")
+
+
+@dataclass
+class CompareResult:
+    out: Path
+    rows: list[dict[str, Any]]
+    figures: list[Path]
+
+
+def parse_kinds(text: str) -> list[str]:
+    """``a,b,c`` -> validated list of controller kinds (each once)."""
+    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    if not kinds:
+        raise ConfigError("--controllers", f"a comma-separated list of {', '.join(CONTROLLER_KINDS)}",
+                          text)
+    for k in kinds:
+        if k not in CONTROLLER_KINDS:
+            raise ConfigError("--controllers", f"controller kinds among {', '.join(CONTROLLER_KINDS)}",
+                              k)
+    if len(set(kinds)) != len(kinds):
+        raise ConfigError("--controllers", "each controller kind once", text)
+    return kinds
+
+
+def run_compare(base: dict, kinds: list[str], out: Path, config_path: str, *, workers: int = 1,
+                resume: bool = False, run_figures: bool = False, formats=("png",),
+                stream=None) -> CompareResult:
+    """Run ``kinds`` on ``base`` into ``out`` (a sweep folder), then tabulate and overlay."""
+    from mmctl.sweep import run_sweep
+    from mmctl.sweepspec import build_sweep
+
+    for kind in kinds:  # every variant must be a valid config before anything runs
+        raw = dict(base)
+        raw["controller"] = {**(base.get("controller") or {}), "kind": kind}
+        validate(raw)
+    spec = build_sweep(base, {"controller.kind": list(kinds)}, None)
+    res = run_sweep(spec, out, config_path, workers=workers, resume=resume, plots=run_figures,
+                    stream=stream)
+    rows = [table_row(r, out) for r in res.rows]
+    write_tables(out, rows)
+    figures = overlay_figures(out, res.rows, formats)
+    return CompareResult(out, rows, figures)
+
+
+def table_row(sweep_row: dict, out: Path) -> dict[str, Any]:
+    """One row of the metrics table from a sweep row and the run's summary.json."""
+    import json
+
+    kind = sweep_row["controller.kind"]
+    row: dict[str, Any] = {"controller": kind, "status": sweep_row["status"], "dir": sweep_row["dir"]}
+    try:
+        s = json.loads((out / sweep_row["dir"] / "summary.json").read_text())
+    except (OSError, ValueError):
+        s = {}
+    if sweep_row["status"] != "ok" and not sweep_row["status"].startswith("diverged"):
+        return row
+    c = s.get("status_counts", {})
+    for key in ("ise", "max_state_violation", "max_state_violation_all_models", "max_abs_s",
+                "input_effort", "input_effort_u0", "final_norm_x"):
+        row[key] = s.get(key)
+    if not kind.startswith("ism_"):
+        row["max_abs_s"] = "n/a"
+    row["time_per_sample_ms"] = 1e3 * s["time_per_sample"] if "time_per_sample" in s else None
+    row["samples"] = "/".join(str(c.get(k, 0)) for k in ("solved", "softened", "fallback", "failed"))
+    return row
+
+
+def _cell(row: dict, key: str, fmt: str) -> str:
+    v = row.get(key)
+    if v is None or v == "":
+        return ""
+    try:
+        return fmt.format(v)
+    except (ValueError, TypeError):
+        return str(v)
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    head = "| " + " | ".join(h for _, h, _ in COLUMNS) + " |"
+    sep = "|" + "|".join("---" for _ in COLUMNS) + "|"
+    body = ["| " + " | ".join(_cell(r, k, f) for k, _, f in COLUMNS) + " |" for r in rows]
+    return "\n".join([head, sep, *body]) + "\n"
+
+
+def write_tables(out: Path, rows: list[dict[str, Any]]) -> None:
+    from mmctl.sweep import write_csv
+
+    write_csv(out / "compare.csv", [{k: r.get(k, "") for k, _, _ in COLUMNS} | {"dir": r["dir"]}
+                                    for r in rows])
+    tmp = out / "compare.md.tmp"
+    tmp.write_text(markdown_table(rows), encoding="utf-8")
+    tmp.replace(out / "compare.md")
+
+
+def overlay_figures(out: Path, sweep_rows: list[dict], formats=("png",)) -> list[Path]:
+    """compare_<signal>.<fmt> for every signal, from the runs that finished (or diverged)."""
+    from mmctl.plots import overlay_plot, save
+    from mmctl.trace import read_trace
+
+    traces, labels = [], []
+    for r in sweep_rows:
+        p = out / r["dir"] / "traces.h5"
+        if p.is_file():
+            traces.append(read_trace(p))
+            labels.append(r["controller.kind"])
+    if not traces:
+        return []
+    signals = list(SIGNALS)
+    if all(t.nonlinear for t in traces):
+        signals += PLANT_SIGNALS
+    written: list[Path] = []
+    for sig in signals:
+        written += save(overlay_plot(traces, labels, sig), out / f"compare_{sig}", formats)
+    return written
