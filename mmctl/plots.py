@@ -250,6 +250,11 @@ def _overlay_axes(axes, traces: list[Trace], labels: list[str], key: str) -> Non
         ax.set_ylabel(f"${sym.format(i=i + 1)}$")
 
 
+def _legend_columns(labels: list[str]) -> int:
+    """Up to three columns for short labels, one for long ones (they would overflow)."""
+    return min(len(labels), 3) if max(map(len, labels)) <= 20 else 1
+
+
 def overlay_plot(traces: list[Trace], labels: list[str], key: str) -> plt.Figure:
     """One signal of several runs overlaid: x, u0, u, s, h, q (a panel per component) or J."""
     if key == "J":
@@ -264,7 +269,7 @@ def overlay_plot(traces: list[Trace], labels: list[str], key: str) -> plt.Figure
         ax.set_ylabel("J")
         ax.set_xlabel("t [s]")
         ax.set_title("cost J(t_k) of the applied plan")
-        ax.legend(fontsize="small", ncol=min(len(labels), 3))
+        ax.legend(fontsize="small", ncol=_legend_columns(labels))
         fig.tight_layout()
         return fig
     k = max(tr[key].shape[1] for tr in traces if key in tr.data)
@@ -277,7 +282,7 @@ def overlay_plot(traces: list[Trace], labels: list[str], key: str) -> plt.Figure
             if ref is not None:
                 for i, ax in enumerate(axes):
                     ax.axhline(float(np.asarray(ref)[i]), color="0.5", ls=":", lw=0.9)
-    axes[0].legend(fontsize="small", ncol=min(len(labels), 3))
+    axes[0].legend(fontsize="small", ncol=_legend_columns(labels))
     axes[0].set_title(_SIGNAL_LABELS[key][1])
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
