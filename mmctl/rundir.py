@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import re
 import shutil
 import time
@@ -45,12 +46,15 @@ def fresh_run_dir(name: str, root: Path = Path("runs")) -> Path:
 RUN_MARKERS = ("config.yaml", "summary.json", "traces.h5", "traces.h5.partial")
 
 
-def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> Path:
-    """Create the run directory; an existing non-empty directory is never reused.
+def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> tuple[Path, int]:
+    """Create the run directory and lock it; an existing non-empty directory is never reused.
 
     With ``overwrite`` an existing *run* directory (one holding only what mmctl writes) is
     cleared first; any other non-empty directory is still refused, so a mistyped ``--out``
-    cannot wipe unrelated files.
+    cannot wipe unrelated files, and so is a run directory another mmctl process is writing
+    (every run holds an flock on its directory while it writes).
+
+    Returns the directory and the descriptor that holds its lock (close it when done).
     """
     if out is None:
         out = fresh_run_dir(name)
@@ -61,12 +65,36 @@ def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> Path:
         if not out.is_dir() or not _is_run_dir(out):
             raise RunError(f"{out} is not an mmctl run directory: --overwrite only replaces a "
                            "previous run")
-        shutil.rmtree(out)
+        old = _lock_dir(out)
+        if old is None:
+            raise RunError(f"{out} is being written by another mmctl process: --overwrite only "
+                           "replaces a finished run")
+        try:
+            shutil.rmtree(out)
+        finally:
+            os.close(old)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise RunError(f"cannot create run directory {out}: {exc}") from None
-    return out
+    fd = _lock_dir(out)
+    if fd is None:
+        raise RunError(f"{out} was taken by another run meanwhile; choose another --out")
+    return out, fd
+
+
+def _lock_dir(path: Path) -> int | None:
+    """An exclusive flock on the directory itself (no lock file to leave behind), or None
+    when another process holds it."""
+    import fcntl
+
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd
 
 
 def _is_run_dir(path: Path) -> bool:
@@ -128,7 +156,7 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     """
     wall0 = time.perf_counter()
     from mmctl.experiment import build  # scipy, piqp
-    from mmctl.trace import TraceWriter  # h5py
+    from mmctl.trace import TraceWriter  # noqa: F401  (h5py: counted in import_time)
 
     import_time = time.perf_counter() - wall0
     # everything that can fail on the configuration happens before the folder is touched, so
@@ -139,7 +167,18 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     design_time = time.perf_counter() - t_design
     prov = provenance(cfg.cfg.seed)
     config_yaml = to_yaml(cfg.raw)
-    out = prepare_out(out, cfg.name, overwrite)
+    out, lock = prepare_out(out, cfg.name, overwrite)
+    try:
+        return _write_run(cfg, exp, controller, out, config_yaml, prov, plots, wall0,
+                          import_time, design_time)
+    finally:
+        os.close(lock)
+
+
+def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: dict, plots: bool,
+               wall0: float, import_time: float, design_time: float) -> RunOutcome:
+    from mmctl.trace import TraceWriter
+
     try:  # exclusive creation: two runs racing for one folder cannot both get it
         with (out / "config.yaml").open("x", encoding="utf-8") as fh:
             fh.write(config_yaml)

@@ -233,3 +233,30 @@ def test_tiny_states_are_solved_cleanly(paper_raw, scale):
     d["ism"]["enabled"] = False
     _, rec, res = simulate(d)
     assert res.status_counts["solved"] == len(rec.samples)
+
+
+def test_overwrite_refuses_a_run_another_process_is_writing(paper_raw, tmp_path):
+    """Every run holds an flock on its directory while it writes; --overwrite honours it."""
+    from mmctl.config import to_yaml
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(to_yaml(short_paper(paper_raw, duration=15.0)))
+    out = tmp_path / "run"
+    assert CliRunner().invoke(app, ["run", str(cfg), "--out", str(out), "--no-plots"]).exit_code == 0
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDONLY); "
+        "fcntl.flock(fd, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(30)"), str(out)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        res = CliRunner().invoke(app, ["run", str(cfg), "--out", str(out), "--no-plots",
+                                       "--overwrite"])
+        assert res.exit_code == 2, res.output
+        assert "being written by another mmctl process" in res.output
+        assert (out / "traces.h5").is_file()  # untouched
+    finally:
+        holder.kill()
+        holder.wait()
+    time.sleep(0.1)
+    res = CliRunner().invoke(app, ["run", str(cfg), "--out", str(out), "--no-plots", "--overwrite"])
+    assert res.exit_code == 0, res.output
