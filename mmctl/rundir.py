@@ -94,6 +94,8 @@ def _lock_dir(path: Path) -> int | None:
     except BlockingIOError:
         os.close(fd)
         return None
+    except OSError:  # a file system without locks (some network mounts): run unlocked
+        pass
     return fd
 
 
