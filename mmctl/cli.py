@@ -266,8 +266,8 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
         matched = left_inverse(cfg.B) @ drift
         unmatched = drift - cfg.B @ matched
         out(f"nonlinear plant around operating point {c.plant.reference} "
-            f"({c.plant.reference_levels} levels): h_ref = {tk.h_ref} m, q_ref = {tk.q_ref}, "
-            f"q in [0, {tk.q_max}]")
+            f"({c.plant.reference_levels or 'table'} levels): h_ref = {tk.h_ref} m, "
+            f"q_ref = {tk.q_ref}, q in [0, {tk.q_max}]")
         out(f"  drift at x = 0, u = 0: matched B+ f = {matched} (input units; the ISM rejects it "
             f"with the disturbance), unmatched ||(I - B B+) f|| = {np.linalg.norm(unmatched):.3e} "
             "m/s (a steady offset)")

@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
 from mmctl.core.disturbance import compile_expression
 from mmctl.errors import ConfigError, ExpressionError
@@ -25,6 +25,13 @@ MAX_MODELS = 256
 MAX_HORIZON = 1000
 MAX_FINE_STEPS = 2_000_000_000
 
+def _no_bool(v: Any) -> Any:
+    if isinstance(v, bool):  # pydantic's lax mode would read true as 1
+        raise ValueError("an integer (not true/false)")
+    return v
+
+
+Int = Annotated[int, BeforeValidator(_no_bool)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -59,8 +66,8 @@ class PlantCfg(_Strict):
     operating_points: list[OperatingPointCfg] | None = Field(default=None, min_length=1)
     # what the closed loop integrates: the multi-model itself, or (four_tank) the physical tanks
     simulate: Literal["linear", "nonlinear"] = "linear"
-    reference: int | None = Field(default=None, ge=1)  # nonlinear: x = h - h_ref, u = q - q_s
-    reference_levels: Literal["table", "equilibrium"] = "table"
+    reference: Int | None = Field(default=None, ge=1)  # nonlinear: x = h - h_ref, u = q - q_s
+    reference_levels: Literal["table", "equilibrium"] | None = None  # nonlinear; None = table
     q_max: list[Positive] | None = Field(default=None, min_length=2, max_length=2)
 
 
@@ -72,7 +79,7 @@ class DisturbanceCfg(_Strict):
 
 class SwitchingCfg(_Strict):
     times: list[NonNeg] = Field(min_length=1)
-    models: list[int] = Field(min_length=1)
+    models: list[Int] = Field(min_length=1)
 
 
 class ISMCfg(_Strict):
@@ -83,7 +90,7 @@ class ISMCfg(_Strict):
 
 
 class MPCCfg(_Strict):
-    Np: int = Field(ge=1, le=MAX_HORIZON)
+    Np: Int = Field(ge=1, le=MAX_HORIZON)
     Ts: Positive
     Q: Any = 1.0
     R: Any = 1.0
@@ -97,17 +104,17 @@ class MPCCfg(_Strict):
     slack_quadratic: NonNeg = 1.0
     slack_tol: Positive = 1e-7
     mu_tol: Positive = 1e-10
-    mu_max_iter: int = Field(default=50, ge=1, le=10_000)
+    mu_max_iter: Int = Field(default=50, ge=1, le=10_000)
     soft_constraints: bool = True
-    qp_max_iter: int = Field(default=200, ge=1, le=100_000)
+    qp_max_iter: Int = Field(default=200, ge=1, le=100_000)
     qp_retry: bool = True
-    qp_retry_max_iter: int = Field(default=2000, ge=1, le=100_000)
+    qp_retry_max_iter: Int = Field(default=2000, ge=1, le=100_000)
 
 
 class SimulationCfg(_Strict):
     duration: Positive
     step: Positive
-    record_every: int = Field(default=1, ge=1, le=MAX_FINE_STEPS)
+    record_every: Int = Field(default=1, ge=1, le=MAX_FINE_STEPS)
     divergence_bound: Positive = 1e6
 
 
@@ -120,12 +127,12 @@ class ControllerCfg(_Strict):
 
     kind: Literal["ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax", "ism_nominal",
                   "nominal"] = "ism_minmax"
-    nominal_model: int = Field(default=1, ge=1)
+    nominal_model: Int = Field(default=1, ge=1)
 
 
 class RawConfig(_Strict):
     name: str = Field(min_length=1, max_length=200)
-    seed: int | None = None
+    seed: Int | None = None
     plant: PlantCfg
     x0: list[Finite]
     disturbance: DisturbanceCfg | None = None
@@ -224,6 +231,13 @@ class Config:
             raise ConfigError(key, "a non-empty U0 box (lower <= upper after (11) or after "
                               "intersecting per-model boxes)",
                               f"lower {self.u0_lower.tolist()} upper {self.u0_upper.tolist()}")
+        if self.tank is not None:  # the MPC must not plan flows the pumps cannot deliver
+            lo_q, hi_q = -self.tank.q_ref, self.tank.q_max - self.tank.q_ref
+            if np.any(self.u0_lower < lo_q - 1e-12) or np.any(self.u0_upper > hi_q + 1e-12):
+                raise ConfigError(key, "a U0 box inside the pump range [-q_ref, q_max - q_ref] = "
+                                  f"[{np.round(lo_q, 4).tolist()}, {np.round(hi_q, 4).tolist()}] "
+                                  "(plant.q_max)", f"U0 = [{np.round(self.u0_lower, 4).tolist()}, "
+                                  f"{np.round(self.u0_upper, 4).tolist()}]")
         sim = c.simulation
         if sim.step >= mp.Ts:
             raise ConfigError("simulation.step", f"a fine step smaller than mpc.Ts = {mp.Ts:g}",
@@ -265,7 +279,7 @@ class Config:
                 raise ConfigError("plant.B", f"an n x m matrix with n = {A.shape[1]}",
                                   f"shape {B.shape}")
             self.operating_points = None
-            for key in ("reference", "q_max"):
+            for key in ("reference", "reference_levels", "q_max"):
                 if getattr(p, key) is not None:
                     raise ConfigError(f"plant.{key}", "no nonlinear-plant key with plant.kind: "
                                       "linear", getattr(p, key))
@@ -297,7 +311,7 @@ class Config:
         """The physical four-tank plant for ``plant.simulate: nonlinear``, else None."""
         p = self.cfg.plant
         if p.simulate == "linear":
-            for key in ("reference", "q_max"):
+            for key in ("reference", "reference_levels", "q_max"):
                 if getattr(p, key) is not None:
                     raise ConfigError(f"plant.{key}", "plant.simulate: nonlinear (this key is "
                                       "only used by the nonlinear plant)", getattr(p, key))
@@ -325,7 +339,7 @@ class Config:
         if np.any(q_ref < 0) or np.any(q_ref > q_max):
             raise ConfigError("plant.q_max", f"pump limits above the reference flows q_s = "
                               f"{q_ref.tolist()}", p.q_max)
-        if p.reference_levels == "table":
+        if p.reference_levels in (None, "table"):
             h_ref = np.array(op.h_s, dtype=float)
         else:
             h_ref = four_tank_equilibrium(params, q_ref)
@@ -633,7 +647,7 @@ def validate(data: dict) -> Config:
     except ValidationError as exc:
         err = exc.errors(include_url=False)[0]
         key = _loc(err.get("loc", ()))
-        msg = err.get("msg", "invalid value")
+        msg = err.get("msg", "invalid value").removeprefix("Value error, ")
         if err.get("type") == "extra_forbidden":
             raise ConfigError(key, "a known key (unknown key; check its spelling)", None) from None
         if err.get("type") == "missing":

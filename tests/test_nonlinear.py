@@ -133,13 +133,14 @@ class PumpsOff:
                               qp_time=0.0)
 
 
-def drain(nl_raw, duration: float, step: float, record_every: int = 1):
+def drain(nl_raw, duration: float, step: float, record_every: int = 1, h0=None):
     cfg = validate(nl_raw)
     tank = cfg.tank
     rec = MemoryRecorder()
     ism = ISMLaw(left_inverse(cfg.B), 0.0, 0.0, 1.0, False)
     settings = SimulationSettings(duration=duration, step=step, Ts=1.0, record_every=record_every)
-    res = simulate(build(cfg).model, ism, PumpsOff(tank.q_ref, cfg.N), cfg.x0,
+    x0 = cfg.x0 if h0 is None else np.asarray(h0, dtype=float) - tank.h_ref
+    res = simulate(build(cfg).model, ism, PumpsOff(tank.q_ref, cfg.N), x0,
                    Schedule(np.array([0.0]), np.array([3])), lambda t: np.zeros((t.size, 2)),
                    settings, rec, cfg.x_lower, cfg.x_upper, plant=tank)
     return cfg, rec, res
@@ -162,6 +163,42 @@ def test_tanks_drain_like_torricelli_and_never_go_below_zero(nl_raw):
         assert np.max(np.abs(h[:, i] - exact)) < 2e-4  # explicit Euler, O(tau)
         assert np.all(h[t > t_empty + 1.0, i] == 0.0)
         assert np.all(qo[t > t_empty + 1.0, i] == 0.0)
+
+
+def test_outflows_are_torricelli_capped_by_what_the_tank_holds(nl_raw):
+    """Every recorded outflow is min(a sqrt(2 g h), S h / tau + inflow), the inflow including
+    what the upper tank sends down in the same step; the cap binds here (nearly empty lower
+    tanks under full upper ones, a coarse step), and every step still conserves volume."""
+    cfg = validate(nl_raw)
+    p, tank = cfg.four_tank_parameters(), cfg.tank
+    tau = 0.5
+    _, rec, _ = drain(nl_raw, duration=600.0, step=tau, h0=[1e-6, 2e-6, 0.6, 0.5])
+    h, q, qo = rec["h"], rec["q"], rec["q_out"] * p.flow_scale  # m^3/s
+    assert np.all(h >= 0.0)
+    inflow = q @ tank.split.T * p.flow_scale
+    inflow[:, 0] += qo[:, 2]
+    inflow[:, 1] += qo[:, 3]
+    torricelli = tank.outflows(h)
+    cap = p.S * h / tau + inflow
+    assert np.allclose(qo, np.minimum(torricelli, cap), rtol=1e-12, atol=1e-18)
+    capped = torricelli > cap * (1 + 1e-9)
+    assert capped[:, :2].any()  # the check is not vacuous: the cap binds on tanks 1 and 2
+    dV = p.S * np.diff(h, axis=0)
+    assert np.max(np.abs(dV - tau * (inflow - qo)[:-1])) < 8 * EPS * p.S
+
+
+def test_pump_flows_saturate_at_the_pump_limits(nl_raw):
+    """Levels below the reference drive u0 to its upper bound; with u1 and phi on top the pumps
+    saturate at q_max, and the recorded flows are exactly clip(q_ref + u + phi, 0, q_max)."""
+    raw = short(nl_raw, duration=30.0, q_max=[2.5, 2.7])
+    raw["x0"] = [-0.032, -0.033, -0.032, -0.033]
+    exp, rec, _ = run_memory(raw)
+    tank = exp.config.tank
+    q = rec["q"]
+    assert np.allclose(q, np.clip(tank.q_ref + rec["u"] + rec["phi"], 0.0, tank.q_max), rtol=0,
+                       atol=1e-12)
+    assert np.any(q == tank.q_max)  # saturation does happen
+    assert np.all(q <= tank.q_max) and np.all(q >= 0.0)
 
 
 def test_euler_integration_converges_at_first_order(nl_raw):
@@ -225,16 +262,20 @@ def test_cli_run_records_levels_and_flows_in_physical_units(nl_raw, tmp_path):
     ("sets", "key"),
     [
         (["plant.kind=linear", "plant.S=", "plant.a=", "plant.gamma=", "plant.operating_points=",
-          "plant.reference=", "plant.q_max=", "plant.A=[[[-1,0,0,0],[0,-1,0,0],[0,0,-1,0],[0,0,0,-1]]]",
+          "plant.reference=", "plant.q_max=", "plant.reference_levels=",
+          "plant.A=[[[-1,0,0,0],[0,-1,0,0],[0,0,-1,0],[0,0,0,-1]]]",
           "plant.B=[[1,0],[0,1],[0,0],[0,0]]"], "plant.simulate"),
         (["plant.reference=null"], "plant.reference"),
         (["plant.reference=7"], "plant.reference"),
         (["plant.q_max=null"], "plant.q_max"),
-        (["plant.q_max=[1.0, 4.0]"], "plant.q_max"),
+        (["plant.q_max=[1.0, 4.0]"], "plant.q_max"),  # below the reference flow q_s
         (["x0=[-0.7, 0, 0, 0]"], "x0"),
         (["switching.times=[0]", "switching.models=[1]"], "switching"),
         (["plant.simulate=linear"], "plant.reference"),
         (["plant.reference_levels=steady"], "plant.reference_levels"),
+        (["plant.reference=true"], "plant.reference"),
+        (["plant.q_max=[1.7, 2.1]"], "mpc.u0_bounds"),  # U0 beyond what the pumps deliver
+        (["plant.simulate=linear", "plant.reference=", "plant.q_max="], "plant.reference_levels"),
     ],
 )
 def test_bad_nonlinear_configs_exit_2_naming_the_key(sets, key):
