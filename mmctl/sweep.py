@@ -322,6 +322,8 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
               stream=None) -> SweepResult:
     out = Path(out)
     sweep_file = out / "sweep.yaml"
+    if out.exists() and not out.is_dir():
+        raise RunError(f"{out} exists and is not a folder: choose another --out")
     if sweep_file.exists():
         if not resume:
             raise RunError(f"{out} already holds a sweep: add --resume to complete it, or choose "

@@ -78,3 +78,11 @@ def test_compare_refuses_an_existing_folder_without_resume(paper_raw, tmp_path):
     assert again.exit_code == 2 and "--resume" in again.output
     resumed = CliRunner().invoke(app, [*args, "--resume"])
     assert resumed.exit_code == 0, resumed.output
+
+
+def test_compare_into_an_existing_file_exits_2(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("mine")
+    res = CliRunner().invoke(app, ["compare", str(PAPER_CONFIG), "-c", "ism_minmax", "-o", str(f)])
+    assert res.exit_code == 2, res.output
+    assert "not a folder" in res.output and f.read_text() == "mine"
