@@ -67,6 +67,17 @@ def section_controllers(work: Path, img: Path, workers: int, quick: bool) -> tup
     def ratio(a: str, b: str, key: str = "ise") -> str:
         return fmt(float(rows[a][key]) / float(rows[b][key]), ".3g")
 
+    def rel(a: str, b: str, key: str) -> float:
+        return abs(float(rows[a][key]) / float(rows[b][key]) - 1.0)
+
+    floor = min(float(r["max_state_violation_all_models"]) for r in res.rows
+                if r.get("max_state_violation_all_models") not in (None, ""))
+    rungs = list(tr["ism_minmax_exact"].mpc["rung"])
+    retries = rungs.count("retry")
+    others = len([r for r in rungs if r and r != "retry"])
+    ex_ise, ex_fin = rel("ism_minmax_exact", "ism_minmax", "ise"), rel("ism_minmax_exact", "ism_minmax",
+                                                                       "final_norm_x")
+
     text = f"""## 1. Every controller on the paper's example
 
 `mmctl compare configs/four_tank.yaml --controllers {",".join(CONTROLLER_KINDS)}`: the same
@@ -78,23 +89,27 @@ A^alpha and meets the matched disturbance unaided; `ism_nominal` and `nominal` u
 {markdown_table(res.rows)}
 ISE = int ||x||^2 dt, input effort = int ||u0 + u1||^2 dt (effort of u0: the MPC's part), both
 over every fine step; max violation against the active model's box (and against every model's
-box: x0 itself lies outside model 3's, so that column starts at 0.0116 for every controller);
+box: x0 itself lies outside model 3's, so that column is at least {fmt(floor)} for every
+controller);
 max abs(s) only where an ISM runs; time per sample = mean controller wall time per MPC sample.
 
 Read from the table:
 - the ISM pays: ISE without it is {ratio("minmax", "ism_minmax")} times larger with the
   min-max MPC and {ratio("nominal", "ism_nominal")} times with the nominal MPC; final norm(x)
   {fmt(float(rows["ism_minmax"]["final_norm_x"]))} with ISM, {fmt(float(rows["minmax"]["final_norm_x"]))}
-  without (the MPC designed for the nominal models leaves an offset under the disturbance's
-  non-zero mean);
+  without: the min-max MPC on the four plant models does not model the disturbance, whose
+  mean is not zero, and leaves an offset;
 - the multi-model pays too, once the ISM has removed the disturbance: ISE of `ism_nominal` /
   `ism_minmax` = {ratio("ism_nominal", "ism_minmax")};
 - `ism_minmax_full` (nN = 16 extended states) and `ism_minmax` (reduced, 10) give the same
   first move: |delta u0(0)| = {fmt(du_full)}; over the whole closed loop the moves differ by at
   most {fmt(du_full_all)} (the chattering ISM makes trajectories sensitive at the 1e-6 level);
 - the exact min-max costs {ratio("ism_minmax_exact", "ism_minmax", "time_per_sample_ms")} times
-  the paper's method per sample (one Clarabel SOCP against mu° by Newton + one piqp QP) for a
-  closed loop that is the same to the digits shown (section 2 says why).
+  the paper's method per sample (one Clarabel SOCP against mu° by Newton + one piqp QP); its
+  closed loop differs from the paper's by {ex_ise:.1e} in ISE (relative) and by {ex_fin:.1e} in
+  final norm(x), the chattering ISM's level (section 2 says why the plans agree); {retries} of
+  its samples needed the retry rung (Clarabel first ended "AlmostSolved"), {others} a later
+  rung of the fallback ladder.
 
 ![states](img/results/paper_compare_x.png)
 ![MPC input](img/results/paper_compare_u0.png)
@@ -130,11 +145,14 @@ def _pair(paper, exact, st, x: np.ndarray, m: int) -> dict:
             "dmu": float(np.abs(sp.mu - se.mu).max()), "ok": se.status != "failed"}
 
 
-def _stats(rows: list[dict], key: str) -> str:
+def _stats(rows: list[dict], key: str, low: bool = False) -> str:
     v = np.array([r[key] for r in rows])
     if v.size == 0:
-        return "- | -"
-    return f"{fmt(float(np.median(v)))} | {fmt(float(v.max()))}"
+        return "- | - | -" if low else "- | -"
+    cells = [float(np.median(v)), float(v.max())]
+    if low:
+        cells.insert(0, float(v.min()))
+    return " | ".join(fmt(c) for c in cells)
 
 
 def section_exact(trace_path: Path, img: Path, quick: bool) -> str:
@@ -204,12 +222,14 @@ def section_exact(trace_path: Path, img: Path, quick: bool) -> str:
     fig.tight_layout()
     fig.savefig(img / "exact_vs_paper.png", dpi=130)
     plt.close(fig)
-    lines = ["| states | count | norm(delta u0), median | max | rel. cost excess, median | max |",
-             "|---|---|---|---|---|---|",
+    lines = ["| states | count | norm(delta u0), median | max | rel. cost excess, min | median | "
+             "max |", "|---|---|---|---|---|---|---|",
              f"| (a) paper example, its {len(along)} samples | {len(along)} | {_stats(along, 'du')} | "
-             f"{_stats(along, 'excess')} |"]
+             f"{_stats(along, 'excess', low=True)} |"]
     for label, rs in classes:
-        lines.append(f"| (b) {label} | {len(rs)} | {_stats(rs, 'du')} | {_stats(rs, 'excess')} |")
+        lines.append(f"| (b) {label} | {len(rs)} | {_stats(rs, 'du')} | "
+                     f"{_stats(rs, 'excess', low=True)} |")
+    lowest = min(r["excess"] for r in along + cases)
     table = "\n".join(lines)
     n_act = sum(r["active"] for r in along)
     big = classes[2][1]
@@ -222,7 +242,9 @@ def section_exact(trace_path: Path, img: Path, quick: bool) -> str:
 The paper fixes mu° from the unconstrained problem (27) and then solves the constrained QP
 (24)-(25) with that mu°. `ism_minmax_exact` solves the constrained problem
 min_U max_alpha J_alpha(U) itself (epigraph SOCP, Clarabel); its worst-case cost is never
-higher. Both are evaluated at the same states: (a) the sampled states of the paper
+higher beyond the solvers' tolerance (the lowest excess below, {fmt(lowest)}, is that
+tolerance: a negative excess means the exact plan cost that much more). Both are evaluated at
+the same states: (a) the sampled states of the paper
 controller's closed loop of section 1 ({n_act} of {len(along)} with a constraint active);
 (b) random states on random stable multi-models (N = 3, n = 4, m = 2, Np = 6, boxes
 -1 <= x <= 1 and -1 <= u0 <= 1), each solved from a cold start. Cost excess =
@@ -344,19 +366,31 @@ def section_reduction(img: Path, quick: bool) -> str:
     rng = np.random.default_rng(0)
     x0 = np.array([0.032, 0.033, 0.032, 0.033])
     res: dict[tuple[int, str], dict] = {}
+
+    def settings(hs: np.ndarray, form: str) -> MPCSettings:
+        N = hs.shape[0]
+        return MPCSettings(Np=6, Ts=15.0, Q=np.stack([np.eye(4)] * N),
+                           R=np.stack([0.01 * np.eye(2)] * N), x_lower=p.S * (0.2 - hs),
+                           x_upper=p.S * (1.2 - hs), u0_lower=np.array([-0.5, -0.6]),
+                           u0_upper=np.array([0.8, 0.6]), formulation=form)
+
+    hw = np.random.default_rng(99).uniform(0.25, 0.9, size=(2, 4))
+    for form in ("reduced", "full"):  # first-call costs (imports, caches) out of the timings
+        MinMaxMPC(design(MultiModel(np.stack([four_tank_A(p, h) for h in hw]), four_tank_B(p)),
+                         settings(hw, form))).step(x0)
     for N in Ns:
         hs = rng.uniform(0.25, 0.9, size=(N, 4))  # N four-tank operating points
         A = np.stack([four_tank_A(p, h) for h in hs])
         model = MultiModel(A, four_tank_B(p))
         for form in ("reduced", "full"):
-            st = MPCSettings(Np=6, Ts=15.0, Q=np.stack([np.eye(4)] * N),
-                             R=np.stack([0.01 * np.eye(2)] * N), x_lower=p.S * (0.2 - hs),
-                             x_upper=p.S * (1.2 - hs), u0_lower=np.array([-0.5, -0.6]),
-                             u0_upper=np.array([0.8, 0.6]), formulation=form)
-            t0 = time.perf_counter()
-            d = design(model, st)
-            ctrl = MinMaxMPC(d)
-            t_design = time.perf_counter() - t0
+            st = settings(hs, form)
+            designs = []
+            for _ in range(3):  # the offline design, best of three
+                t0 = time.perf_counter()
+                d = design(model, st)
+                ctrl = MinMaxMPC(d)
+                designs.append(time.perf_counter() - t0)
+            t_design = min(designs)
             per, mu_t, qp_t, U0 = [], [], [], []
             for k in range(steps):
                 s = ctrl.step(x0 * 0.85**k)
@@ -412,6 +446,8 @@ def section_reduction(img: Path, quick: bool) -> str:
     plt.close(fig)
     Nl = Ns[-1]
     f, r = res[Nl, "full"], res[Nl, "reduced"]
+    d_ratio = [res[N, "full"]["design"] / res[N, "reduced"]["design"] for N in Ns]
+    lo_d, hi_d = min(d_ratio), max(d_ratio)
     table = "\n".join(lines)
     return f"""## 4. The payoff of the reduction
 
@@ -429,8 +465,9 @@ controller steps through {steps} states x0 0.85^k (median times).
 - Where the extended state is a decision variable - the paper's Riccati recursion (28) for
   V(mu), and a non-condensed (sparse) QP - the reduction pays: the recursion is
   {f['ric'] / r['ric']:.1f}x faster at N = {Nl}, and a sparse QP would have
-  {f['sparse_vars']} instead of {r['sparse_vars']} variables. The offline design (dominated by
-  condensing, which works on each model's own n states) takes about the same in both forms.
+  {f['sparse_vars']} instead of {r['sparse_vars']} variables. The offline design (best of three,
+  dominated by condensing, which works on each model's own n states) takes {lo_d:.2f} to
+  {hi_d:.2f} times as long in the full form as in the reduced one.
 - Full and reduced give the same moves (last column; the difference is solver tolerance).
 
 ![reduction](img/results/reduction.png)
