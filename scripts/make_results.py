@@ -75,8 +75,7 @@ def section_controllers(work: Path, img: Path, workers: int, quick: bool) -> tup
     rungs = list(tr["ism_minmax_exact"].mpc["rung"])
     retries = rungs.count("retry")
     others = len([r for r in rungs if r and r != "retry"])
-    ex_ise, ex_fin = rel("ism_minmax_exact", "ism_minmax", "ise"), rel("ism_minmax_exact", "ism_minmax",
-                                                                       "final_norm_x")
+    ex_ise = rel("ism_minmax_exact", "ism_minmax", "ise")
 
     text = f"""## 1. Every controller on the paper's example
 
@@ -106,8 +105,9 @@ Read from the table:
   most {fmt(du_full_all)} (the chattering ISM makes trajectories sensitive at the 1e-6 level);
 - the exact min-max costs {ratio("ism_minmax_exact", "ism_minmax", "time_per_sample_ms")} times
   the paper's method per sample (one Clarabel SOCP against mu° by Newton + one piqp QP); its
-  closed loop differs from the paper's by {ex_ise:.1e} in ISE (relative) and by {ex_fin:.1e} in
-  final norm(x), the chattering ISM's level (section 2 says why the plans agree); {retries} of
+  closed loop differs from the paper's by {ex_ise:.1e} in ISE (relative), and its final norm(x)
+  is {fmt(float(rows["ism_minmax_exact"]["final_norm_x"]))} against {fmt(float(rows["ism_minmax"]["final_norm_x"]))}, both at the level the chattering
+  ISM leaves (section 2 says why the plans agree); {retries} of
   its samples needed the retry rung (Clarabel first ended "AlmostSolved"), {others} a later
   rung of the fallback ladder.
 
