@@ -76,6 +76,8 @@ def section_controllers(work: Path, img: Path, workers: int, quick: bool) -> tup
     retries = rungs.count("retry")
     others = len([r for r in rungs if r and r != "retry"])
     ex_ise = rel("ism_minmax_exact", "ism_minmax", "ise")
+    fin_ex = fmt(float(rows["ism_minmax_exact"]["final_norm_x"]))
+    fin_paper = fmt(float(rows["ism_minmax"]["final_norm_x"]))
 
     text = f"""## 1. Every controller on the paper's example
 
@@ -106,8 +108,8 @@ Read from the table:
 - the exact min-max costs {ratio("ism_minmax_exact", "ism_minmax", "time_per_sample_ms")} times
   the paper's method per sample (one Clarabel SOCP against mu° by Newton + one piqp QP); its
   closed loop differs from the paper's by {ex_ise:.1e} in ISE (relative), and its final norm(x)
-  is {fmt(float(rows["ism_minmax_exact"]["final_norm_x"]))} against {fmt(float(rows["ism_minmax"]["final_norm_x"]))}, both at the level the chattering
-  ISM leaves (section 2 says why the plans agree); {retries} of
+  is {fin_ex} against {fin_paper}, both at the level the chattering ISM leaves (section 2
+  says why the plans agree); {retries} of
   its samples needed the retry rung (Clarabel first ended "AlmostSolved"), {others} a later
   rung of the fallback ladder.
 
