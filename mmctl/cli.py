@@ -409,7 +409,8 @@ def plot(
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder (default: "
                    "beside the input).")] = None,
     format_: Annotated[str, typer.Option("--format", help="png,pdf,svg")] = "png",
-    fig: Annotated[str | None, typer.Option("--fig", help="Figures to draw, e.g. 1,2 (default all).")] = None,
+    fig: Annotated[str | None, typer.Option("--fig", help="Figures to draw, e.g. 1,2 (default all; "
+                   "5 = levels and flows of the nonlinear plant).")] = None,
     x: Annotated[str | None, typer.Option("--x", help="Swept key on the x axis.")] = None,
     metric: Annotated[str | None, typer.Option("--metric", help="summary.csv column.")] = None,
     hue: Annotated[str | None, typer.Option("--hue", help="Swept key for one line per value.")] = None,
@@ -453,6 +454,9 @@ def plot(
 
     figs = [int(k) for k in _csv_list(fig, "--fig", {str(k) for k in FIGURES})] or list(FIGURES)
     trace = _open_trace(path)
+    if fig and 5 in figs and not trace.nonlinear:
+        raise ConfigError("--fig", "figures 1-4 (Fig. 5, levels and flows, needs a trace of the "
+                          "nonlinear plant)", fig)
     dest = out or (path if path.is_dir() else path.parent)
     for p in save_figures(trace, dest, figs, formats):
         typer.echo(str(p))

@@ -301,3 +301,16 @@ def test_compiled_nonlinear_kernel_is_bit_identical_to_interpreted(nl_raw, monke
         recs.append(run_memory(short(nl_raw, duration=15.0, record_every=7))[1])
     for k in ("x", "s", "u1", "h", "q", "q_out"):
         assert np.array_equal(recs[0][k], recs[1][k]), k
+
+
+def test_fig5_only_for_nonlinear_traces(nl_raw, paper_raw, tmp_path):
+    from conftest import short_paper
+
+    from mmctl.config import to_yaml
+
+    lin = tmp_path / "lin.yaml"
+    lin.write_text(to_yaml(short_paper(paper_raw, duration=15.0)))
+    assert CliRunner().invoke(app, ["run", str(lin), "--out", str(tmp_path / "lin")]).exit_code == 0
+    assert not (tmp_path / "lin" / "fig5.png").exists()
+    res = CliRunner().invoke(app, ["plot", str(tmp_path / "lin"), "--fig", "5"])
+    assert res.exit_code == 2 and "--fig" in res.output
