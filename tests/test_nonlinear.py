@@ -321,7 +321,7 @@ def test_fig5_only_for_nonlinear_traces(nl_raw, paper_raw, tmp_path):
 def test_every_controller_kind_runs_on_the_nonlinear_plant(nl_raw, kind):
     raw = short(nl_raw, duration=30.0, record_every=100)
     raw["controller"] = {"kind": kind, "nominal_model": 4}
-    exp, rec, res = run_memory(raw)
+    _, rec, res = run_memory(raw)
     assert res.status == "complete" and res.samples == 2
     assert np.all(np.isfinite(rec["h"])) and np.all(rec["h"] >= 0)
     assert res.status_counts.get("failed", 0) == 0
