@@ -136,3 +136,16 @@ def test_compiled_kernel_is_bit_identical_to_interpreted(paper_raw, monkeypatch)
     for k in ("x", "s", "u1", "u"):
         assert np.array_equal(a[k], b[k]), k
     assert np.array_equal(ra.x_final, rb.x_final)
+
+
+def test_input_effort_is_the_integral_of_the_applied_input(paper_raw):
+    """input_effort = sum over every fine step of ||u0 + u1||^2 tau (from the trace, recorded at
+    every step); input_effort_u0 = sum over samples of ||u0||^2 Ts."""
+    raw = short_paper(paper_raw, 30.0, 1e-3)
+    raw["simulation"]["record_every"] = 1
+    exp, rec, res = simulate(raw)
+    tau = exp.sim.step
+    assert res.input_effort == pytest.approx(float(np.sum(rec["u"] ** 2)) * tau, rel=1e-10)
+    u0 = np.array([st.u0 for _, _, st in rec.samples])
+    assert res.input_effort_u0 == pytest.approx(float(np.sum(u0**2)) * exp.sim.Ts, rel=1e-10)
+    assert res.input_effort != pytest.approx(res.input_effort_u0, rel=1e-3)  # u1 counts

@@ -30,7 +30,8 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     u1 at the start of the step). ``acc`` accumulates the run metrics over every step:
     acc[0] += ||x||^2 tau (ISE), acc[1] = max |s_i|, acc[2] = max violation of the active
     model's box (lo[alpha], hi[alpha]), acc[3] = max violation of the box (lo_all, hi_all),
-    acc[4] += ||u0 + u1||^2 tau (input effort), acc[5] += ||u0||^2 tau (that of the MPC part).
+    acc[4] += ||u0 + u1||^2 tau (input effort; that of u0 alone is ||u0||^2 tau per step,
+    added by the caller).
 
     Nonlinear tanks (``tank`` true; the Ad, Bd arguments are then unused): the pump flows
     q = clip(qref + u0 + u1 + phi, qlo, qhi) (input unit) enter tank k at the rate
@@ -56,7 +57,6 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     fout = np.empty(n)
     ise = acc[0]
     effort = acc[4]
-    effort0 = acc[5]
     smax = acc[1]
     vmax = acc[2]
     vmax_all = acc[3]
@@ -97,15 +97,16 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
                 beta = bmax
             coef = -beta / np.sqrt(ss)
         record = countdown == 0
+        uu = 0.0
         for i in range(m):
             u1 = coef * s[i]
             ui = u0[i] + u1
-            effort += ui * ui * tau
-            effort0 += u0[i] * u0[i] * tau
+            uu += ui * ui
             v[i] = ui + phi[j, i]
             if record:
                 S[r, i] = s[i]
                 U1[r, i] = u1
+        effort += uu * tau
         if tank:
             for i in range(m):
                 qi = qref[i] + v[i]
@@ -166,7 +167,6 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     acc[2] = vmax
     acc[3] = vmax_all
     acc[4] = effort
-    acc[5] = effort0
     return stop
 
 

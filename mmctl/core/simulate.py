@@ -213,6 +213,9 @@ def simulate(
                              enabled, first, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc,
                              *nl, H, QP, QO)
             fine_time += time.perf_counter() - f0
+            done = nk if bad < 0 else bad
+            if done:
+                acc[5] += float(u0 @ u0) * tau * done  # effort of u0 (held over the steps)
             if bad >= 0:  # keep what was recorded before the state left the bound
                 status, diverged_at = "diverged", float(t[bad])
                 nrec = len(range(first, bad, rec))
