@@ -8,28 +8,23 @@ its own process; the peak resident set size (ru_maxrss) of each.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
 from tempfile import TemporaryDirectory
 
 ROOT = Path(__file__).resolve().parents[1]
-PROBE = """
-import resource, sys
-from mmctl.cli import app
-try:
-    app(sys.argv[1:])
-except SystemExit as e:
-    assert e.code in (0, None), e.code
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
-"""
-
-
 def peak(duration: float, out: Path) -> int:
-    res = subprocess.run([sys.executable, "-c", PROBE, "run", str(ROOT / "configs" / "four_tank.yaml"),
-                          "--out", str(out), "--no-plots", "--set", f"simulation.duration={duration}",
-                          "--set", "simulation.record_every=1"], capture_output=True, text=True, check=True)
-    return int(res.stdout.strip().splitlines()[-1])
+    """Peak RSS (KiB) of one ``mmctl run``, from the kernel's account of the finished child."""
+    proc = subprocess.Popen([sys.executable, "-m", "mmctl", "run", str(ROOT / "configs" / "four_tank.yaml"),
+                             "--out", str(out), "--no-plots", "--set", f"simulation.duration={duration}",
+                             "--set", "simulation.record_every=1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"mmctl run failed (duration {duration})")
+    return usage.ru_maxrss
 
 
 def main() -> None:

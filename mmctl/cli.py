@@ -259,12 +259,8 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
             ev = np.linalg.eigvals(cfg.A[a])
             out(f"eigenvalues of A^{a + 1}: {np.array2string(ev, precision=4)}")
     if cfg.tank is not None:
-        from mmctl.core.ism import left_inverse
-
         tk = cfg.tank
-        drift = tk.rhs(tk.h_ref, tk.q_ref)  # dh/dt at x = 0, u = 0
-        matched = left_inverse(cfg.B) @ drift
-        unmatched = drift - cfg.B @ matched
+        matched, unmatched = tk.drift()
         out(f"nonlinear plant around operating point {c.plant.reference} "
             f"({c.plant.reference_levels or 'table'} levels): h_ref = {tk.h_ref} m, "
             f"q_ref = {tk.q_ref}, q in [0, {tk.q_max}]")

@@ -14,11 +14,12 @@ metrics table, ``compare.csv`` and ``compare.md``:
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mmctl.config import CONTROLLER_KINDS, validate
+from mmctl.config import CONTROLLER_KINDS, set_path, validate
 from mmctl.errors import ConfigError
 
 # (column, header, format) of the metrics table
@@ -68,39 +69,35 @@ def run_compare(base: dict, kinds: list[str], out: Path, config_path: str, *, wo
     from mmctl.sweep import run_sweep
     from mmctl.sweepspec import build_sweep
 
-    for kind in kinds:  # every variant must be a valid config before anything runs
-        raw = dict(base)
-        raw["controller"] = {**(base.get("controller") or {}), "kind": kind}
-        validate(raw)
-    spec = build_sweep(base, {"controller.kind": list(kinds)}, None)
+    spec = build_sweep(base, {"controller.kind": list(kinds)}, None)  # validates every variant
+    for r in spec.runs:  # every variant must be valid before anything runs: raise its error
+        if r.error:
+            raw = copy.deepcopy(base)
+            set_path(raw, "controller.kind", r.overrides["controller.kind"])
+            validate(raw)
     res = run_sweep(spec, out, config_path, workers=workers, resume=resume, plots=run_figures,
                     stream=stream)
-    rows = [table_row(r, out) for r in res.rows]
+    rows = [table_row(r) for r in res.rows]
     write_tables(out, rows)
     figures = overlay_figures(out, res.rows, formats)
     return CompareResult(out, rows, figures)
 
 
-def table_row(sweep_row: dict, out: Path) -> dict[str, Any]:
-    """One row of the metrics table from a sweep row and the run's summary.json."""
-    import json
-
+def table_row(sweep_row: dict) -> dict[str, Any]:
+    """One row of the metrics table from a sweep row (which carries the run's summary)."""
     kind = sweep_row["controller.kind"]
     row: dict[str, Any] = {"controller": kind, "status": sweep_row["status"], "dir": sweep_row["dir"]}
-    try:
-        s = json.loads((out / sweep_row["dir"] / "summary.json").read_text())
-    except (OSError, ValueError):
-        s = {}
     if sweep_row["status"] != "ok" and not sweep_row["status"].startswith("diverged"):
         return row
-    c = s.get("status_counts", {})
     for key in ("ise", "max_state_violation", "max_state_violation_all_models", "max_abs_s",
                 "input_effort", "input_effort_u0", "final_norm_x"):
-        row[key] = s.get(key)
+        row[key] = sweep_row.get(key)
+    tps = sweep_row.get("time_per_sample")
+    row["time_per_sample_ms"] = None if tps in (None, "") else 1e3 * tps
+    row["samples"] = "/".join(str(sweep_row.get(k, 0)) for k in ("solved", "softened", "fallback",
+                                                                   "failed"))
     if not kind.startswith("ism_"):
         row["max_abs_s"] = "n/a"
-    row["time_per_sample_ms"] = 1e3 * s["time_per_sample"] if "time_per_sample" in s else None
-    row["samples"] = "/".join(str(c.get(k, 0)) for k in ("solved", "softened", "fallback", "failed"))
     return row
 
 

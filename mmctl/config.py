@@ -598,16 +598,22 @@ _UniqueKeyLoader.add_constructor(
 )
 
 
+def split_assignment(item: str, option: str, form: str) -> tuple[str, str]:
+    """``KEY=TEXT`` of ``--set`` or ``-p`` -> (dotted KEY, TEXT); ``form`` names the syntax."""
+    if "=" not in item:
+        raise ConfigError(option, form, item)
+    key, _, text = item.partition("=")
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ConfigError(option, "a dotted key such as mpc.Np", item)
+    return key, text
+
+
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
     """Apply ``KEY=VALUE`` overrides (dotted keys, list indices as numbers, YAML values)."""
     out = copy.deepcopy(data)
     for item in overrides:
-        if "=" not in item:
-            raise ConfigError("--set", "KEY=VALUE (e.g. mpc.Np=8)", item)
-        key, _, text = item.partition("=")
-        key = key.strip()
-        if not key or any(not part for part in key.split(".")):
-            raise ConfigError("--set", "a dotted key such as mpc.Np", item)
+        key, text = split_assignment(item, "--set", "KEY=VALUE (e.g. mpc.Np=8)")
         value = parse_value(text, key) if text.strip() else None
         set_path(out, key, value)
     check_size(out, "--set")

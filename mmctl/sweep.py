@@ -33,7 +33,7 @@ from mmctl.sweepspec import RunSpec, SweepSpec, format_value
 METRICS = (
     "ise", "input_effort", "input_effort_u0", "final_norm_x", "max_abs_s", "max_state_violation",
     "max_state_violation_all_models",
-    "samples", "solved", "softened", "failed", "fine_steps", "wall_time", "time_per_sample",
+    "samples", "solved", "softened", "fallback", "failed", "fine_steps", "wall_time", "time_per_sample",
     "time_per_fine_step",
 )
 TIMING = ("wall_time", "time_per_sample", "time_per_fine_step")
@@ -249,7 +249,7 @@ def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
     s = summary or {}
     counts = s.get("status_counts", {})
     for m in METRICS:
-        v = counts.get(m) if m in ("solved", "softened", "failed") else s.get(m)
+        v = counts.get(m) if m in ("solved", "softened", "fallback", "failed") else s.get(m)
         done = row["status"] == "ok" or row["status"].startswith("diverged")
         row[m] = "" if v is None or not done else v
     return row

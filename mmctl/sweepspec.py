@@ -123,12 +123,9 @@ def parse_values(text: str, key: str) -> list[Any]:
 
 def parse_param(item: str) -> tuple[str, list[Any]]:
     """``KEY=V1,V2`` -> (KEY, [V1, V2])."""
-    if "=" not in item:
-        raise ConfigError("-p", "KEY=V1,V2,... (e.g. mpc.Np=4,6,8)", item)
-    key, _, text = item.partition("=")
-    key = key.strip()
-    if not key or any(not p for p in key.split(".")):
-        raise ConfigError("-p", "a dotted key such as mpc.Np", item)
+    from mmctl.config import split_assignment
+
+    key, text = split_assignment(item, "-p", "KEY=V1,V2,... (e.g. mpc.Np=4,6,8)")
     return key, parse_values(text, key)
 
 

@@ -292,9 +292,10 @@ def section_nonlinear(work: Path, img: Path, quick: bool) -> str:
     ]
     lines = ["| plant | controller | ISE | final norm(x) | max abs(s) | max violation | input effort "
              "| time per sample [ms] |", "|---|---|---|---|---|---|---|---|"]
-    traces, labels = [], []
+    traces, labels, cfgs = [], [], []
     for i, (label, raw) in enumerate(cases):
         cfg = validate(raw)
+        cfgs.append(cfg)
         o = run(cfg, work / f"plant_{i}", plots=False).summary
         kind = cfg.cfg.controller.kind
         s_txt = fmt(o["max_abs_s"]) if kind.startswith("ism_") else "n/a"
@@ -306,17 +307,12 @@ def section_nonlinear(work: Path, img: Path, quick: bool) -> str:
             labels.append(label)
     save(overlay_plot(traces, labels, "x"), img / "linear_vs_nonlinear_x", ("png",))
     save(overlay_plot(traces[1:], labels[1:], "h"), img / "nonlinear_levels", ("png",))
-    cfg1 = validate(table1)
-    from mmctl.core.ism import left_inverse
-
-    drift1 = left_inverse(cfg1.B) @ cfg1.tank.rhs(cfg1.tank.h_ref, cfg1.tank.q_ref)
-    cfg4 = validate(table4)
-    drift4 = left_inverse(cfg4.B) @ cfg4.tank.rhs(cfg4.tank.h_ref, cfg4.tank.q_ref)
+    drift1, drift4 = cfgs[4].tank.drift()[0], cfgs[3].tank.drift()[0]  # matched parts
     from mmctl.core.models import four_tank_equilibrium
 
-    params = cfg4.four_tank_parameters()
+    params = cfgs[3].four_tank_parameters()
     gaps = [float(np.abs(four_tank_equilibrium(params, op.q_s) - np.array(op.h_s)).max())
-            for op in cfg4.four_tank_points()]
+            for op in cfgs[3].four_tank_points()]
     gap_txt = ", ".join(f"{g:.3f} m (row {i + 1})" for i, g in enumerate(gaps))
     table = "\n".join(lines)
     return f"""## 3. The linear multi-model against the nonlinear plant

@@ -72,3 +72,20 @@ def linear_raw(A: np.ndarray, B: np.ndarray, **over) -> dict:
 def small_linear_cfg(rng):
     A, B = random_multimodel(rng, 3, 1, 2)
     return validate(linear_raw(A, B))
+
+
+def with_each_kernel(monkeypatch, run):
+    """``run()`` once with the interpreted fine-step kernel and once with the compiled one
+    (skips without numba); returns the two results."""
+    import mmctl.core.simulate as sim
+    from mmctl.core import kernel
+
+    compiled, name = kernel.get_kernel()
+    if name != "numba":
+        pytest.skip("numba not available")
+    out = []
+    for fn in (kernel.fine_steps, compiled):
+        monkeypatch.setattr(sim, "get_kernel", lambda fn=fn: (fn, "test"))
+        out.append(run())
+    return out
+

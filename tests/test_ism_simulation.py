@@ -6,7 +6,7 @@ import copy
 
 import numpy as np
 import pytest
-from conftest import short_paper
+from conftest import short_paper, with_each_kernel
 from scipy.linalg import expm
 
 from mmctl.config import validate
@@ -121,18 +121,8 @@ def test_record_every_keeps_every_kth_step(small_linear_cfg):
 
 def test_compiled_kernel_is_bit_identical_to_interpreted(paper_raw, monkeypatch):
     """The numba kernel performs exactly the interpreted arithmetic (no reordering, no FMA)."""
-    import mmctl.core.simulate as sim
-    from mmctl.core import kernel
-
-    compiled, name = kernel.get_kernel()
-    if name != "numba":
-        pytest.skip("numba not available")
-    traces = []
-    for fn in (kernel.fine_steps, compiled):
-        monkeypatch.setattr(sim, "get_kernel", lambda fn=fn: (fn, "test"))
-        _, rec, res = simulate(short_paper(paper_raw, 15.0, 1e-3))
-        traces.append((rec, res))
-    (a, ra), (b, rb) = traces
+    (_, a, ra), (_, b, rb) = with_each_kernel(
+        monkeypatch, lambda: simulate(short_paper(paper_raw, 15.0, 1e-3)))
     for k in ("x", "s", "u1", "u"):
         assert np.array_equal(a[k], b[k]), k
     assert np.array_equal(ra.x_final, rb.x_final)

@@ -2,32 +2,26 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
 import h5py
 from conftest import PAPER_CONFIG
 
-PROBE = """
-import resource, sys
-from mmctl.cli import app
-try:
-    app(sys.argv[1:])
-except SystemExit as e:
-    assert e.code in (0, None), e.code
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
-"""
-
 
 def peak_kib(tmp_path, duration):
+    """Peak RSS (KiB) of one real ``mmctl run`` (wait4's account of the child) and its rows."""
     out = tmp_path / f"run{duration:g}"
-    res = subprocess.run(
-        [sys.executable, "-c", PROBE, "run", str(PAPER_CONFIG), "--out", str(out), "--no-plots",
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mmctl", "run", str(PAPER_CONFIG), "--out", str(out), "--no-plots",
          "--set", f"simulation.duration={duration}", "--set", "simulation.record_every=1"],
-        capture_output=True, text=True, check=True)
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
     with h5py.File(out / "traces.h5") as f:
         rows = f["t"].shape[0]
-    return int(res.stdout.strip().splitlines()[-1]), rows
+    return usage.ru_maxrss, rows
 
 
 def test_ten_times_the_duration_keeps_peak_memory(tmp_path):

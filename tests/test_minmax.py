@@ -25,6 +25,12 @@ def settings(n, m, N, **kw):
     return MPCSettings(**base)
 
 
+def random_controller(rng, n, m, N, **kw):
+    """The paper's controller (unconstrained unless ``kw`` says otherwise) on a random multi-model."""
+    A, B = random_multimodel(rng, n, m, N)
+    return MinMaxMPC(design(MultiModel(A, B), settings(n, m, N, **kw)))
+
+
 def epigraph(H, f, c):
     """min t s.t. 1/2 U^T H_a U + f_a^T U + c_a <= t for all a, as an SOCP in Clarabel."""
     N, nu, _ = H.shape
@@ -83,8 +89,7 @@ def _polish(H, f, c, U, t, iters=8):
 def test_first_move_equals_epigraph_solution(seed):
     rng = np.random.default_rng(seed)
     n, m, N = int(rng.integers(3, 6)), int(rng.integers(1, 3)), int(rng.integers(2, 6))
-    A, B = random_multimodel(rng, n, m, N)
-    ctrl = MinMaxMPC(design(MultiModel(A, B), settings(n, m, N)))
+    ctrl = random_controller(rng, n, m, N)
     x = rng.standard_normal(n)
     step = ctrl.step(x)
     assert step.status == "solved"
@@ -115,8 +120,7 @@ def test_mu_weights_only_maximal_models_when_one_dominates(rng):
 def test_mu_gap_certificate_bounds_suboptimality(rng):
     """gap(mu) >= max V - V(mu) at every mu (checked against the converged optimum)."""
     n, m, N = 4, 2, 4
-    A, B = random_multimodel(rng, n, m, N)
-    ctrl = MinMaxMPC(design(MultiModel(A, B), settings(n, m, N)))
+    ctrl = random_controller(rng, n, m, N)
     f, c, _ = ctrl.model_data(rng.standard_normal(n))
     best = solve_mu(ctrl.H, f, c)
     for _ in range(20):
@@ -131,8 +135,7 @@ def test_mu_gap_certificate_bounds_suboptimality(rng):
 
 def test_warm_start_keeps_solution(rng):
     n, m, N = 4, 2, 3
-    A, B = random_multimodel(rng, n, m, N)
-    ctrl = MinMaxMPC(design(MultiModel(A, B), settings(n, m, N)))
+    ctrl = random_controller(rng, n, m, N)
     f, c, _ = ctrl.model_data(rng.standard_normal(n))
     cold = solve_mu(ctrl.H, f, c)
     warm = solve_mu(ctrl.H, f, c, mu0=cold.mu)

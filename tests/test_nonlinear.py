@@ -7,7 +7,7 @@ import copy
 import h5py
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, with_each_kernel
 from scipy.integrate import solve_ivp
 from typer.testing import CliRunner
 
@@ -289,16 +289,8 @@ def test_bad_nonlinear_configs_exit_2_naming_the_key(sets, key):
 
 
 def test_compiled_nonlinear_kernel_is_bit_identical_to_interpreted(nl_raw, monkeypatch):
-    import mmctl.core.simulate as sim
-    from mmctl.core import kernel
-
-    compiled, name = kernel.get_kernel()
-    if name != "numba":
-        pytest.skip("numba not available")
-    recs = []
-    for fn in (kernel.fine_steps, compiled):
-        monkeypatch.setattr(sim, "get_kernel", lambda fn=fn: (fn, "test"))
-        recs.append(run_memory(short(nl_raw, duration=15.0, record_every=7))[1])
+    recs = [r[1] for r in with_each_kernel(
+        monkeypatch, lambda: run_memory(short(nl_raw, duration=15.0, record_every=7)))]
     for k in ("x", "s", "u1", "h", "q", "q_out"):
         assert np.array_equal(recs[0][k], recs[1][k]), k
 

@@ -9,8 +9,8 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 from typer.testing import CliRunner
@@ -256,12 +256,17 @@ def test_failed_run_is_recorded_and_others_go_on(tmp_path, tiny):
 SLOW = {**TINY, "simulation": {"duration": 20.0, "step": 0.001, "record_every": 50}}
 
 
-def test_sigkill_then_resume_completes_without_rerunning(tmp_path):
+def slow_sweep(tmp_path, np_values: str, duration: float = 20.0) -> tuple[list[str], Path]:
+    """The command line of a 2-worker sweep over mpc.Np of a slow config, and its folder."""
     cfg = tmp_path / "slow.yaml"
-    cfg.write_text(yaml.safe_dump(SLOW))
+    cfg.write_text(yaml.safe_dump({**SLOW, "simulation": {**SLOW["simulation"], "duration": duration}}))
     out = tmp_path / "s"
-    cmd = [sys.executable, "-m", "mmctl", "sweep", str(cfg), "-p", "mpc.Np=2,3,4,5,6", "--out",
-           str(out), "--no-plots", "--workers", "2"]
+    return [sys.executable, "-m", "mmctl", "sweep", str(cfg), "-p", f"mpc.Np={np_values}", "--out",
+            str(out), "--no-plots", "--workers", "2"], out
+
+
+def test_sigkill_then_resume_completes_without_rerunning(tmp_path):
+    cmd, out = slow_sweep(tmp_path, "2,3,4,5,6")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline:
@@ -293,13 +298,8 @@ def test_sigkill_then_resume_completes_without_rerunning(tmp_path):
 
 
 def test_worker_processes_die_with_a_killed_sweep(tmp_path):
-    cfg = tmp_path / "slow.yaml"
-    cfg.write_text(yaml.safe_dump({**SLOW, "simulation": {"duration": 60.0, "step": 0.001,
-                                                          "record_every": 50}}))
-    out = tmp_path / "s"
-    proc = subprocess.Popen([sys.executable, "-m", "mmctl", "sweep", str(cfg), "-p", "mpc.Np=2,3",
-                             "--out", str(out), "--no-plots", "--workers", "2"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cmd, out = slow_sweep(tmp_path, "2,3", duration=60.0)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while time.time() < deadline and len(list(out.glob("*/traces.h5.partial"))) < 2:
         time.sleep(0.05)
@@ -312,15 +312,10 @@ def test_worker_processes_die_with_a_killed_sweep(tmp_path):
              "zombie" not in open(f"/proc/{c}/status").read().lower()]
     assert not alive
     assert not list(out.glob("*/traces.h5"))  # nothing incomplete carries the final name
-    assert np.all([not p.exists() for p in out.glob("*/traces.h5")])
 
 
 def test_sigint_then_resume_reruns_the_interrupted_runs(tmp_path):
-    cfg = tmp_path / "slow.yaml"
-    cfg.write_text(yaml.safe_dump(SLOW))
-    out = tmp_path / "s"
-    cmd = [sys.executable, "-m", "mmctl", "sweep", str(cfg), "-p", "mpc.Np=2,3,4,5", "--out",
-           str(out), "--no-plots", "--workers", "2"]
+    cmd, out = slow_sweep(tmp_path, "2,3,4,5")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     deadline = time.time() + 120

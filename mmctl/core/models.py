@@ -182,6 +182,17 @@ class NonlinearFourTank:
                 inflow[d] += out[k]
         return (inflow - out) / self.params.S
 
+    def drift(self) -> tuple[np.ndarray, np.ndarray]:
+        """dh/dt at x = 0, u = 0 split as B (B+ f) + (I - B B+) f: returns the matched part
+        B+ f (input unit, what the ISM must reject besides phi) and the unmatched part (m/s,
+        what leaves an offset). Both vanish when h_ref is an equilibrium of q_ref."""
+        from mmctl.core.ism import left_inverse
+
+        B = four_tank_B(self.params)
+        f = self.rhs(self.h_ref, self.q_ref)
+        matched = left_inverse(B) @ f
+        return matched, f - B @ matched
+
 
 def four_tank_equilibrium(p: FourTankParameters, q: Sequence[float]) -> np.ndarray:
     """Levels (4,) at which constant pump flows ``q`` hold the nonlinear plant at rest.
