@@ -317,7 +317,7 @@ def sweep(
     if scheduler and executor != "dask":
         raise ConfigError("--scheduler", "--executor dask", executor)
     base = apply_overrides(read_yaml(config), set_ or [])
-    validate(base)  # the base itself must be a valid config
+    base_cfg = validate(base)  # the base itself must be a valid config
     grid: dict = {}
     random = None
     if sweep_file is not None:
@@ -339,7 +339,7 @@ def sweep(
     if out is None:
         from mmctl.rundir import fresh_run_dir
 
-        out = fresh_run_dir(f"sweep-{validate(base).name}")
+        out = fresh_run_dir(f"sweep-{base_cfg.name}")
     from mmctl.sweep import run_sweep
 
     res = run_sweep(spec, out, str(config), workers=workers, executor=executor,

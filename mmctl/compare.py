@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mmctl.config import CONTROLLER_KINDS, set_path, validate
+from mmctl.config import CONTROLLER_KINDS, set_path, uses_ism, validate
 from mmctl.errors import ConfigError
 
 # (column, header, format) of the metrics table
@@ -96,7 +96,7 @@ def table_row(sweep_row: dict) -> dict[str, Any]:
     row["time_per_sample_ms"] = None if tps in (None, "") else 1e3 * tps
     row["samples"] = "/".join(str(sweep_row.get(k, 0)) for k in ("solved", "softened", "fallback",
                                                                    "failed"))
-    if not kind.startswith("ism_"):
+    if not uses_ism(kind):
         row["max_abs_s"] = "n/a"
     return row
 
@@ -119,13 +119,11 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def write_tables(out: Path, rows: list[dict[str, Any]]) -> None:
-    from mmctl.sweep import write_csv
+    from mmctl.sweep import write_csv, write_text
 
     write_csv(out / "compare.csv", [{k: r.get(k, "") for k, _, _ in COLUMNS} | {"dir": r["dir"]}
                                     for r in rows])
-    tmp = out / "compare.md.tmp"
-    tmp.write_text(markdown_table(rows), encoding="utf-8")
-    tmp.replace(out / "compare.md")
+    write_text(out / "compare.md", markdown_table(rows))
 
 
 def overlay_figures(out: Path, sweep_rows: list[dict], formats=("png",)) -> list[Path]:

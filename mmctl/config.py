@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 import yaml
@@ -118,15 +118,20 @@ class SimulationCfg(_Strict):
     divergence_bound: Positive = 1e6
 
 
-CONTROLLER_KINDS = ("ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax", "ism_nominal",
-                    "nominal")
+ControllerKind = Literal["ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax",
+                         "ism_nominal", "nominal"]
+CONTROLLER_KINDS: tuple[str, ...] = get_args(ControllerKind)
+
+
+def uses_ism(kind: str) -> bool:
+    """Whether controller ``kind`` runs the integral sliding mode (the ism_* kinds)."""
+    return kind.startswith("ism_")
 
 
 class ControllerCfg(_Strict):
     """Which controller runs (the paper's is ism_minmax); the others are baselines."""
 
-    kind: Literal["ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax", "ism_nominal",
-                  "nominal"] = "ism_minmax"
+    kind: ControllerKind = "ism_minmax"
     nominal_model: Int = Field(default=1, ge=1)
 
 
@@ -216,7 +221,7 @@ class Config:
         ul, uu = _boxes(mp.u_bounds, 1, m, "mpc.u_bounds", per_model=False)
         self.u_lower, self.u_upper = ul[0], uu[0]
         if mp.u0_bounds is None:
-            with_ism = c.ism.enabled and c.controller.kind.startswith("ism_")
+            with_ism = c.ism.enabled and uses_ism(c.controller.kind)
             shrink = c.ism.beta_max if with_ism else 0.0
             self.u0_lower = self.u_lower + shrink
             self.u0_upper = self.u_upper - shrink

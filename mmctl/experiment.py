@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mmctl.config import Config
+from mmctl.config import Config, uses_ism
 from mmctl.core.controller import MinMaxMPC, MPCSettings, SubsetController, design
 from mmctl.core.disturbance import Disturbance
 from mmctl.core.ism import ISMLaw, left_inverse
@@ -66,7 +66,7 @@ class Experiment:
 def build(cfg: Config) -> Experiment:
     c = cfg.cfg
     kind = c.controller.kind
-    with_ism = kind.startswith("ism_")
+    with_ism = uses_ism(kind)
     model = MultiModel(cfg.A, cfg.B)
     ism = ISMLaw(left_inverse(cfg.B), c.ism.gain, c.ism.offset, c.ism.beta_max,
                  c.ism.enabled and with_ism)

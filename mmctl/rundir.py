@@ -26,10 +26,11 @@ class RunOutcome:
     summary: dict
 
 
-def safe_name(name: str) -> str:
-    """A folder-safe rendering of a run name (no separators, no leading dots)."""
-    s = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "run"
-    return s[:80]
+def safe_name(name: str, allowed: str = "A-Za-z0-9_.-", limit: int = 80) -> str:
+    """A folder-safe rendering of a name: characters outside ``allowed`` (the body of a regex
+    character class) become "_", no leading or trailing dots, at most ``limit`` characters."""
+    s = re.sub(f"[^{allowed}]+", "_", name).strip("._") or "run"
+    return s[:limit]
 
 
 def fresh_run_dir(name: str, root: Path = Path("runs")) -> Path:
@@ -206,7 +207,7 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
         writer.close(complete=False, status=f"{status}: {type(exc).__name__}")
         summary = {"name": cfg.name, "status": status, "error": str(exc) or type(exc).__name__,
                    "provenance": prov, "mmctl_version": __version__}
-        _write_json(out / "summary.json", summary)
+        write_json(out / "summary.json", summary)
         raise
     t_write = time.perf_counter()
     status = "ok" if result.status == "complete" else result.status
@@ -252,11 +253,11 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
         except BaseException:  # interrupted while drawing: the run itself is complete
             summary["plot_error"] = "interrupted"
             summary["wall_time"] = time.perf_counter() - wall0
-            _write_json(out / "summary.json", summary)
+            write_json(out / "summary.json", summary)
             raise
         summary["plot_time"] = time.perf_counter() - t_plot
     summary["wall_time"] = time.perf_counter() - wall0
-    _write_json(out / "summary.json", summary)
+    write_json(out / "summary.json", summary)
     return RunOutcome(out, summary)
 
 
@@ -290,7 +291,7 @@ def graceful_stop():
             signal.signal(sig, h)
 
 
-def _write_json(path: Path, data: dict) -> None:
+def write_json(path: Path, data: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n", encoding="utf-8")
     tmp.replace(path)

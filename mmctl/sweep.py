@@ -68,9 +68,9 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
     t0 = time.perf_counter()
     out_p = Path(out)
     with run_lock(Path(lock)):
-        state = run_state(out_p)
+        state, summary = run_state(out_p)
         if state == "complete":
-            return read_summary(out_p) or {"status": "failed", "error": "unreadable summary"}
+            return summary
         if state != "missing":
             return {"status": "failed", "error": f"{out} exists already (another worker?)"}
         try:
@@ -88,11 +88,11 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
 
 def _failed(out: str, message: str, t0: float) -> dict:
     summary = {"status": "failed", "error": message, "wall_time": time.perf_counter() - t0}
+    from mmctl.rundir import write_json
+
     p = Path(out)  # run_one holds the run's lock and found no folder: it is ours to write
     p.mkdir(parents=True, exist_ok=True)
-    tmp = p / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    tmp.replace(p / "summary.json")
+    write_json(p / "summary.json", summary)
     return summary
 
 
@@ -206,23 +206,23 @@ class SweepResult:
     rows: list[dict]
     ran: int
     skipped: int
-    interrupted: bool = False
 
     @property
     def all_ok(self) -> bool:
         return all(r["status"] == "ok" for r in self.rows)
 
 
-def run_state(run_dir: Path) -> str:
-    """``complete`` (finished or diverged), ``failed``, ``incomplete`` or ``missing``."""
+def run_state(run_dir: Path) -> tuple[str, dict | None]:
+    """(``complete`` (finished or diverged), ``failed``, ``incomplete`` or ``missing``, the
+    summary.json read to decide it)."""
     if not run_dir.exists():
-        return "missing"
+        return "missing", None
     s = read_summary(run_dir)
     if s is not None and s.get("status") in ("ok", "diverged") and (run_dir / "traces.h5").is_file():
-        return "complete"
+        return "complete", s
     if s is not None and s.get("status") == "failed":
-        return "failed"
-    return "incomplete"
+        return "failed", s
+    return "incomplete", s
 
 
 def read_summary(run_dir: Path) -> dict | None:
@@ -266,7 +266,7 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     tmp.replace(path)
 
 
-def _write_text(path: Path, text: str) -> None:
+def write_text(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(path)
@@ -339,7 +339,7 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
     with run_lock(out / ".locks" / "sweep.lock", blocking=False) as got:
         if not got:
             raise RunError(f"another mmctl sweep is running in {out}")
-        _write_text(sweep_file, spec.to_yaml(config_path))
+        write_text(sweep_file, spec.to_yaml(config_path))
         return _execute(spec, out, workers=workers, executor=executor, scheduler=scheduler,
                         fail_fast=fail_fast, retry_failed=retry_failed, plots=plots,
                         stream=stream)
@@ -351,11 +351,11 @@ def _execute(spec: SweepSpec, out: Path, *, workers: int, executor: str, schedul
     todo: list[RunSpec] = []
     for r in spec.runs:
         d = out / r.dirname
-        state = run_state(d)
+        state, summary = run_state(d)
         if r.error:
             rows[r.index] = row_for(spec, r, None)
         elif state == "complete" or (state == "failed" and not retry_failed):
-            rows[r.index] = row_for(spec, r, read_summary(d))
+            rows[r.index] = row_for(spec, r, summary)
         else:
             rows[r.index] = row_for(spec, r, None)
             todo.append(r)
@@ -373,8 +373,9 @@ def _execute(spec: SweepSpec, out: Path, *, workers: int, executor: str, schedul
         d = out / r.dirname
         if d.exists():
             with run_lock(out / ".locks" / f"{r.dirname}.lock"):
-                if run_state(d) == "complete":
-                    rows[r.index] = row_for(spec, r, read_summary(d))
+                state, summary = run_state(d)
+                if state == "complete":
+                    rows[r.index] = row_for(spec, r, summary)
                     todo.remove(r)
                     skipped += 1
                 else:
@@ -407,7 +408,7 @@ def _execute(spec: SweepSpec, out: Path, *, workers: int, executor: str, schedul
         reporter.close()
         ex.shutdown(cancel=interrupted)
         flush()
-    return SweepResult(out, [rows[i] for i in sorted(rows)], ran, skipped, interrupted)
+    return SweepResult(out, [rows[i] for i in sorted(rows)], ran, skipped)
 
 
 def load_rows(sweep_dir: Path) -> list[dict]:

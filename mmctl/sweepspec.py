@@ -318,5 +318,6 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
 
 
 def _safe(name: str) -> str:
-    s = re.sub(r"[^A-Za-z0-9_.=,+-]+", "_", name).strip("._")
-    return s[:90] or "run"
+    from mmctl.rundir import safe_name
+
+    return safe_name(name, allowed="A-Za-z0-9_.=,+-", limit=90)

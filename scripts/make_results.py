@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from mmctl import __version__  # noqa: E402
 from mmctl.compare import markdown_table, run_compare  # noqa: E402
-from mmctl.config import CONTROLLER_KINDS, read_yaml, validate  # noqa: E402
+from mmctl.config import CONTROLLER_KINDS, read_yaml, uses_ism, validate  # noqa: E402
 from mmctl.rundir import _git_commit  # noqa: E402
 
 PAPER = ROOT / "configs" / "four_tank.yaml"
@@ -133,12 +133,8 @@ def _active(ctrl, st, x: np.ndarray, U: np.ndarray, m: int) -> bool:
 
 
 def _pair(paper, exact, st, x: np.ndarray, m: int) -> dict:
-    from mmctl.core.minmax import model_costs
-
     sp, se = paper.step(x), exact.step(x)
-    f, c, _ = paper.model_data(x)
-    Jp = float(model_costs(paper.H, f, c, sp.U).max())
-    Je = float(model_costs(paper.H, f, c, se.U).max())
+    Jp, Je = float(sp.J_models.max()), float(se.J_models.max())  # worst-case cost of each plan
     return {"du": float(np.linalg.norm(se.u0 - sp.u0)), "excess": (Jp - Je) / Je,
             "active": _active(exact, st, x, se.U, m) or _active(paper, st, x, sp.U, m),
             # the same single worst model in both plans (mu one-hot on the same model)
@@ -298,7 +294,7 @@ def section_nonlinear(work: Path, img: Path, quick: bool) -> str:
         cfgs.append(cfg)
         o = run(cfg, work / f"plant_{i}", plots=False).summary
         kind = cfg.cfg.controller.kind
-        s_txt = fmt(o["max_abs_s"]) if kind.startswith("ism_") else "n/a"
+        s_txt = fmt(o["max_abs_s"]) if uses_ism(kind) else "n/a"
         lines.append(f"| {label} | {kind} | {fmt(o['ise'], '.4g')} | {fmt(o['final_norm_x'])} | "
                      f"{s_txt} | {fmt(o['max_state_violation'])} | "
                      f"{fmt(o['input_effort'], '.4g')} | {1e3 * o['time_per_sample']:.2f} |")

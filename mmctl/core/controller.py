@@ -28,7 +28,6 @@ from mmctl.core.riccati import care, dare
 from mmctl.errors import DesignError
 
 STATUSES = ("solved", "softened", "fallback", "failed")
-RUNGS = ("", "retry", "shifted_plan", "hold")
 
 
 @dataclass(frozen=True)
@@ -313,10 +312,20 @@ class MinMaxMPC:
         c = 0.5 * np.einsum("ai,ai->a", w0, (self._Y @ w0[:, :, None])[:, :, 0])
         return f, c, w0
 
+    def free_response(self, w0: np.ndarray) -> np.ndarray:
+        """Predicted states of every model with U = 0, stacked per model: (N, Np*n)."""
+        return (self._Phi @ w0[:, :, None])[:, :, 0]
+
+    def state_rows(self, w0: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+        """Right-hand sides of the soft state constraints (25a) at w0, divided by sigma: the
+        upper rows (hi - free) and the lower rows (lo - free) of the constraint matrix G."""
+        free = self.free_response(w0)
+        return (self._hi - free[self._up]) / sigma, (self._lo - free[self._dn]) / sigma
+
     def predict(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Predicted states x^alpha_1..x^alpha_Np of every model, shape (N, Np, n)."""
         _, _, w0 = self.model_data(x)
-        X = (self._Phi @ w0[:, :, None])[:, :, 0] + self._Gam @ U
+        X = self.free_response(w0) + self._Gam @ U
         return X.reshape(self.design.model.N, self.design.settings.Np, -1)
 
     def step(self, x: np.ndarray) -> ControllerStep:
@@ -335,10 +344,8 @@ class MinMaxMPC:
         self._Pqp[:nu, :nu] = weighted(mu, self.H)
         self._c[:nu] = (mu @ f) / sigma
         self._c[nu:] = st.slack_penalty / sigma
-        free = (self._Phi @ w0[:, :, None])[:, :, 0]
         h_l, h_u = self._h_l, self._h_u
-        h_u[: self._n_up] = (self._hi - free[self._up]) / sigma
-        h_l[self._n_up :] = (self._lo - free[self._dn]) / sigma
+        h_u[: self._n_up], h_l[self._n_up :] = self.state_rows(w0, sigma)
         self._xl_s[:nu] = self._x_l[:nu] / sigma
         self._xu_s[:nu] = self._x_u[:nu] / sigma
         self.qp.update(P=self._Pqp, c=self._c, h_l=h_l, h_u=h_u, x_l=self._xl_s, x_u=self._xu_s)

@@ -33,7 +33,38 @@ class ExactMinMaxMPC(MinMaxMPC):
 
     def __init__(self, d: MPCDesign) -> None:
         super().__init__(d)
-        self._L = np.stack([np.linalg.cholesky(Ha) for Ha in self.H])  # H_a = L L^T
+        st = d.settings
+        N, nu, ns = self.H.shape[0], self.nu, self.ns
+        L = np.stack([np.linalg.cholesky(Ha) for Ha in self.H])  # H_a = L L^T
+        nv = nu + ns + 1
+        # what does not change between samples: the linear rows (state constraints, the U0
+        # box, eps >= 0, and eps <= 0 for hard constraints), the cone blocks -sqrt(2) L_a^T,
+        # P, q's t entry and the cones; per sample only the cone rows' f_a and the right-hand
+        # sides move
+        G = np.hstack([self._G, np.zeros((self._G.shape[0], 1))])
+        eye = np.eye(nv)
+        self._fin_u, self._fin_l = np.isfinite(self._x_u[:nu]), np.isfinite(self._x_l[:nu])
+        rows = [G[: self._n_up], -G[self._n_up :], eye[:nu][self._fin_u], -eye[:nu][self._fin_l],
+                -eye[nu : nu + ns]]
+        if not st.soft_constraints:
+            rows.append(eye[nu : nu + ns])
+        A_lin = np.vstack(rows)
+        self._n_lin = A_lin.shape[0]
+        blocks = []
+        for a in range(N):
+            mid = np.hstack([-np.sqrt(2.0) * L[a].T, np.zeros((nu, ns + 1))])
+            blocks += [np.zeros((1, nv)), mid, np.zeros((1, nv))]
+        self._A = np.vstack([A_lin, *blocks])
+        # rows of each cone's two f_a rows (first and last of its block), t coefficient -1
+        first = self._n_lin + np.arange(N) * (nu + 2)
+        self._top = np.concatenate([first, first + nu + 1])
+        self._A[self._top, -1] = -1.0
+        self._b = np.zeros(self._A.shape[0])
+        self._P = sp.csc_matrix(np.diag(np.concatenate([np.zeros(nu),
+                                                        np.full(ns, st.slack_quadratic), [0.0]])))
+        self._q = np.concatenate([np.zeros(nu + ns), [1.0]])
+        self._cones = [clarabel.NonnegativeConeT(self._n_lin)] + [
+            clarabel.SecondOrderConeT(nu + 2) for _ in range(N)]
 
     def step(self, x: np.ndarray) -> ControllerStep:
         st = self.design.settings
@@ -43,38 +74,24 @@ class ExactMinMaxMPC(MinMaxMPC):
         sigma = cost_scale(c)
         fs, cs = f / sigma, c / sigma**2
         nv = nu + ns + 1
-        free = (self._Phi @ w0[:, :, None])[:, :, 0]
-        G = self._G
-        hu = (self._hi - free[self._up]) / sigma
-        hl = (self._lo - free[self._dn]) / sigma
-        n_up = self._n_up
-        pad = np.zeros((G.shape[0], 1))
-        Gt = np.hstack([G, pad])
-        rows = [Gt[:n_up], -Gt[n_up:]]
-        rhs = [hu, -hl]
-        lb, ub = self._x_l[:nu] / sigma, self._x_u[:nu] / sigma
-        eye = np.eye(nv)
-        fin_u, fin_l = np.isfinite(ub), np.isfinite(lb)
-        rows += [eye[:nu][fin_u], -eye[:nu][fin_l], -eye[nu : nu + ns]]
-        rhs += [ub[fin_u], -lb[fin_l], np.zeros(ns)]
-        if not st.soft_constraints:
-            rows.append(eye[nu : nu + ns])
-            rhs.append(np.zeros(ns))
-        A_lin = np.vstack(rows)
-        b_lin = np.concatenate(rhs)
-        cones = [clarabel.NonnegativeConeT(A_lin.shape[0])]
-        A_soc, b_soc = [], []
-        for a in range(N):
-            top = np.concatenate([fs[a], np.zeros(ns), [-1.0]])
-            mid = np.hstack([-np.sqrt(2.0) * self._L[a].T, np.zeros((nu, ns + 1))])
-            A_soc += [top[None], mid, top[None]]
-            b_soc += [[1.0 - cs[a]], np.zeros(nu), [-1.0 - cs[a]]]
-            cones.append(clarabel.SecondOrderConeT(nu + 2))
-        A = sp.csc_matrix(np.vstack([A_lin, *A_soc]))
-        b = np.concatenate([b_lin, *map(np.asarray, b_soc)])
-        P = sp.csc_matrix(np.diag(np.concatenate([np.zeros(nu), np.full(ns, st.slack_quadratic),
-                                                  [0.0]])))
-        q = np.concatenate([np.zeros(nu), np.full(ns, st.slack_penalty / sigma), [1.0]])
+        hu, hl = self.state_rows(w0, sigma)
+        ub, lb = self._x_u[:nu] / sigma, self._x_l[:nu] / sigma
+        n_up, n_dn = hu.size, hl.size
+        b = self._b
+        b[:n_up] = hu
+        b[n_up : n_up + n_dn] = -hl
+        k = n_up + n_dn
+        nfu, nfl = int(self._fin_u.sum()), int(self._fin_l.sum())
+        b[k : k + nfu] = ub[self._fin_u]
+        b[k + nfu : k + nfu + nfl] = -lb[self._fin_l]  # the rest of the linear rows stay 0
+        A = self._A
+        A[self._top, :nu] = np.concatenate([fs, fs])
+        b[self._top[:N]] = 1.0 - cs
+        b[self._top[N:]] = -1.0 - cs
+        A = sp.csc_matrix(A)
+        P, cones = self._P, self._cones
+        q = self._q
+        q[nu : nu + ns] = st.slack_penalty / sigma
         t1 = time.perf_counter()
         sol = _solve(P, q, A, b, cones, TOL, st.qp_max_iter)
         rung = ""
@@ -90,7 +107,7 @@ class ExactMinMaxMPC(MinMaxMPC):
             U = xs[:nu] * sigma
             eps = xs[nu : nu + ns] * sigma
             slack = float(eps.max()) if eps.size else 0.0
-            z = np.asarray(sol.z, dtype=float)[A_lin.shape[0] :].reshape(N, nu + 2)
+            z = np.asarray(sol.z, dtype=float)[self._n_lin :].reshape(N, nu + 2)
             mu = np.clip(z[:, 0] + z[:, -1], 0.0, None)
             mu = mu / mu.sum() if mu.sum() > 0 else np.full(N, 1.0 / N)
             step_status = "fallback" if rung else ("softened" if slack > st.slack_tol else "solved")

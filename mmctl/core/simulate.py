@@ -187,6 +187,7 @@ def simulate(
         counts[step.status] = counts.get(step.status, 0) + 1
         recorder.sample(tk, x.copy(), step)
         u0 = np.ascontiguousarray(step.u0, dtype=float)
+        u0_ok = bool(np.all(np.abs(u0) <= bound))  # also catches NaN; u0 is held all interval
         k += 1
         end = min(i0 + K, total)
         # the sample interval in chunks, so that memory stays bounded whatever Ts/step is
@@ -206,7 +207,7 @@ def simulate(
             QP = np.empty((nrec if tank else 0, m))
             QO = np.empty((nrec if tank else 0, n))
             f0 = time.perf_counter()
-            if not np.all(np.abs(u0) <= bound):  # also catches NaN
+            if not u0_ok:
                 bad = 0
             else:
                 bad = kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
