@@ -81,9 +81,11 @@ def run(
 ) -> None:
     """Simulate the closed loop and write config.yaml, traces.h5, summary.json, fig1-4.png.
 
-    Exit code 0 when the run finished, 1 when it diverged, 2 for a bad configuration or
-    command line, 3 for a system error (disk full, permissions), 130/143 when interrupted by
-    SIGINT/SIGTERM (the partial trace is kept as traces.h5.partial, marked incomplete).
+    Exit code 0 when the run finished ok, 4 when it finished degraded (failed or fallback MPC
+    samples, the input left U, or the sliding mode was lost: see the warnings), 1 when it
+    diverged, 2 for a bad configuration or command line, 3 for a system error (disk full,
+    permissions), 130/143 when interrupted by SIGINT/SIGTERM (the partial trace is kept as
+    traces.h5.partial, marked incomplete).
     """
     from mmctl.config import load
     from mmctl.errors import ConfigError
@@ -114,27 +116,29 @@ def run(
         raise typer.Exit(143 if reason == "SIGTERM" else 130) from None
     s = outcome.summary
     counts = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items())
-    typer.echo(f"run written to {outcome.out}")
+    typer.echo(f"run written to {outcome.out}: {s['status']}")
     typer.echo(
-        f"  final |x| = {s['final_norm_x']:.3e}, ISE = {s['ise']:.4e}, max |s| = "
-        f"{s['max_abs_s']:.2e}, max state violation = {s['max_state_violation']:.2e}"
+        f"  final |x| = {_num(s['final_norm_x'], '.3e')}, ISE = {_num(s['ise'], '.4e')}, "
+        f"max |s| = {_num(s['max_abs_s'], '.2e')}, max state violation = "
+        f"{_num(s['max_state_violation'], '.2e')}, max input violation = "
+        f"{_num(s['max_input_violation'], '.2e')}"
     )
     typer.echo(f"  samples: {counts}; wall time {s['wall_time']:.1f} s "
                f"({1e9 * s['time_per_fine_step']:.0f} ns per fine step, "
                f"{1e3 * s['time_per_sample']:.2f} ms per sample)")
     if profile:
         _print_profile(s, t_cmd)
-    if s.get("plot_error"):
-        typer.echo(f"mmctl: warning: no figures ({s['plot_error']}); redraw with mmctl plot",
-                   err=True)
-    bad = s["status_counts"].get("failed", 0) + s["status_counts"].get("fallback", 0)
-    if bad:
-        typer.echo(f"mmctl: warning: {bad} of {s['samples']} samples used the fallback ladder "
-                   "(see mpc/status and mpc/rung in traces.h5)", err=True)
+    for w in s.get("warnings", []):
+        typer.echo(f"warning: {w['code']}: {w['message']}", err=True)
     if s["status"] == "diverged":
-        typer.echo(f"mmctl: the run diverged at t = {s['diverged_at']:g} s (state or input beyond "
-                   "simulation.divergence_bound or not finite); the trace stops there", err=True)
         raise typer.Exit(1)
+    if s["status"] == "degraded":
+        raise typer.Exit(4)
+
+
+def _num(v: float | None, spec: str) -> str:
+    """A summary number (None when it was not finite) for the run's report."""
+    return "n/a" if v is None else format(v, spec)
 
 
 def _process_age() -> float | None:
@@ -307,7 +311,10 @@ def sweep(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List the runs and exit.")] = False,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip per-run figures.")] = False,
 ) -> None:
-    """Run a parameter study: the grid product of the -p lists (and/or a sweep file)."""
+    """Run a parameter study: the grid product of the -p lists (and/or a sweep file).
+
+    Exit code 0 when every run is ok, 1 when any is degraded, diverged, failed or not run.
+    """
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.errors import ConfigError
     from mmctl.sweepspec import build_sweep, parse_param, read_sweep_file
@@ -374,7 +381,7 @@ def compare(
     figures (compare_x, _u0, _u, _s, _J, and _h, _q for the nonlinear plant) and a metrics
     table (compare.md, compare.csv: ISE, max violation, max |s|, input effort, time per sample).
 
-    Exit code 0 when every controller finished, 1 when one diverged or failed.
+    Exit code 0 when every controller finished ok, 1 when one was degraded, diverged or failed.
     """
     from mmctl.compare import markdown_table, parse_kinds, run_compare
     from mmctl.config import apply_overrides, read_yaml, validate

@@ -9,6 +9,9 @@ metrics table, ``compare.csv`` and ``compare.md``:
   effort is about beta^2 times the duration);
 * max violation of the active model's state box and of every model's box (the intersection);
 * max |s_i| (only with an ISM; s is not a sliding variable without one), final ||x||;
+* max violation of the input box U by u = u0 + u1 (over every fine step);
+* status: ``ok``, ``degraded`` (failed or fallback samples, u left U, the sliding mode lost:
+  the run's summary.json lists the warnings), ``diverged at t = ...`` or ``failed: ...``;
 * time per sample (the controller's mean wall time per MPC sample) and the sample statuses.
 """
 
@@ -21,6 +24,7 @@ from typing import Any
 
 from mmctl.config import CONTROLLER_KINDS, set_path, uses_ism, validate
 from mmctl.errors import ConfigError
+from mmctl.sweep import has_results
 
 # (column, header, format) of the metrics table
 COLUMNS = (
@@ -30,6 +34,7 @@ COLUMNS = (
     ("max_state_violation", "max violation", "{:.3g}"),
     ("max_state_violation_all_models", "max violation (all boxes)", "{:.3g}"),
     ("max_abs_s", "max abs(s)", "{:.3g}"),
+    ("max_input_violation", "max input violation", "{:.3g}"),
     ("input_effort", "input effort", "{:.4g}"),
     ("input_effort_u0", "effort of u0", "{:.4g}"),
     ("time_per_sample_ms", "time per sample [ms]", "{:.2f}"),
@@ -87,10 +92,10 @@ def table_row(sweep_row: dict) -> dict[str, Any]:
     """One row of the metrics table from a sweep row (which carries the run's summary)."""
     kind = sweep_row["controller.kind"]
     row: dict[str, Any] = {"controller": kind, "status": sweep_row["status"], "dir": sweep_row["dir"]}
-    if sweep_row["status"] != "ok" and not sweep_row["status"].startswith("diverged"):
+    if not has_results(sweep_row["status"]):
         return row
     for key in ("ise", "max_state_violation", "max_state_violation_all_models", "max_abs_s",
-                "input_effort", "input_effort_u0", "final_norm_x"):
+                "max_input_violation", "input_effort", "input_effort_u0", "final_norm_x"):
         row[key] = sweep_row.get(key)
     tps = sweep_row.get("time_per_sample")
     row["time_per_sample_ms"] = None if tps in (None, "") else 1e3 * tps

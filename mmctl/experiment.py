@@ -59,7 +59,7 @@ class Experiment:
         return simulate(
             self.model, self.ism, ctrl, self.config.x0, self.schedule, self.disturbance,
             self.sim, recorder, self.config.x_lower, self.config.x_upper, stop=stop,
-            plant=self.config.tank,
+            plant=self.config.tank, u_lower=self.config.u_lower, u_upper=self.config.u_upper,
         )
 
 

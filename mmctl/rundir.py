@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import re
 import shutil
@@ -24,6 +25,56 @@ from mmctl.errors import Interrupted, RunError
 class RunOutcome:
     out: Path
     summary: dict
+
+
+STATUSES = ("ok", "degraded", "diverged", "interrupted")  # of a run that produced results
+INPUT_TOL = 1e-6  # u = u0 + u1 may leave U by this much (solver tolerance) before it counts
+
+
+def assess(result, *, sliding_threshold: float, input_tol: float = INPUT_TOL) -> tuple[str, list[dict]]:
+    """The truthful status of a finished (or diverged) simulation and its warnings.
+
+    ``diverged`` when the state or input left the divergence bound; otherwise ``degraded``
+    when any MPC sample is ``failed`` or ``fallback``, when u = u0 + u1 left U by more than
+    ``input_tol`` at any fine step, or when the sliding mode was lost (max |s_i| above
+    ``sliding_threshold``); else ``ok``. ``softened`` samples only warn. Each warning is
+    {"code": ..., "message": ...}.
+    """
+    counts = result.status_counts
+    k = result.samples
+    warnings: list[dict] = []
+
+    def warn(code: str, message: str) -> None:
+        warnings.append({"code": code, "message": message})
+
+    degraded = False
+    if result.status == "diverged":
+        warn("diverged", f"the run diverged at t = {result.diverged_at:g} s (state or input "
+             "beyond simulation.divergence_bound or not finite); the trace stops there")
+    if counts.get("failed", 0):
+        degraded = True
+        warn("samples_failed", f"{counts['failed']} of {k} MPC samples failed (no plan: the "
+             "last input was held; see mpc/status and mpc/rung in traces.h5)")
+    if counts.get("fallback", 0):
+        degraded = True
+        warn("samples_fallback", f"{counts['fallback']} of {k} MPC samples used the fallback "
+             "ladder (a retried solve or the shifted previous plan; see mpc/rung in traces.h5)")
+    if counts.get("softened", 0):
+        warn("samples_softened", f"{counts['softened']} of {k} MPC samples were softened (the "
+             "state constraints were relaxed; the slack is in mpc/slack of traces.h5)")
+    viol = result.max_input_violation
+    if not viol <= input_tol:  # also NaN
+        degraded = True
+        warn("input_left_U", f"the applied input u = u0 + u1 left the box U (mpc.u_bounds) by "
+             f"up to {viol:.3g} (tolerance {input_tol:g})")
+    if result.sliding_lost_at is not None:
+        degraded = True
+        warn("sliding_mode_lost", f"the sliding mode was lost at t = {result.sliding_lost_at:g} "
+             f"s: max |s| = {result.max_abs_s:.3g} exceeds 10 x 2 beta_max tau = "
+             f"{sliding_threshold:.3g}")
+    if result.status == "diverged":
+        return "diverged", warnings
+    return ("degraded" if degraded else "ok"), warnings
 
 
 def safe_name(name: str, allowed: str = "A-Za-z0-9_.-", limit: int = 80) -> str:
@@ -205,12 +256,18 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
         # exception is a failure of this configuration
         status = "interrupted" if isinstance(exc, (KeyboardInterrupt, Interrupted)) else "failed"
         writer.close(complete=False, status=f"{status}: {type(exc).__name__}")
-        summary = {"name": cfg.name, "status": status, "error": str(exc) or type(exc).__name__,
+        error = str(exc) or type(exc).__name__
+        summary = {"name": cfg.name, "status": status, "error": error,
+                   "warnings": [{"code": "interrupted" if status == "interrupted" else "run_failed",
+                                 "message": f"the run stopped before its end: {error}"}],
                    "provenance": prov, "mmctl_version": __version__}
         write_json(out / "summary.json", summary)
         raise
     t_write = time.perf_counter()
-    status = "ok" if result.status == "complete" else result.status
+    from mmctl.core.simulate import sliding_loss_threshold
+
+    threshold = sliding_loss_threshold(exp.ism, exp.sim.step)
+    status, warnings = assess(result, sliding_threshold=threshold)
     writer.close(complete=True, status=result.status)
     write_time = time.perf_counter() - t_write
     summary = {
@@ -226,10 +283,16 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
         "max_abs_s": result.max_abs_s,
         "max_state_violation": result.max_violation,
         "max_state_violation_all_models": result.max_violation_all,
+        "max_input_violation": result.max_input_violation,
+        "sliding_mode_lost_at": result.sliding_lost_at,
+        "sliding_loss_threshold": threshold,
         "status_counts": result.status_counts,
         "samples": result.samples,
+        "failed_samples": result.status_counts.get("failed", 0),
+        "fallback_samples": result.status_counts.get("fallback", 0),
         "fine_steps": result.fine_steps,
         "diverged_at": result.diverged_at,
+        "warnings": warnings,
         "import_time": import_time,
         "design_time": design_time,
         "controller_time": result.controller_time,
@@ -250,6 +313,8 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
             save_figures(read_trace(out / "traces.h5"), out)
         except Exception as exc:  # the results are safe; say why there are no figures
             summary["plot_error"] = f"{type(exc).__name__}: {exc}"
+            warnings.append({"code": "no_figures", "message": f"no figures ({summary['plot_error']}"
+                             "); redraw them with mmctl plot"})
         except BaseException:  # interrupted while drawing: the run itself is complete
             summary["plot_error"] = "interrupted"
             summary["wall_time"] = time.perf_counter() - wall0
@@ -258,7 +323,7 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
         summary["plot_time"] = time.perf_counter() - t_plot
     summary["wall_time"] = time.perf_counter() - wall0
     write_json(out / "summary.json", summary)
-    return RunOutcome(out, summary)
+    return RunOutcome(out, strict(summary))
 
 
 @contextlib.contextmanager
@@ -292,14 +357,29 @@ def graceful_stop():
 
 
 def write_json(path: Path, data: dict) -> None:
+    """Strict JSON (non-finite numbers become null), written to a temporary name and renamed."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n", encoding="utf-8")
+    tmp.write_text(json.dumps(strict(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     tmp.replace(path)
 
 
-def _json_default(v: object) -> object:
-    if isinstance(v, np.generic):
-        return v.item()
+def strict(v: object) -> object:
+    """``v`` as plain JSON/CSV values: numpy scalars and arrays become Python numbers and
+    lists, and a non-finite number (NaN, +-inf) becomes None (JSON null, an empty CSV cell).
+    Every summary (summary.json, summary.csv, compare.csv) is written through it."""
+    if v is None or isinstance(v, str):
+        return v
+    if isinstance(v, dict):
+        return {str(k): strict(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [strict(x) for x in v]
     if isinstance(v, np.ndarray):
-        return v.tolist()
-    raise TypeError(type(v).__name__)
+        return strict(v.tolist())
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    raise TypeError(f"not a summary value: {type(v).__name__}")

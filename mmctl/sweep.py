@@ -2,7 +2,8 @@
 
 Safety:
 
-* a run is *complete* only when its ``summary.json`` says ``ok`` and its ``traces.h5`` (the
+* a run is *complete* only when its ``summary.json`` says ``ok``, ``degraded`` or
+  ``diverged`` and its ``traces.h5`` (the
   name a trace gets by atomic rename once finished) exists; ``--resume`` never touches those;
 * while a run is being written its worker holds an exclusive ``flock`` on
   ``DIR/.locks/<run>.lock``; before an incomplete run is cleared for a rerun, that lock is
@@ -32,11 +33,18 @@ from mmctl.sweepspec import RunSpec, SweepSpec, format_value
 
 METRICS = (
     "ise", "input_effort", "input_effort_u0", "final_norm_x", "max_abs_s", "max_state_violation",
-    "max_state_violation_all_models",
+    "max_state_violation_all_models", "max_input_violation", "sliding_mode_lost_at",
     "samples", "solved", "softened", "fallback", "failed", "fine_steps", "wall_time", "time_per_sample",
     "time_per_fine_step",
 )
 TIMING = ("wall_time", "time_per_sample", "time_per_fine_step")
+FINISHED = ("ok", "degraded", "diverged")  # summary statuses of a run with results
+
+
+def has_results(row_status: str) -> bool:
+    """Whether a summary.csv status (``ok``, ``degraded``, ``diverged at t = ...``, ...) is that
+    of a run that produced metrics."""
+    return row_status in ("ok", "degraded") or row_status.startswith("diverged")
 
 
 # ------------------------------------------------------------------------------ worker side
@@ -213,12 +221,12 @@ class SweepResult:
 
 
 def run_state(run_dir: Path) -> tuple[str, dict | None]:
-    """(``complete`` (finished or diverged), ``failed``, ``incomplete`` or ``missing``, the
-    summary.json read to decide it)."""
+    """(``complete`` (finished ok or degraded, or diverged), ``failed``, ``incomplete`` or
+    ``missing``, the summary.json read to decide it)."""
     if not run_dir.exists():
         return "missing", None
     s = read_summary(run_dir)
-    if s is not None and s.get("status") in ("ok", "diverged") and (run_dir / "traces.h5").is_file():
+    if s is not None and s.get("status") in FINISHED and (run_dir / "traces.h5").is_file():
         return "complete", s
     if s is not None and s.get("status") == "failed":
         return "failed", s
@@ -240,29 +248,34 @@ def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
         row["status"] = r.error
     elif summary is None or summary.get("status") == "interrupted":
         row["status"] = "not run"
-    elif summary.get("status") == "ok":
-        row["status"] = "ok"
+    elif summary.get("status") in ("ok", "degraded"):
+        row["status"] = summary["status"]
     elif summary.get("status") == "diverged":
         row["status"] = f"diverged at t = {summary.get('diverged_at')}"
     else:
         row["status"] = f"failed: {summary.get('error', 'unknown error')}"
     s = summary or {}
     counts = s.get("status_counts", {})
+    done = has_results(row["status"])
     for m in METRICS:
         v = counts.get(m) if m in ("solved", "softened", "fallback", "failed") else s.get(m)
-        done = row["status"] == "ok" or row["status"].startswith("diverged")
         row[m] = "" if v is None or not done else v
+    row["warnings"] = " ".join(w.get("code", "") for w in s.get("warnings") or []) if done else ""
     return row
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
+    """Strict CSV: every cell through :func:`mmctl.rundir.strict` (a non-finite number or None
+    is an empty cell)."""
+    from mmctl.rundir import strict
+
     if not rows:
         return
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
-        w.writerows(rows)
+        w.writerows(strict(r) for r in rows)
     tmp.replace(path)
 
 

@@ -22,7 +22,7 @@ Kernel = Callable[..., None]
 
 
 def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled,
-               j0, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc,
+               j0, rec, lo, hi, lo_all, hi_all, ulo, uhi, slim, bound, X, S, U1, acc,
                tank, area, aout, drain, G, href, qref, qlo, qhi, fscale, H, QP, QO) -> int:
     """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps.
 
@@ -31,7 +31,10 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     acc[0] += ||x||^2 tau (ISE), acc[1] = max |s_i|, acc[2] = max violation of the active
     model's box (lo[alpha], hi[alpha]), acc[3] = max violation of the box (lo_all, hi_all),
     acc[4] += ||u0 + u1||^2 tau (input effort; that of u0 alone is ||u0||^2 tau per step,
-    added by the caller).
+    added by the caller), acc[6] = max violation of the input box (ulo, uhi) by u = u0 + u1,
+    acc[7] = the index j (in this call) of the first step at which max |s_i| over the run
+    exceeds ``slim`` (sliding mode lost; checked only when the maximum grows), left as it is
+    when it was set before this call (>= 0) or no step exceeds it (-1).
 
     Nonlinear tanks (``tank`` true; the Ad, Bd arguments are then unused): the pump flows
     q = clip(qref + u0 + u1 + phi, qlo, qhi) (input unit) enter tank k at the rate
@@ -60,6 +63,8 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     smax = acc[1]
     vmax = acc[2]
     vmax_all = acc[3]
+    umax = acc[6]
+    lost = acc[7]
     r = 0
     countdown = j0  # steps until the next recorded one
     stop = -1
@@ -79,6 +84,8 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
             ss += si * si
             if abs(si) > smax:
                 smax = abs(si)
+                if smax > slim and lost < 0.0:
+                    lost = j
         xx = 0.0
         for k in range(n):
             xk = x[k]
@@ -102,6 +109,9 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
             u1 = coef * s[i]
             ui = u0[i] + u1
             uu += ui * ui
+            viol = max(ui - uhi[i], ulo[i] - ui)
+            if viol > umax:
+                umax = viol
             v[i] = ui + phi[j, i]
             if record:
                 S[r, i] = s[i]
@@ -167,6 +177,8 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     acc[2] = vmax
     acc[3] = vmax_all
     acc[4] = effort
+    acc[6] = umax
+    acc[7] = lost
     return stop
 
 

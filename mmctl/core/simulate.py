@@ -34,6 +34,13 @@ class Controller(Protocol):
 
 
 CHUNK = 1 << 16  # fine steps handled at once (bounds the memory of one sample interval)
+SLIDING_LOSS_FACTOR = 10.0  # the sliding mode is lost when max |s_i| > this x 2 beta_max tau
+
+
+def sliding_loss_threshold(ism: ISMLaw, tau: float) -> float:
+    """max |s_i| above which the sliding mode counts as lost: 10 x 2 beta_max tau (the ISM
+    keeps ||s|| <= 2 beta_max tau, see docs/paper-notes.md); inf without an ISM."""
+    return SLIDING_LOSS_FACTOR * 2.0 * float(ism.beta_max) * tau if ism.enabled else np.inf
 
 
 class Recorder(Protocol):
@@ -96,6 +103,8 @@ class SimulationResult:
     fine_time: float
     status: str = "complete"
     diverged_at: float | None = None
+    max_input_violation: float = 0.0
+    sliding_lost_at: float | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -112,6 +121,8 @@ def simulate(
     x_upper: np.ndarray,
     stop: Callable[[], str | None] | None = None,
     plant: NonlinearFourTank | None = None,
+    u_lower: np.ndarray | None = None,
+    u_upper: np.ndarray | None = None,
 ) -> SimulationResult:
     """Run the closed loop and stream the trace to ``recorder``.
 
@@ -121,6 +132,9 @@ def simulate(
     raised there, so that the recorder is never interrupted half-way through a write.
     ``plant``: simulate this nonlinear four-tank process instead of the linear ``model``
     (which the controller was designed on); ``schedule`` then only labels the trace.
+    ``u_lower``/``u_upper`` (m,): the box U of the applied input u = u0 + u1, only used for
+    ``max_input_violation`` (default: no box). ``sliding_lost_at`` is the time of the first
+    fine step at which max |s_i| exceeds :func:`sliding_loss_threshold`.
     """
     n, m = model.n, model.m
     tau = settings.step
@@ -138,7 +152,14 @@ def simulate(
     hi = np.ascontiguousarray(x_upper, dtype=float)
     lo_all = np.ascontiguousarray(lo.max(axis=0))  # the intersection of all boxes
     hi_all = np.ascontiguousarray(hi.min(axis=0))
-    acc = np.zeros(6)  # ISE, max |s|, max violation (active box, all), effort of u and of u0
+    ulo = np.full(m, -np.inf) if u_lower is None else np.ascontiguousarray(u_lower, dtype=float)
+    uhi = np.full(m, np.inf) if u_upper is None else np.ascontiguousarray(u_upper, dtype=float)
+    slim = float(sliding_loss_threshold(ism, tau))
+    # ISE, max |s|, max violation (active box, all), effort of u and of u0, max violation of U,
+    # chunk-local index of the first step where the sliding mode was lost (-1: not lost)
+    acc = np.zeros(8)
+    acc[7] = -1.0
+    lost_at = None
     tank = plant is not None
     if tank:
         pp = plant.params
@@ -165,8 +186,8 @@ def simulate(
     Bp = np.ascontiguousarray(Bp, dtype=float)
     j0 = time.perf_counter()  # compile (or load from numba's cache) outside the timed loop
     kernel(x.copy(), x0, int_u0.copy(), np.zeros(m), tau, Bp, Ad, Bd, np.zeros(0, dtype=np.int64),
-           np.zeros((0, m)), gain, offset, bmax, enabled, 0, rec, lo, hi, lo_all, hi_all, 1.0,
-           np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), np.zeros(6), *nl,
+           np.zeros((0, m)), gain, offset, bmax, enabled, 0, rec, lo, hi, lo_all, hi_all, ulo, uhi,
+           slim, 1.0, np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), np.zeros(8), *nl,
            np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, n)))
     bound = float(settings.divergence_bound)
     status = "complete"
@@ -211,9 +232,11 @@ def simulate(
                 bad = 0
             else:
                 bad = kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
-                             enabled, first, rec, lo, hi, lo_all, hi_all, bound, X, S, U1, acc,
-                             *nl, H, QP, QO)
+                             enabled, first, rec, lo, hi, lo_all, hi_all, ulo, uhi, slim, bound,
+                             X, S, U1, acc, *nl, H, QP, QO)
             fine_time += time.perf_counter() - f0
+            if lost_at is None and acc[7] >= 0:  # set in this chunk (the kernel sets it once)
+                lost_at = float(t[int(acc[7])])
             done = nk if bad < 0 else bad
             if done:
                 acc[5] += float(u0 @ u0) * tau * done  # effort of u0 (held over the steps)
@@ -249,6 +272,7 @@ def simulate(
         max_violation_all=float(acc[3]), status_counts=counts, samples=k,
         fine_steps=total if diverged_at is None else round(diverged_at / tau),
         controller_time=ctrl_time, fine_time=fine_time, status=status, diverged_at=diverged_at,
+        max_input_violation=float(acc[6]), sliding_lost_at=lost_at,
         extra={"kernel": kernel_name, "jit_time": jit_time},
     )
 
