@@ -41,8 +41,13 @@ def test_solver_failure_forced_by_a_setting_is_retried(paper_raw):
     d = short_paper(paper_raw, 60.0, 0.01, qp_max_iter=1)
     _, rec, res = simulate(d)
     st = statuses(rec)
-    assert all(s == ("fallback", "retry") for s in st)
-    assert res.status_counts["fallback"] == len(st)
+    # samples whose unconstrained minimiser is feasible call no solver (qp_status
+    # "unconstrained"); every sample that calls it fails at 1 iteration and is retried
+    solver = [s.qp_status != "unconstrained" for _, _, s in rec.samples]
+    assert solver[0]  # x0 violates two boxes: the QP is needed
+    assert all(s == (("fallback", "retry") if used else ("solved", ""))
+               for s, used in zip(st, solver, strict=True))
+    assert res.status_counts["fallback"] == sum(solver)
     # the retried solves are real solves: same moves as an unconstrained-iteration run
     _, rec_ok, _ = simulate(short_paper(paper_raw, 60.0, 0.01))
     for (_, _, a), (_, _, b) in zip(rec.samples, rec_ok.samples, strict=True):
@@ -68,7 +73,7 @@ def test_shifted_plan_rung_after_a_good_solve(paper_raw):
     x = exp.config.x0
     good = ctrl.step(x)
     assert good.rung == ""
-    ctrl.qp.settings.max_iter = 1
+    ctrl.qp_settings.max_iter = 1
     object.__setattr__(ctrl.design.settings, "qp_retry", False)  # frozen dataclass
     m, Np = 2, exp.mpc.Np
     rungs = []

@@ -20,9 +20,9 @@ import numpy as np
 from mmctl.core.condense import Condensed, condense
 from mmctl.core.discretize import paper_cost, zoh, zoh_cost
 from mmctl.core.ism import left_inverse, projected_dynamics
-from mmctl.core.minmax import model_costs, solve_mu, weighted
+from mmctl.core.minmax import MuResult, MuSolver, model_costs, weighted
 from mmctl.core.models import MultiModel
-from mmctl.core.qp import DenseQP, QPProblem, QPSolution
+from mmctl.core.qp import QPProblem, QPSolution, solve_qp
 from mmctl.core.reduction import ExtendedModel, Formulation, extended_model
 from mmctl.core.riccati import care, dare
 from mmctl.errors import DesignError
@@ -236,8 +236,38 @@ class ControllerStep:
     qp_time: float
 
 
+@dataclass
+class QPSettings:
+    """Tolerances and iteration limit of the per-sample QP solve (mutable, for experiments).
+
+    The tolerances are absolute on the problem scaled to unit cost (see :meth:`MinMaxMPC.step`),
+    hence relative to the cost scale of the sample.
+    """
+
+    eps_abs: float = 1e-9
+    eps_rel: float = 1e-10
+    max_iter: int = 200
+
+
 class MinMaxMPC:
-    """Online part of the controller: :meth:`step` maps x(t_k) to u0(t_k)."""
+    """Online part of the controller: :meth:`step` maps x(t_k) to u0(t_k).
+
+    Each sample: mu° by (27) (:class:`~mmctl.core.minmax.MuSolver`, warm-started), then the
+    QP (24)-(25) with mu° fixed. The QP carries only what can bind at this sample:
+
+    1. if the unconstrained minimiser U(mu°) of (27) lies in U0 and meets every state box, it
+       is the QP's solution (with zero slack) and no solver is called;
+    2. otherwise the optimum U* lies in the ellipsoid (U - U°)^T H(mu°) (U - U°) <= 2 Delta,
+       Delta = Phi(U_f) - J_mu(U°) for any candidate plan U_f (the clipped U° and the shifted
+       previous plan), Phi the soft-constrained objective; a state row or a bound of U0 whose
+       range over that ellipsoid (and over the box U0) stays strictly inside its limit cannot
+       bind at U* and is left out. The rows left out are inactive at the optimum of the full
+       QP, so the reduced QP has the same solution (convexity).
+
+    The reduced QP is solved with piqp in the variables (U, eps)/sigma, sigma^2 = max_a J_a(0)
+    (an exact rescaling); since only limits that can bind are carried, none of them becomes a
+    huge finite number near the origin.
+    """
 
     def __init__(self, d: MPCDesign) -> None:
         self.design = d
@@ -250,54 +280,53 @@ class MinMaxMPC:
         # the linear map x -> (w0^1, ..., w0^N) through the stacked state z of (17)-(18)
         Z = np.stack([d.ext.from_state(e) for e in np.eye(n)], axis=1)  # (ne, n)
         self._W0 = d.ext.E @ Z  # (N, n, n)
+        # x -> f_alpha and x -> c_alpha folded into one matrix each (linear in N)
+        self._Fx = self._F @ self._W0  # (N, nu, n)
+        self._Yx = np.einsum("aji,ajk,akl->ail", self._W0, self._Y, self._W0)  # (N, n, n)
         Gam = np.stack([c.Gam for c in d.condensed])
         self._Gam = Gam
+        self._PhiX = self._Phi @ self._W0  # (N, Np*n, n): free response from x
+        nu = m * Np
+        self.nu = nu
+        self.mu_solver = MuSolver(self.H, tol_rel=st.mu_tol, max_iter=st.mu_max_iter)
+        self.qp_settings = QPSettings(max_iter=st.qp_max_iter)
         lo = np.tile(st.x_lower, (1, Np)).reshape(N, Np * n)
         hi = np.tile(st.x_upper, (1, Np)).reshape(N, Np * n)
-        nu = m * Np
-        # Soft state constraints (25a): one slack per (stage, state component), shared by the
-        # N models' boxes and by both sides, so that the QP stays small (Np*n slacks):
+        self._lo_rows, self._hi_rows = lo, hi
+        self._u_lo = np.tile(st.u0_lower, Np)
+        self._u_hi = np.tile(st.u0_upper, Np)
+        # range of Gam_a U over the box U0, row by row: centre +- radius (inf where unbounded)
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(self._u_lo) & np.isfinite(self._u_hi)
+            uc = np.where(finite, 0.5 * (self._u_lo + self._u_hi), 0.0)
+            ur = np.where(finite, 0.5 * (self._u_hi - self._u_lo), np.inf)
+            self._row_c = Gam @ uc
+            absG = np.abs(Gam)
+            self._row_r = np.where(absG > 0, absG * ur, 0.0).sum(axis=2)
+        # Full soft-constraint data (25a), one slack per (stage, state component), shared by the
+        # N models' boxes and by both sides (Np*n slacks at most), kept for the exact SOCP:
         #   Gam_a U - eps <= hi_a - Phi_a w0,   Gam_a U + eps >= lo_a - Phi_a w0.
-        up = np.isfinite(hi)  # (N, Np*n) rows with an upper bound
+        up = np.isfinite(hi)
         dn = np.isfinite(lo)
-        used = (up | dn).any(axis=0)  # slack columns that some row uses
+        used = (up | dn).any(axis=0)
         col = np.cumsum(used) - 1
         ns = int(used.sum())
         self._up, self._dn = up, dn
         self._hi, self._lo = hi[up], lo[dn]
-        rows_up = Gam[up]
-        rows_dn = Gam[dn]
+        rows_up, rows_dn = Gam[up], Gam[dn]
         E_up = np.zeros((rows_up.shape[0], ns))
         E_up[np.arange(rows_up.shape[0]), col[np.nonzero(up)[1]]] = 1.0
         E_dn = np.zeros((rows_dn.shape[0], ns))
         E_dn[np.arange(rows_dn.shape[0]), col[np.nonzero(dn)[1]]] = 1.0
-        G = np.block([[rows_up, -E_up], [rows_dn, E_dn]])
+        self._G = np.block([[rows_up, -E_up], [rows_dn, E_dn]])
         self.ns = ns
         self._n_up = rows_up.shape[0]
-        eye = np.eye(ns)
-        Pqp = np.zeros((nu + ns, nu + ns))
-        Pqp[:nu, :nu] = self.H.mean(axis=0)
-        Pqp[nu:, nu:] = st.slack_quadratic * eye
-        c = np.concatenate([np.zeros(nu), np.full(ns, st.slack_penalty)])
-        self._x_l = np.concatenate([np.tile(st.u0_lower, Np), np.zeros(ns)])
-        self._x_u = np.concatenate([np.tile(st.u0_upper, Np), np.full(ns, np.inf)])
-        self._h_l = np.full(G.shape[0], -np.inf)
-        self._h_u = np.full(G.shape[0], np.inf)
-        h_l, h_u = self._h_l.copy(), self._h_u.copy()
-        h_u[: self._n_up] = 0.0
-        h_l[self._n_up :] = 0.0
-        self._Pqp = Pqp
-        self._c = c
-        if not st.soft_constraints:
-            self._x_u[nu:] = 0.0  # slacks fixed at zero: hard state constraints
-        self._G = G
-        self._xl_s, self._xu_s = self._x_l.copy(), self._x_u.copy()  # scaled copies (step)
-        self.qp = DenseQP(QPProblem(Pqp, c, G, h_l, h_u, self._x_l, self._x_u),
-                          max_iter=st.qp_max_iter)
+        self._x_l = np.concatenate([self._u_lo, np.zeros(ns)])
+        self._x_u = np.concatenate([self._u_hi, np.full(ns, np.inf if st.soft_constraints else 0.0)])
         self._plan_age = 0  # samples since the plan in _U_prev came from a solve
         self._mu = None
         self._U_prev: np.ndarray | None = None
-        self.nu = nu
+        self.last_qp: QPProblem | None = None  # the reduced QP of the last sample (or None)
 
     def reset(self) -> None:
         """Forget warm starts (mu and the previous plan)."""
@@ -308,8 +337,8 @@ class MinMaxMPC:
     def model_data(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-model linear terms f_alpha = F_alpha w0^alpha and constants c_alpha at state x."""
         w0 = self._W0 @ x  # w0^alpha = E_alpha z(x) for all models at once: (N, n)
-        f = (self._F @ w0[:, :, None])[:, :, 0]
-        c = 0.5 * np.einsum("ai,ai->a", w0, (self._Y @ w0[:, :, None])[:, :, 0])
+        f = self._Fx @ x
+        c = 0.5 * ((self._Yx @ x) @ x)
         return f, c, w0
 
     def free_response(self, w0: np.ndarray) -> np.ndarray:
@@ -324,37 +353,21 @@ class MinMaxMPC:
 
     def predict(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Predicted states x^alpha_1..x^alpha_Np of every model, shape (N, Np, n)."""
-        _, _, w0 = self.model_data(x)
-        X = self.free_response(w0) + self._Gam @ U
+        X = self._PhiX @ x + self._Gam @ U
         return X.reshape(self.design.model.N, self.design.settings.Np, -1)
 
     def step(self, x: np.ndarray) -> ControllerStep:
         st = self.design.settings
         t0 = time.perf_counter()
-        f, c, w0 = self.model_data(x)
-        mu_res = solve_mu(self.H, f, c, self._mu, tol_rel=st.mu_tol, max_iter=st.mu_max_iter)
+        f, c, _ = self.model_data(x)
+        mu_res = self.mu_solver.solve(f, c, self._mu)
         t1 = time.perf_counter()
         mu = mu_res.mu
         self._mu = mu
-        # QP (24)-(25) with mu° fixed, solved for (U, eps) / sigma with sigma^2 = max_a J_a(0):
-        # an exact rescaling (the l1 weight becomes rho/sigma) that keeps the solver's absolute
-        # tolerances meaningful near the origin, as in solve_mu
-        sigma = cost_scale(c)
-        nu = self.nu
-        self._Pqp[:nu, :nu] = weighted(mu, self.H)
-        self._c[:nu] = (mu @ f) / sigma
-        self._c[nu:] = st.slack_penalty / sigma
-        h_l, h_u = self._h_l, self._h_u
-        h_u[: self._n_up], h_l[self._n_up :] = self.state_rows(w0, sigma)
-        self._xl_s[:nu] = self._x_l[:nu] / sigma
-        self._xu_s[:nu] = self._x_u[:nu] / sigma
-        self.qp.update(P=self._Pqp, c=self._c, h_l=h_l, h_u=h_u, x_l=self._xl_s, x_u=self._xu_s)
-        sol = self.qp.solve()
-        sol.x = sol.x * sigma
+        sol = self._solve_qp(x, mu, f, c, mu_res)
         rung = ""
-        if not _usable(sol) and st.qp_retry:
-            retry = self._retry(h_l, h_u)
-            retry.x = retry.x * sigma
+        if not _usable(sol) and st.qp_retry and self.last_qp is not None:
+            retry = self._retry()
             if _usable(retry):
                 sol, rung = retry, "retry"
             else:
@@ -382,12 +395,122 @@ class MinMaxMPC:
             solve_time=time.perf_counter() - t0, mu_time=t1 - t0, qp_time=t2 - t1,
         )
 
-    def _retry(self, h_l: np.ndarray, h_u: np.ndarray) -> QPSolution:
-        """Rung 1: the same QP in a fresh solver, looser tolerances, more iterations."""
+    # ------------------------------------------------------------------------------------
+    def _solve_qp(self, x: np.ndarray, mu: np.ndarray, f: np.ndarray, c: np.ndarray,
+                  mu_res: MuResult) -> QPSolution:
+        """The QP (24)-(25) at mu° with only the limits that can bind (see the class doc);
+        the solution is returned in the original (unscaled) variables (U, eps)."""
         st = self.design.settings
-        qp = DenseQP(QPProblem(self._Pqp, self._c, self._G, h_l, h_u, self._xl_s, self._xu_s),
-                     eps_abs=1e-7, eps_rel=1e-8, max_iter=st.qp_retry_max_iter)
-        return qp.solve()
+        self.last_qp = None
+        U0 = mu_res.U
+        free = self._PhiX @ x  # (N, Np*n)
+        lo, hi = self._lo_rows, self._hi_rows
+        ulo, uhi = self._u_lo, self._u_hi
+        X0 = free + self._Gam @ U0
+        with np.errstate(invalid="ignore"):
+            if (np.all(U0 >= ulo) and np.all(U0 <= uhi) and np.all(X0 <= hi)
+                    and np.all(X0 >= lo)):
+                return QPSolution(np.concatenate([U0, np.zeros(self.ns)]), "unconstrained", 0, 0.0)
+        Hinv = mu_res.Hinv
+        Hm = weighted(mu, self.H)
+        # an upper bound Delta on Phi(U*) - J_mu(U0) from candidate plans U_f
+        delta = np.inf
+        cands = [np.clip(U0, ulo, uhi)]
+        if self._U_prev is not None:
+            m = self.design.model.m
+            cands.append(np.clip(np.concatenate([self._U_prev[m:], self._U_prev[-m:]]), ulo, uhi))
+        for Uf in cands:
+            dU = Uf - U0
+            Xf = free + self._Gam @ Uf
+            with np.errstate(invalid="ignore"):
+                viol = np.fmax(Xf - hi, lo - Xf).max(axis=0)
+            eps = np.clip(np.nan_to_num(viol, nan=0.0, neginf=0.0), 0.0, None)
+            if not st.soft_constraints and eps.max(initial=0.0) > 0.0:
+                continue
+            pen = st.slack_penalty * eps.sum() + 0.5 * st.slack_quadratic * (eps @ eps)
+            delta = min(delta, 0.5 * dU @ Hm @ dU + pen)
+        r2 = 2.0 * delta * (1.0 + 1e-6) if np.isfinite(delta) else np.inf
+        sigma = cost_scale(c)
+        self._last_sigma = sigma
+        tiny = 1e-9 * sigma
+        # bounds of U0 that can bind
+        half = np.sqrt(r2 * np.diag(Hinv)) if np.isfinite(r2) else np.full(self.nu, np.inf)
+        keep_ulo = np.isfinite(ulo) & (ulo >= U0 - half - tiny)
+        keep_uhi = np.isfinite(uhi) & (uhi <= U0 + half + tiny)
+        # state rows that can bind: the box range test, then the ellipsoid test
+        base = free + self._row_c
+        with np.errstate(invalid="ignore"):
+            cand_up = np.isfinite(hi) & (base + self._row_r >= hi - tiny)
+            cand_dn = np.isfinite(lo) & (base - self._row_r <= lo + tiny)
+        if np.isfinite(r2) and (cand_up.any() or cand_dn.any()):
+            cand = cand_up | cand_dn
+            a_idx, r_idx = np.nonzero(cand)
+            Gc = self._Gam[a_idx, r_idx]  # (k, nu)
+            w = np.sqrt(r2 * np.einsum("ij,jk,ik->i", Gc, Hinv, Gc))
+            xc = X0[a_idx, r_idx]
+            ok_up = cand_up[a_idx, r_idx] & (xc + w >= hi[a_idx, r_idx] - tiny)
+            ok_dn = cand_dn[a_idx, r_idx] & (xc - w <= lo[a_idx, r_idx] + tiny)
+            cand_up = np.zeros_like(cand_up)
+            cand_dn = np.zeros_like(cand_dn)
+            cand_up[a_idx[ok_up], r_idx[ok_up]] = True
+            cand_dn[a_idx[ok_dn], r_idx[ok_dn]] = True
+        qp = self._reduced_qp(mu, f, free, Hm, sigma, keep_ulo, keep_uhi, cand_up, cand_dn)
+        self.last_qp = qp
+        sol = solve_qp(qp, self.qp_settings)
+        return self._unscale(sol, cand_up, cand_dn, sigma)
+
+    def _reduced_qp(self, mu, f, free, Hm, sigma, keep_ulo, keep_uhi, up, dn) -> QPProblem:
+        """The scaled QP in (U, eps)/sigma with the rows ``up``/``dn`` (N, Np*n) and the kept
+        bounds of U0; one slack per (stage, component) used by a kept row."""
+        st = self.design.settings
+        nu = self.nu
+        au, ru = np.nonzero(up)
+        ad, rd = np.nonzero(dn)
+        soft = st.soft_constraints
+        cols = np.unique(np.concatenate([ru, rd])) if soft else np.zeros(0, dtype=int)
+        ns = cols.size
+        pos = np.searchsorted(cols, ru), np.searchsorted(cols, rd)
+        ku, kd = au.size, ad.size
+        G = np.zeros((ku + kd, nu + ns))
+        G[:ku, :nu] = self._Gam[au, ru]
+        G[ku:, :nu] = self._Gam[ad, rd]
+        if soft:
+            G[np.arange(ku), nu + pos[0]] = -1.0
+            G[ku + np.arange(kd), nu + pos[1]] = 1.0
+        h_l = np.full(ku + kd, -np.inf)
+        h_u = np.full(ku + kd, np.inf)
+        h_u[:ku] = (self._hi_rows[au, ru] - free[au, ru]) / sigma
+        h_l[ku:] = (self._lo_rows[ad, rd] - free[ad, rd]) / sigma
+        P = np.zeros((nu + ns, nu + ns))
+        P[:nu, :nu] = Hm
+        P[nu:, nu:] = st.slack_quadratic * np.eye(ns)
+        cvec = np.concatenate([(mu @ f) / sigma, np.full(ns, st.slack_penalty / sigma)])
+        x_l = np.concatenate([np.where(keep_ulo, self._u_lo / sigma, -np.inf), np.zeros(ns)])
+        x_u = np.concatenate([np.where(keep_uhi, self._u_hi / sigma, np.inf), np.full(ns, np.inf)])
+        self._cols = cols
+        return QPProblem(P, cvec, G, h_l, h_u, x_l, x_u)
+
+    def _unscale(self, sol: QPSolution, up, dn, sigma: float) -> QPSolution:
+        """(U, eps) in the original variables, eps on all Np*n slack columns of the trace."""
+        nu = self.nu
+        x = np.zeros(nu + self.ns)
+        if sol.x.size == nu + self._cols.size:
+            x[:nu] = sol.x[:nu] * sigma
+            eps = np.zeros(self._lo_rows.shape[1])
+            eps[self._cols] = sol.x[nu:] * sigma
+            used = (self._up | self._dn).any(axis=0)
+            x[nu:] = eps[used]
+        else:
+            x[:] = np.nan
+        return QPSolution(x, sol.status, sol.iterations, sol.solve_time, sol.objective)
+
+    def _retry(self) -> QPSolution:
+        """Rung 1: the same reduced QP in a fresh solver, looser tolerances, more iterations."""
+        st = self.design.settings
+        qp = self.last_qp
+        sigma = self._last_sigma
+        sol = solve_qp(qp, QPSettings(1e-7, 1e-8, st.qp_retry_max_iter))
+        return self._unscale(sol, None, None, sigma)
 
     def _fallback_plan(self) -> tuple[np.ndarray, str]:
         """Rung 2: the previous plan shifted by one move (the last move repeated), while it is
@@ -414,7 +537,7 @@ def cost_scale(c: np.ndarray) -> float:
 
 
 def _usable(sol: QPSolution) -> bool:
-    return sol.status == "solved" and bool(np.all(np.isfinite(sol.x)))
+    return sol.status in ("solved", "unconstrained") and bool(np.all(np.isfinite(sol.x)))
 
 
 class SubsetController:

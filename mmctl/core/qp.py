@@ -85,3 +85,31 @@ class DenseQP:
             solve_time=elapsed,
             objective=float(res.info.primal_obj),
         )
+
+
+def solve_qp(problem: QPProblem, settings) -> QPSolution:
+    """Solve ``problem`` once with a fresh piqp dense solver (``settings``: eps_abs, eps_rel,
+    max_iter). Rows of G and bounds that are infinite on both sides are not passed."""
+    p = problem
+    solver = piqp.DenseSolver()
+    s = solver.settings
+    s.eps_abs = settings.eps_abs
+    s.eps_rel = settings.eps_rel
+    s.max_iter = settings.max_iter
+    s.verbose = False
+    G = p.G if p.G.shape[0] else None
+    t0 = time.perf_counter()
+    solver.setup(
+        np.asfortranarray(p.P), p.c, None, None, None if G is None else np.asfortranarray(G),
+        None if G is None else p.h_l, None if G is None else p.h_u, p.x_l, p.x_u,
+    )
+    status = solver.solve()
+    elapsed = time.perf_counter() - t0
+    res = solver.result
+    return QPSolution(
+        x=np.array(res.x, copy=True),
+        status=_STATUS.get(status, str(status)),
+        iterations=int(res.info.iter),
+        solve_time=elapsed,
+        objective=float(res.info.primal_obj),
+    )
