@@ -665,13 +665,17 @@ def validate(data: dict) -> Config:
             raise ConfigError(key, "a value (this key is required)", None) from None
         raise ConfigError(key, msg[0].lower() + msg[1:], err.get("input")) from None
     try:
-        return Config(cfg)
+        config = Config(cfg)
     except ConfigError:
         raise
     except (ValueError, TypeError, ArithmeticError, np.linalg.LinAlgError, RecursionError,
             MemoryError) as exc:  # a check this module misses: still one line, never a traceback
         raise ConfigError("<config>", "a configuration mmctl can check",
                           f"{type(exc).__name__}: {exc}") from None
+    from mmctl.diagnostics import require_usable_input_matrix  # numpy only
+
+    require_usable_input_matrix(config.B)  # a B without usable left inverse: refused here
+    return config
 
 
 def load(path: str | Path, overrides: list[str] | None = None) -> Config:
