@@ -200,80 +200,97 @@ def _warn_provenance(run_dir: Path) -> None:
 
 @app.command()
 @_clean_errors
-def validate(config: ConfigArg, set_: SetOpt = None) -> None:
-    """Check a configuration without running it."""
+def validate(
+    config: ConfigArg,
+    set_: SetOpt = None,
+    strict: Annotated[bool, typer.Option("--strict", help="Exit 2 on any warning too.")] = False,
+) -> None:
+    """Check a configuration without running it: the schema, the controller design (as run
+    does it), B, Proposition 2, the input boxes, x0 against the state boxes.
+
+    One line per finding (warning: KEY: message [code]). Exit code 2 on any error (run would
+    refuse the configuration), and with --strict on any warning; 0 otherwise.
+    """
     from mmctl.config import load
+    from mmctl.diagnostics import diagnose
 
     cfg = load(config, set_ or [])
-    typer.echo(f"{config}: ok ({cfg.name}: n = {cfg.n}, m = {cfg.m}, N = {cfg.N})")
+    d = diagnose(cfg)
+    _print_findings(d)
+    if d.errors or (strict and d.warnings):
+        raise typer.Exit(2)
+    note = f"; {len(d.warnings)} warning{'s' * (len(d.warnings) != 1)}" if d.warnings else ""
+    typer.echo(f"{config}: ok ({cfg.name}: n = {cfg.n}, m = {cfg.m}, N = {cfg.N}{note})")
+
+
+def _print_findings(d) -> None:
+    for f in d.warnings:
+        typer.echo(f"warning: {f.key}: {f.message} [{f.code}]")
+    for f in d.errors:
+        typer.echo(f"mmctl: config error: {f.key}: {f.message} [{f.code}]", err=True)
 
 
 @app.command()
 @_clean_errors
 def info(config: ConfigArg, set_: SetOpt = None) -> None:
-    """Print derived values: dimensions, the Proposition 2 gain, U0, x0 feasibility, time constants."""
+    """Print derived values (dimensions, Proposition 2, U0, x0 feasibility, time constants) and
+    the findings of validate. Exit code 2 when run would refuse the configuration."""
     import numpy as np
 
     from mmctl.config import load
-    from mmctl.core.ism import proposition2_gain
-    from mmctl.core.models import MultiModel, four_tank_time_constants
-    from mmctl.experiment import build, sup_disturbance_norm
+    from mmctl.diagnostics import diagnose, region_text
 
     cfg = load(config, set_ or [])
-    c = cfg.cfg
-    N, n, m = cfg.N, cfg.n, cfg.m
+    d = diagnose(cfg)
     np.set_printoptions(precision=4, suppress=False, linewidth=100)
     out = typer.echo
-    out(f"name: {cfg.name}")
-    out(f"dimensions: n = {n}, m = {m}, N = {N}")
-    out(f"extended state: full nN = {n * N}, reduced (n-m)N+m = {(n - m) * N + m}")
-    gamma = c.disturbance.gamma if c.disturbance else 0.0
-    delta = c.disturbance.delta if c.disturbance else 0.0
-    g2 = proposition2_gain(MultiModel(cfg.A, cfg.B), gamma)
-    verdict = "meets" if c.ism.gain > g2 else "does NOT meet"
-    out(f"Proposition 2: ||B+|| max||A^alpha|| + gamma = {g2:.4f}; ism.gain = {c.ism.gain:g} "
-        f"{verdict} it (strictly); delta = {delta:g}, ism.offset = {c.ism.offset:g}")
-    exp = build(cfg)
-    if c.disturbance and c.disturbance.expr:
-        sup = sup_disturbance_norm(exp)
-        horizon = min(exp.sim.duration, 100.0)
-        flag = "within" if sup <= delta else "EXCEEDS"
-        out(f"disturbance: sampled max ||phi(t)||_2 on [0, {horizon:g}] s = {sup:.4f}, {flag} "
-            f"disturbance.delta = {delta:g}")
-    out(f"ISM: enabled = {c.ism.enabled}, beta(x) = min({c.ism.gain:g} |x| + {c.ism.offset:g}, "
-        f"{c.ism.beta_max:g})")
-    out(f"U  (mpc.u_bounds): lower {cfg.u_lower}, upper {cfg.u_upper}")
-    out(f"U0 ({cfg.u0_source}): lower {cfg.u0_lower}, upper {cfg.u0_upper}")
-    bmax = c.ism.beta_max if c.ism.enabled else 0.0
-    lo_ok = np.all(cfg.u0_lower - bmax >= cfg.u_lower - 1e-12)
-    hi_ok = np.all(cfg.u0_upper + bmax <= cfg.u_upper + 1e-12)
-    out(f"U0 + beta_max inside U: {'yes' if lo_ok and hi_ok else 'no'}")
-    for a in range(N):
-        lo, hi = cfg.x_lower[a], cfg.x_upper[a]
-        bad = [i + 1 for i in range(n) if not lo[i] <= cfg.x0[i] <= hi[i]]
+    out(f"name: {d.name}")
+    out(f"dimensions: n = {d.n}, m = {d.m}, N = {d.N}")
+    out(f"extended state: full nN = {d.full_dim}, reduced (n-m)N+m = {d.reduced_dim}")
+    out(f"B: singular values {d.B_singular_values}, condition number {d.B_condition:.4g}")
+    verdict = "meets" if d.gain >= d.prop2_gain else "does NOT meet"
+    out(f"Proposition 2: ||B+|| max||A^alpha|| + gamma = {d.prop2_gain:.4f}; ism.gain = "
+        f"{d.gain:g} {verdict} it; delta = {d.delta:g}, ism.offset = {d.offset:g}, "
+        f"ism.beta_max = {d.beta_max:g}")
+    out(f"  with offset and cap, beta(x) = min({d.gain:g} |x| + {d.offset:g}, {d.beta_max:g}): "
+        f"{region_text(d.prop2_region, d.prop2_at_zero, d.prop2_gain, d.delta)}; at x = 0: "
+        f"{'yes' if d.prop2_at_zero else 'NO'}; at x0: {'yes' if d.prop2_at_x0 else 'NO'} "
+        f"(|x0| = {d.norm_x0:.4g}: gain |x0| + offset = {d.beta_x0:.4g}, required "
+        f"{d.beta_required_x0:.4g}, cap {d.beta_max:g})")
+    if d.sup_phi is not None:
+        flag = "within" if d.sup_phi <= d.delta else "EXCEEDS"
+        cap = "below" if d.sup_phi < d.beta_max else "NOT below"
+        out(f"disturbance: sampled max ||phi(t)||_2 on [0, {d.phi_horizon:g}] s = {d.sup_phi:.4f}, "
+            f"{flag} disturbance.delta = {d.delta:g}, {cap} ism.beta_max = {d.beta_max:g}")
+    out(f"ISM: enabled = {d.ism_enabled} (in use by {d.controller_kind}: {d.ism_active}), "
+        f"beta(x) = min({d.gain:g} |x| + {d.offset:g}, {d.beta_max:g})")
+    out(f"U  (mpc.u_bounds): lower {d.u_lower}, upper {d.u_upper}")
+    out(f"U0 ({d.u0_source}): lower {d.u0_lower}, upper {d.u0_upper}")
+    out(f"U0 + beta_max inside U: {'yes' if d.u0_plus_beta_inside_u else 'no'}")
+    for a, bad in enumerate(d.x0_outside):
         state = "inside" if not bad else f"OUTSIDE (components {bad})"
         out(f"x0 in the state box of model {a + 1}: {state}")
-    if c.plant.kind == "four_tank":
-        p = cfg.four_tank_parameters()
-        for a, op in enumerate(cfg.four_tank_points()):
-            out(f"time constants of model {a + 1} [s]: "
-                f"{np.array2string(four_tank_time_constants(p, op.h_s), precision=1)}")
-    else:
-        for a in range(N):
-            ev = np.linalg.eigvals(cfg.A[a])
-            out(f"eigenvalues of A^{a + 1}: {np.array2string(ev, precision=4)}")
-    if cfg.tank is not None:
-        tk = cfg.tank
-        matched, unmatched = tk.drift()
-        out(f"nonlinear plant around operating point {c.plant.reference} "
-            f"({c.plant.reference_levels or 'table'} levels): h_ref = {tk.h_ref} m, "
-            f"q_ref = {tk.q_ref}, q in [0, {tk.q_max}]")
-        out(f"  drift at x = 0, u = 0: matched B+ f = {matched} (input units; the ISM rejects it "
-            f"with the disturbance), unmatched ||(I - B B+) f|| = {np.linalg.norm(unmatched):.3e} "
-            "m/s (a steady offset)")
-    K = exp.sim.steps_per_sample
-    out(f"sampling: Ts = {exp.sim.Ts:g} s, fine step = {exp.sim.step:g} s ({K} per sample), "
-        f"{exp.sim.total_steps} fine steps, {-(-exp.sim.total_steps // K)} samples")
+    if d.same_dynamics:
+        out("prediction models: all equal")
+    if d.time_constants is not None:
+        for a, tc in enumerate(d.time_constants):
+            out(f"time constants of model {a + 1} [s]: {np.array2string(tc, precision=1)}")
+    for a, ev in enumerate(d.eigenvalues or []):
+        out(f"eigenvalues of A^{a + 1}: {np.array2string(ev, precision=4)}")
+    if d.tank is not None:
+        tk = d.tank
+        out(f"nonlinear plant around operating point {tk.reference} ({tk.reference_levels} "
+            f"levels): h_ref = {tk.h_ref} m, q_ref = {tk.q_ref}, q in [0, {tk.q_max}]")
+        out(f"  drift at x = 0, u = 0: matched B+ f = {tk.drift_matched} (input units; the ISM "
+            f"rejects it with the disturbance), unmatched ||(I - B B+) f|| = "
+            f"{tk.drift_unmatched_norm:.3e} m/s (a steady offset)")
+    out(f"sampling: Ts = {d.Ts:g} s, fine step = {d.step:g} s ({d.steps_per_sample} per sample), "
+        f"{d.total_steps} fine steps, {d.samples} samples")
+    out(f"design: {'ok' if d.design_ok else 'FAILS (run refuses this configuration)'}; "
+        f"{len(d.errors)} error(s), {len(d.warnings)} warning(s)")
+    _print_findings(d)
+    if d.errors:
+        raise typer.Exit(2)
 
 
 def _csv_list(text: str | None, key: str, allowed: set[str] | None = None) -> list[str]:

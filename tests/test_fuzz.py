@@ -1,7 +1,8 @@
 """Property-based fuzzing of the config loader through the CLI (hypothesis, 2,000 cases).
 
-Every generated configuration must end in exit code 0 (it happened to be valid) or 2 with a
-single line ``mmctl: config error: KEY: expected ...`` that names a key of the schema, within
+Every generated configuration must end in exit code 0 (it happened to be valid) or 2 with
+error lines ``mmctl: config error: KEY: expected ...`` naming keys of the schema (after any
+``warning:`` lines of the linter), within
 a time bound, and nothing in it may ever be executed.
 """
 
@@ -129,13 +130,17 @@ def test_fuzzed_configs_end_in_a_clean_error(workdir, case):
     assert res.exit_code in (0, 2), (kind, res.output)
     assert "Traceback" not in res.output
     if res.exit_code == 2:
-        lines = [ln for ln in res.output.splitlines() if ln.strip()]
-        assert len(lines) == 1, (kind, res.output)
-        m = LINE.match(lines[0])
-        assert m, (kind, lines[0])
-        head = HEAD.match(m.group(1)).group(0)
-        if head[0] in "'\"":
-            head = ast.literal_eval(head)
-        inserted = isinstance(doc, dict) and head in doc
-        assert head in TOP or inserted, (kind, lines[0])
+        # validate is a design linter: warnings (one line each) may precede the error lines;
+        # a configuration that loads but cannot be designed may name several models
+        lines = [ln for ln in res.output.splitlines() if ln.strip()
+                 and not ln.startswith("warning: ")]
+        assert lines, (kind, res.output)
+        for line in lines:
+            m = LINE.match(line)
+            assert m, (kind, line)
+            head = HEAD.match(m.group(1)).group(0)
+            if head[0] in "'\"":
+                head = ast.literal_eval(head)
+            inserted = isinstance(doc, dict) and head in doc
+            assert head in TOP or inserted, (kind, line)
     assert not MARKER.exists()

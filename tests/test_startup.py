@@ -1,4 +1,6 @@
-"""Start-up stays light: --help and validate import no scipy, matplotlib, h5py or JIT."""
+"""Start-up stays light: --help imports no scipy, matplotlib, h5py or JIT; validate designs the
+controller as run does (the design linter: scipy and piqp) but imports no matplotlib, h5py or
+JIT."""
 
 from __future__ import annotations
 
@@ -22,6 +24,9 @@ print(json.dumps({"code": code, "heavy": heavy}))
 """
 
 
+DESIGN = ("scipy", "piqp")  # validate's design check: the same design code path as run
+
+
 @pytest.mark.parametrize("args", [["--help"], ["validate", str(PAPER_CONFIG)], ["run", "--help"],
                                   ["sweep", "--help"]])
 def test_light_commands_import_no_heavy_module(args):
@@ -29,4 +34,5 @@ def test_light_commands_import_no_heavy_module(args):
                          capture_output=True, text=True, check=True)
     report = json.loads(res.stdout.strip().splitlines()[-1])
     assert report["code"] in (0, None)
-    assert report["heavy"] == []
+    allowed = DESIGN if args[0] == "validate" else ()
+    assert set(report["heavy"]) <= set(allowed), report["heavy"]
