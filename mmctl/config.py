@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from mmctl.core.disturbance import compile_expression
 from mmctl.errors import ConfigError, ExpressionError
@@ -83,10 +83,23 @@ class SwitchingCfg(_Strict):
 
 
 class ISMCfg(_Strict):
+    """beta(x) = min(gain ||x|| + offset, beta_max). With ``enabled`` (the default when the
+    section is given) gain, offset and beta_max are required (checked in :class:`Config`, which
+    names the key); disabled, the missing ones are 0 (no ISM: beta = 0, U0 not shrunk).
+    No ``ism:`` section at all means ``enabled: false``."""
+
     enabled: bool = True
-    gain: NonNeg = 0.0
-    offset: NonNeg = 0.0
-    beta_max: Positive = 1.0
+    gain: NonNeg | None = None
+    offset: NonNeg | None = None
+    beta_max: NonNeg | None = None
+
+    @model_validator(mode="after")
+    def _zero_when_disabled(self) -> ISMCfg:
+        if not self.enabled:
+            for key in ("gain", "offset", "beta_max"):
+                if getattr(self, key) is None:
+                    setattr(self, key, 0.0)
+        return self
 
 
 class MPCCfg(_Strict):
@@ -142,7 +155,7 @@ class RawConfig(_Strict):
     x0: list[Finite]
     disturbance: DisturbanceCfg | None = None
     switching: SwitchingCfg | None = None
-    ism: ISMCfg = Field(default_factory=ISMCfg)
+    ism: ISMCfg = Field(default_factory=lambda: ISMCfg(enabled=False))  # no section: no ISM
     controller: ControllerCfg = Field(default_factory=ControllerCfg)
     mpc: MPCCfg
     simulation: SimulationCfg
@@ -214,6 +227,7 @@ class Config:
         if c.controller.nominal_model > N:
             raise ConfigError("controller.nominal_model", f"a model index in 1..{N}",
                               c.controller.nominal_model)
+        self._ism()
         mp = c.mpc
         self.Q = _weights(mp.Q, N, n, "mpc.Q", definite=False)
         self.R = _weights(mp.R, N, m, "mpc.R", definite=True)
@@ -227,6 +241,11 @@ class Config:
             self.u0_upper = self.u_upper - shrink
             self.u0_source = "derived from mpc.u_bounds by (11)"
             key = "mpc.u_bounds"
+            if shrink > 0 and np.any(self.u0_lower >= self.u0_upper):  # a point: u0 cannot move
+                raise ConfigError(key, f"a box U wider than 2 ism.beta_max = {2 * shrink:g} in "
+                                  "every component (U0 = U shrunk by beta_max, (11), must not be "
+                                  "empty or a point); or give mpc.u0_bounds",
+                                  f"lower {self.u0_lower.tolist()} upper {self.u0_upper.tolist()}")
         else:
             lo, hi = _boxes(mp.u0_bounds, N, m, "mpc.u0_bounds")
             self.u0_lower, self.u0_upper = lo.max(axis=0), hi.min(axis=0)
@@ -258,6 +277,26 @@ class Config:
         if steps > MAX_FINE_STEPS:
             raise ConfigError("simulation.duration", f"at most {MAX_FINE_STEPS} fine steps",
                               f"{steps:.3g} steps")
+
+    def _ism(self) -> None:
+        """An ISM controller needs an ``ism:`` section, and an enabled ISM its three numbers."""
+        c = self.cfg
+        kind = c.controller.kind
+        if "ism" not in c.model_fields_set and uses_ism(kind):
+            default = "" if "controller" in c.model_fields_set and "kind" in \
+                c.controller.model_fields_set else " (the default)"
+            raise ConfigError("ism", f"an ism: section (enabled, gain, offset, beta_max): "
+                              f"controller.kind {kind}{default} needs an ism: section; or use "
+                              "controller.kind: minmax (MPC without ISM)", "no ism section")
+        if c.ism.enabled:
+            for key in ("gain", "offset", "beta_max"):
+                if getattr(c.ism, key) is None:
+                    raise ConfigError(f"ism.{key}", "a value (required when ism.enabled is true: "
+                                      "beta(x) = min(gain |x| + offset, beta_max), and U0 is U "
+                                      "shrunk by beta_max)", None)
+            if c.ism.beta_max <= 0:
+                raise ConfigError("ism.beta_max", "a positive bound (ism.enabled is true; "
+                                  "ism.enabled: false for no ISM)", c.ism.beta_max)
 
     def _plant(self) -> None:
         p = self.cfg.plant
@@ -411,16 +450,32 @@ def _vector(value: Any, size: int, key: str) -> np.ndarray:
 
 
 def _weights(value: Any, N: int, k: int, key: str, definite: bool) -> np.ndarray:
-    """Scalar*I, one k x k matrix, or a list of N scalars/matrices -> (N, k, k)."""
+    """One weight for every model, or one per model -> (N, k, k).
+
+    One weight: a scalar (times I), a flat list of k numbers (always the diagonal) or a k x k
+    matrix. Per model: ``{per_model: [W1, ..., WN]}``, each item one weight, or (unambiguous,
+    kept as a shorthand) a list of N k x k matrices. A flat list is never per-model.
+    """
+    forms = (f"a scalar, a diagonal (a list of {k} numbers), a {k} x {k} matrix, or one weight "
+             f"per model as {{per_model: [W1, ..., WN]}} with N = {N} (each a scalar, a diagonal "
+             "or a matrix)")
 
     def one(v: Any, sub: str) -> np.ndarray:
+        if isinstance(v, list) and not _is_regular(v):
+            raise ConfigError(sub, forms, "a list mixing numbers and lists")
         arr = _array(v, sub)
         if arr.ndim == 0:
             W = float(arr) * np.eye(k)
+        elif arr.ndim == 1:
+            if arr.shape != (k,):
+                raise ConfigError(sub, f"a diagonal: a list of {k} numbers (a flat list is always "
+                                  "the diagonal; one weight per model is written {per_model: "
+                                  f"[W1, ..., WN]}} with N = {N})", f"a list of {arr.shape[0]}")
+            W = np.diag(arr)
         elif arr.shape == (k, k):
             W = arr
         else:
-            raise ConfigError(sub, f"a scalar or a {k} x {k} matrix", f"shape {arr.shape}")
+            raise ConfigError(sub, forms, f"shape {arr.shape}")
         if not np.allclose(W, W.T, rtol=1e-10, atol=1e-12):
             raise ConfigError(sub, "a symmetric matrix", v)
         try:
@@ -437,13 +492,19 @@ def _weights(value: Any, N: int, k: int, key: str, definite: bool) -> np.ndarray
                               f"smallest eigenvalue {eig.min():g}")
         return 0.5 * (W + W.T)
 
-    per_model = isinstance(value, list) and (
-        not _is_regular(value) or np.ndim(np.array(value, dtype=float)) in (1, 3)
-    )
-    if per_model:
-        if len(value) != N:
-            raise ConfigError(key, f"a scalar, a {k} x {k} matrix or a list of N = {N} "
-                              "per-model weights", f"a list of {len(value)}")
+    if isinstance(value, dict):
+        items = value.get("per_model")
+        if set(value) != {"per_model"}:
+            raise ConfigError(key, forms, f"a mapping with keys {sorted(map(str, value))}")
+        if not isinstance(items, list) or len(items) != N:
+            got = f"a list of {len(items)}" if isinstance(items, list) else items
+            raise ConfigError(f"{key}.per_model", f"a list of N = {N} weights (each a scalar, a "
+                              f"diagonal of {k} numbers or a {k} x {k} matrix)", got)
+        return np.stack([one(v, f"{key}.per_model[{i}]") for i, v in enumerate(items)])
+    if isinstance(value, list) and _is_regular(value) and np.ndim(np.array(value, dtype=float)) == 3:
+        if len(value) != N:  # a list of matrices can only mean one per model
+            raise ConfigError(key, f"one {k} x {k} matrix per model (N = {N}), or {forms}",
+                              f"a list of {len(value)} matrices")
         return np.stack([one(v, f"{key}[{i}]") for i, v in enumerate(value)])
     W = one(value, key)
     return np.repeat(W[None], N, axis=0)
