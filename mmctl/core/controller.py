@@ -183,7 +183,7 @@ def design(model: MultiModel, settings: MPCSettings) -> MPCDesign:
     )
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ControllerStep:
     """What the controller decided at one sample t_k (one row of the trace's ``mpc`` group).
 
@@ -286,6 +286,7 @@ class MinMaxMPC:
         Gam = np.stack([c.Gam for c in d.condensed])
         self._Gam = Gam
         self._PhiX = self._Phi @ self._W0  # (N, Np*n, n): free response from x
+        self._PhiXf = self._PhiX.reshape(-1, n)
         nu = m * Np
         self.nu = nu
         self.mu_solver = MuSolver(self.H, tol_rel=st.mu_tol, max_iter=st.mu_max_iter)
@@ -295,6 +296,10 @@ class MinMaxMPC:
         self._lo_rows, self._hi_rows = lo, hi
         self._u_lo = np.tile(st.u0_lower, Np)
         self._u_hi = np.tile(st.u0_upper, Np)
+        # [U; X] = M U + [0; free]: the bounds of U0 and every model's state box in one check
+        self._M = np.vstack([np.eye(nu), Gam.reshape(-1, nu)])
+        self._all_lo = np.concatenate([self._u_lo, lo.ravel()])
+        self._all_hi = np.concatenate([self._u_hi, hi.ravel()])
         # range of Gam_a U over the box U0, row by row: centre +- radius (inf where unbounded)
         with np.errstate(invalid="ignore"):
             finite = np.isfinite(self._u_lo) & np.isfinite(self._u_hi)
@@ -359,23 +364,26 @@ class MinMaxMPC:
     def step(self, x: np.ndarray) -> ControllerStep:
         st = self.design.settings
         t0 = time.perf_counter()
-        f, c, _ = self.model_data(x)
+        f = self._Fx @ x
+        c = 0.5 * ((self._Yx @ x) @ x)
         mu_res = self.mu_solver.solve(f, c, self._mu)
         t1 = time.perf_counter()
         mu = mu_res.mu
         self._mu = mu
         sol = self._solve_qp(x, mu, f, c, mu_res)
         rung = ""
-        if not _usable(sol) and st.qp_retry and self.last_qp is not None:
+        usable = _usable(sol)
+        if not usable and st.qp_retry and self.last_qp is not None:
             retry = self._retry()
             if _usable(retry):
-                sol, rung = retry, "retry"
+                sol, rung, usable = retry, "retry", True
             else:
                 sol = QPSolution(retry.x, sol.status, sol.iterations + retry.iterations,
                                  sol.solve_time + retry.solve_time)
         t2 = time.perf_counter()
-        if _usable(sol):
-            U = sol.x[: self.nu]
+        if usable:
+            # an interior point meets the box U0 only to its tolerance: project the plan onto it
+            U = np.clip(sol.x[: self.nu], self._u_lo, self._u_hi)
             eps = sol.x[self.nu :]
             slack = float(eps.max()) if eps.size else 0.0
             status = "fallback" if rung else ("softened" if slack > st.slack_tol else "solved")
@@ -403,14 +411,17 @@ class MinMaxMPC:
         st = self.design.settings
         self.last_qp = None
         U0 = mu_res.U
-        free = self._PhiX @ x  # (N, Np*n)
+        nu = self.nu
+        # U0 and the predicted states X0 = free + Gam U0 of every model, in one product
+        val = self._M @ U0
+        free_flat = self._PhiXf @ x
+        val[nu:] += free_flat
+        if (val >= self._all_lo).all() and (val <= self._all_hi).all():
+            return QPSolution(np.concatenate([U0, np.zeros(self.ns)]), "unconstrained", 0, 0.0)
         lo, hi = self._lo_rows, self._hi_rows
         ulo, uhi = self._u_lo, self._u_hi
-        X0 = free + self._Gam @ U0
-        with np.errstate(invalid="ignore"):
-            if (np.all(U0 >= ulo) and np.all(U0 <= uhi) and np.all(X0 <= hi)
-                    and np.all(X0 >= lo)):
-                return QPSolution(np.concatenate([U0, np.zeros(self.ns)]), "unconstrained", 0, 0.0)
+        free = free_flat.reshape(lo.shape)
+        X0 = val[nu:].reshape(lo.shape)
         Hinv = mu_res.Hinv
         Hm = weighted(mu, self.H)
         # an upper bound Delta on Phi(U*) - J_mu(U0) from candidate plans U_f
@@ -537,7 +548,7 @@ def cost_scale(c: np.ndarray) -> float:
 
 
 def _usable(sol: QPSolution) -> bool:
-    return sol.status in ("solved", "unconstrained") and bool(np.all(np.isfinite(sol.x)))
+    return sol.status in ("solved", "unconstrained") and bool(np.isfinite(sol.x).all())
 
 
 class SubsetController:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class MuResult:
     """Result of :func:`solve_mu` / :meth:`MuSolver.solve`.
 
@@ -145,6 +145,9 @@ def simplex_qp(K: np.ndarray, b: np.ndarray, max_iter: int | None = None) -> np.
     return v / total if total > 0 else np.full(N, 1.0 / N)
 
 
+_FLOOR = 1e3 * np.finfo(float).eps  # rounding floor of a gap, relative to the largest cost
+
+
 class MuSolver:
     """mu° of (27) for a fixed stack of condensed Hessians H_alpha (the design's).
 
@@ -196,6 +199,15 @@ class MuSolver:
         if not scale2 > 0.0 or not np.isfinite(scale2):  # x = 0: U = 0 and every cost is zero
             Hinv = self._evaluate(mu, np.zeros_like(f), np.zeros_like(c))[1]
             return MuResult(mu, np.zeros(self.nu), np.zeros(N), 0.0, 0.0, 0, True, Hinv)
+        k = int(mu.argmax())
+        if mu[k] == 1.0:  # warm start on one model: check its certificate before iterating
+            Hinv = self._Hinv[k]
+            U = -Hinv @ f[k]
+            g = model_costs(self.H, f, c, U)
+            value = float(g[k])
+            gap = float(g.max()) - value
+            if gap <= (self.tol_abs + _FLOOR) * scale2 + self.tol_rel * abs(value):
+                return MuResult(mu, U, g, value, gap, 0, True, Hinv)
         scale = np.sqrt(scale2)
         res = self._solve_scaled(f / scale, c / scale2, mu)
         return MuResult(res.mu, res.U * scale, res.costs * scale2, res.value * scale2,
@@ -208,7 +220,7 @@ class MuSolver:
         converged = False
         # costs are evaluated as c + f^T U + U^T H U / 2 with max c = 1 after scaling: below
         # ~1e3 eps the gap is rounding noise
-        floor = 1e3 * np.finfo(float).eps * float(np.max(np.abs(c)))
+        floor = _FLOOR * float(np.max(np.abs(c)))
 
         def tolerance(value: float) -> float:
             return self.tol_abs + self.tol_rel * abs(value) + floor

@@ -32,7 +32,7 @@ class QPProblem:
     x_u: np.ndarray
 
 
-@dataclass
+@dataclass(slots=True)
 class QPSolution:
     """Outcome of one solve: ``status`` is ``"solved"`` or the solver's reason for failing."""
 
