@@ -209,10 +209,32 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     marked ``complete = False`` with its status, and a summary.json that says what happened.
     """
     wall0 = time.perf_counter()
-    from mmctl.experiment import build  # scipy, piqp
+    import mmctl.experiment  # noqa: F401  (scipy, piqp: loaded before their threads are set)
     from mmctl.trace import TraceWriter  # noqa: F401  (h5py: counted in import_time)
 
     import_time = time.perf_counter() - wall0
+    with blas_threads():
+        return _run(cfg, out, plots, overwrite, wall0, import_time)
+
+
+def blas_threads():
+    """One BLAS/OpenMP thread for the libraries loaded so far (numpy, scipy, piqp), as sweep
+    workers have: the controller's matrices are small, and a second BLAS thread only competes
+    with the process (measured 9-26 ms against 1.6-3.6 ms per sample on an n = 3 system under
+    load). ``MMCTL_BLAS_THREADS`` sets another count."""
+    from threadpoolctl import threadpool_limits
+
+    try:
+        k = int(os.environ.get("MMCTL_BLAS_THREADS", "1"))
+    except ValueError:
+        k = 1
+    return threadpool_limits(limits=max(k, 1))
+
+
+def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: float,
+         import_time: float) -> RunOutcome:
+    from mmctl.experiment import build
+
     # everything that can fail on the configuration happens before the folder is touched, so
     # that a design error neither leaves a half run nor costs a previous one (--overwrite)
     exp = build(cfg)

@@ -249,3 +249,21 @@ def test_mu_certificate_on_random_states_and_warm_starts(seed):
             Hm = np.tensordot(mu, ctrl.H, axes=1)
             U = -np.linalg.solve(Hm, mu @ f)
             assert mu @ model_costs(ctrl.H, f, c, U) <= r.value + r.gap + 1e-12 * c.max()
+
+
+def test_run_uses_one_blas_thread(monkeypatch, tmp_path, paper_cfg):
+    """mmctl run limits every loaded BLAS/OpenMP pool to one thread (MMCTL_BLAS_THREADS)."""
+    from threadpoolctl import threadpool_info
+
+    from mmctl import rundir
+
+    seen = {}
+
+    def probe(*args, **kw):
+        seen["threads"] = [p["num_threads"] for p in threadpool_info()]
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(rundir, "_write_run", probe)
+    with pytest.raises(RuntimeError, match="stop here"):
+        rundir.run(paper_cfg, out=tmp_path / "r", plots=False)
+    assert seen["threads"] and set(seen["threads"]) == {1}
