@@ -1,15 +1,15 @@
-"""Controller per sample (mu° + QP) against a bare piqp solve of the same QP.
+"""Controller per sample (mu° + QP + bookkeeping) against a bare solve of the same QP, on the
+paper example and on the seeded battery of random systems (mmctl.battery); QP solvers compared.
 
-    python benchmarks/bench_controller.py [--repeats 5]
+    python benchmarks/bench_controller.py [--repeats 5] [--battery 40] [--no-dompc]
 
-Also, when do-mpc is installed (`pip install do-mpc`, an optional benchmark dependency), its
-robust multi-stage MPC on the same problem (see dompc_step_time).
-
-States: the 80 sample states x(t_k) of the paper run (configs/four_tank.yaml, simulated once
-here). For each, `MinMaxMPC.step(x)` is timed whole (state -> mu° by (27) -> QP update ->
-piqp solve -> first move); the bare reference is a separate piqp DenseSolver, set up once
-with the same matrices and updated with the same data, timing `solve()` alone. Medians over
-states x repeats; both measured side by side in this process.
+Reference QP: the hard-box condensed QP at the sample's mu° (P = sum mu_a H_a, c = sum mu_a
+f_a, the box U0, no state rows), the problem a bare MPC solver gets. It is timed with piqp
+(a DenseSolver set up once and updated per state: solve() alone, the solver's best case) and,
+when installed, with DAQP (active set, `pip install daqp`) on the same data. The controller
+is timed whole (state -> mu° by (27) -> screened QP -> first move) along the closed loop of
+each system, warm starts included. All in this process, one BLAS thread, medians over states
+and repeats; do-mpc's robust multi-stage MPC on the example when do-mpc is installed.
 """
 
 from __future__ import annotations
@@ -21,59 +21,121 @@ from pathlib import Path
 
 import numpy as np
 import piqp
+from threadpoolctl import threadpool_limits
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeats", type=int, default=5)
-    args = ap.parse_args()
-    from mmctl.config import load
+def closed_loop(exp):
     from mmctl.core.simulate import MemoryRecorder
-    from mmctl.experiment import build
 
-    exp = build(load(ROOT / "configs" / "four_tank.yaml"))
     rec = MemoryRecorder()
     exp.run(rec)
-    states = [x for _, x, _ in rec.samples]
+    return [x for _, x, _ in rec.samples]
+
+
+def measure(exp, states, repeats: int) -> dict:
+    """Controller step times and the bare hard-box QP at the same states (see module doc)."""
+    try:
+        import daqp
+    except ImportError:
+        daqp = None
     ctrl = exp.controller()
-    bare = piqp.DenseSolver()
-    bare.settings.eps_abs, bare.settings.eps_rel = ctrl.qp.settings.eps_abs, ctrl.qp.settings.eps_rel
-    bare.settings.verbose = False
-    ctrl.step(states[0])
-    bare.setup(np.asfortranarray(ctrl._Pqp), ctrl._c, None, None, np.asfortranarray(ctrl._G),
-               ctrl._h_l, ctrl._h_u, ctrl._xl_s, ctrl._xu_s)
-    step_t, mu_t, bare_t = [], [], []
-    for _ in range(args.repeats):
+    st = exp.mpc
+    lo, hi = np.tile(st.u0_lower, st.Np), np.tile(st.u0_upper, st.Np)
+    step_t, mu_t, bare_t, daqp_t, fresh_t = [], [], [], [], []
+    bare = None
+    for _ in range(repeats):
         ctrl.reset()
         for x in states:
             t0 = time.perf_counter()
             s = ctrl.step(x)
             step_t.append(time.perf_counter() - t0)
             mu_t.append(s.mu_time)
-            bare.update(P=np.asfortranarray(ctrl._Pqp), c=ctrl._c, h_l=ctrl._h_l, h_u=ctrl._h_u,
-                        x_l=ctrl._xl_s, x_u=ctrl._xu_s)
+            f, _c, _ = ctrl.model_data(x)
+            P = np.asfortranarray(np.tensordot(s.mu, ctrl.H, axes=1))
+            q = s.mu @ f
+            if bare is None:
+                bare = piqp.DenseSolver()
+                bare.settings.verbose = False
+                bare.settings.eps_abs, bare.settings.eps_rel = 1e-9, 1e-10
+                bare.setup(P, q, None, None, None, None, None, lo, hi)
+            bare.update(P=P, c=q)
             t0 = time.perf_counter()
             bare.solve()
             bare_t.append(time.perf_counter() - t0)
-            c = ctrl.model_data(x)[1]
-            sigma = np.sqrt(c.max()) if c.max() > 0 else 1.0  # the QP is solved for U / sigma
-            assert np.allclose(np.asarray(bare.result.x)[: ctrl.nu] * sigma, s.U, atol=1e-6)
-    ms = lambda v: 1e3 * statistics.median(v)  # noqa: E731
-    print(f"QP: {ctrl.nu} inputs + {ctrl.ns} slacks, {ctrl._G.shape[0]} constraint rows; "
-          f"{len(states)} states x {args.repeats} repeats")
-    print(f"mmctl controller step    : {ms(step_t):6.3f} ms  (of which mu°: {ms(mu_t):.3f} ms)")
-    print(f"bare piqp solve          : {ms(bare_t):6.3f} ms")
-    print(f"ratio controller / piqp  : {statistics.median(step_t) / statistics.median(bare_t):6.2f}x "
-          "(target <= 2x)")
+            t0 = time.perf_counter()
+            fresh = piqp.DenseSolver()
+            fresh.settings.verbose = False
+            fresh.settings.eps_abs, fresh.settings.eps_rel = 1e-9, 1e-10
+            fresh.setup(P, q, None, None, None, None, None, lo, hi)
+            fresh.solve()
+            fresh_t.append(time.perf_counter() - t0)
+            if daqp is not None:
+                H = np.ascontiguousarray(P)
+                A = np.zeros((0, ctrl.nu))
+                t0 = time.perf_counter()
+                daqp.solve(H, q, A, hi.copy(), lo.copy())
+                daqp_t.append(time.perf_counter() - t0)
+    med = statistics.median
+    return {
+        "step_med": med(step_t), "step_mean": statistics.fmean(step_t), "step_max": max(step_t),
+        "mu_med": med(mu_t), "piqp_med": med(bare_t), "fresh_med": med(fresh_t),
+        "daqp_med": med(daqp_t) if daqp_t else float("nan"),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--battery", type=int, default=40, help="systems of the battery (0: none)")
+    ap.add_argument("--no-dompc", action="store_true")
+    args = ap.parse_args()
+    from mmctl.battery import battery, random_config
+    from mmctl.config import load, validate
+    from mmctl.experiment import build
+
+    us = lambda v: f"{1e6 * v:7.1f} us"  # noqa: E731
+    with threadpool_limits(1):
+        exp = build(load(ROOT / "configs" / "four_tank.yaml"))
+        states = closed_loop(exp)
+        r = measure(exp, states, args.repeats)
+        print(f"paper example ({len(states)} states x {args.repeats}):")
+        print(f"  mmctl controller step : median {us(r['step_med'])}, mean {us(r['step_mean'])}, "
+              f"max {us(r['step_max'])} (mu° median {us(r['mu_med'])})")
+        print(f"  bare piqp, hard box   : {us(r['piqp_med'])}   ratio {r['step_med'] / r['piqp_med']:.2f}x "
+              "(goal <= 3x; controller <= 250 us)")
+        print(f"  piqp set up+solve    : {us(r['fresh_med'])}  ratio {r['step_med'] / r['fresh_med']:.2f}x")
+        print(f"  bare DAQP, hard box   : {us(r['daqp_med'])}")
+        example = r
+        if args.battery:
+            rows = []
+            for spec in battery(0)[: args.battery]:
+                e = build(validate(random_config(spec)))
+                rows.append(measure(e, closed_loop(e), 1))
+            ratio = [x["step_med"] / x["piqp_med"] for x in rows]
+            ratio_f = [x["step_med"] / x["fresh_med"] for x in rows]
+            mm = [x["step_mean"] / x["step_med"] for x in rows]
+            mq = [x["mu_med"] / x["piqp_med"] for x in rows]
+            dq = [x["daqp_med"] / x["piqp_med"] for x in rows]
+            print(f"battery ({len(rows)} systems, closed loop, per system then median over systems):")
+            med = statistics.median
+            print(f"  controller median     : {us(med(x['step_med'] for x in rows))}; / bare piqp "
+                  f"solve: median {med(ratio):.2f}x, worst {max(ratio):.2f}x (goal <= 3x)")
+            print(f"  / piqp set up+solve   : median {med(ratio_f):.2f}x, worst {max(ratio_f):.2f}x")
+            print(f"  mean / median         : median {med(mm):.2f}, worst {max(mm):.2f} (goal <= 2)")
+            print(f"  mu° / bare piqp solve : median {med(mq):.2f}, worst {max(mq):.2f} (goal <= 1)")
+            print(f"  DAQP / piqp (hard box): median {statistics.median(dq):.2f}, "
+                  f"range {min(dq):.2f}-{max(dq):.2f}")
+    if args.no_dompc:
+        return
     try:
         t_dompc = dompc_step_time(exp, states)
     except ImportError:
-        print("do-mpc: not installed (pip install do-mpc); the 10x comparison is not run")
+        print("do-mpc: not installed (pip install do-mpc); the comparison is not run")
         return
     print(f"do-mpc robust multi-stage: {1e3 * t_dompc:6.3f} ms  (IPOPT, 4 scenarios, n_robust=1)")
-    print(f"ratio do-mpc / controller: {t_dompc / statistics.median(step_t):6.2f}x (target >= 10x)")
+    print(f"ratio do-mpc / controller: {t_dompc / example['step_med']:6.1f}x (goal >= 12x)")
 
 
 def dompc_step_time(exp, states) -> float:

@@ -1,4 +1,4 @@
-"""Dense QP problem and solution objects, solved with piqp (set up once, then updated)."""
+"""Dense QP problem and solution objects, solved with piqp (one fresh dense solver a solve)."""
 
 from __future__ import annotations
 
@@ -42,49 +42,6 @@ class QPSolution:
     solve_time: float
     objective: float = float("nan")
     info: dict = field(default_factory=dict)
-
-
-class DenseQP:
-    """A piqp dense solver kept across samples: :meth:`update` changes data, not structure."""
-
-    def __init__(self, problem: QPProblem, eps_abs: float = 1e-9, eps_rel: float = 1e-10,
-                 max_iter: int = 200) -> None:
-        self._solver = piqp.DenseSolver()
-        s = self._solver.settings
-        s.eps_abs = eps_abs
-        s.eps_rel = eps_rel
-        s.max_iter = max_iter
-        s.verbose = False
-        p = problem
-        self._solver.setup(
-            np.asfortranarray(p.P), p.c, None, None, np.asfortranarray(p.G),
-            p.h_l, p.h_u, p.x_l, p.x_u,
-        )
-
-    @property
-    def settings(self):
-        return self._solver.settings
-
-    def update(self, P: np.ndarray | None = None, c: np.ndarray | None = None,
-               h_l: np.ndarray | None = None, h_u: np.ndarray | None = None,
-               x_l: np.ndarray | None = None, x_u: np.ndarray | None = None) -> None:
-        """Update the cost and the bounds in place (the sparsity structure stays)."""
-        self._solver.update(
-            P=None if P is None else np.asfortranarray(P), c=c, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u
-        )
-
-    def solve(self) -> QPSolution:
-        t0 = time.perf_counter()
-        status = self._solver.solve()
-        elapsed = time.perf_counter() - t0
-        res = self._solver.result
-        return QPSolution(
-            x=np.array(res.x, copy=True),
-            status=_STATUS.get(status, str(status)),
-            iterations=int(res.info.iter),
-            solve_time=elapsed,
-            objective=float(res.info.primal_obj),
-        )
 
 
 def solve_qp(problem: QPProblem, settings) -> QPSolution:
