@@ -267,3 +267,18 @@ def test_run_uses_one_blas_thread(monkeypatch, tmp_path, paper_cfg):
     with pytest.raises(RuntimeError, match="stop here"):
         rundir.run(paper_cfg, out=tmp_path / "r", plots=False)
     assert seen["threads"] and set(seen["threads"]) == {1}
+
+
+@pytest.mark.parametrize("spec", [s for s in SPECS if s.ism][::2], ids=lambda s: s.label)
+def test_exact_minmax_solves_every_scale(spec):
+    """ism_minmax_exact at x = 0, 1e-12, 1e-6, 1, 1e3: never failed (near the origin the
+    unconstrained min-max plan U(mu°) meets every limit and is the exact optimum)."""
+    d = random_config(spec)
+    d["controller"]["kind"] = "ism_minmax_exact"
+    exp = build(validate(d))
+    ctrl = exp.controller()
+    rng = np.random.default_rng(spec.seed)
+    for scale in (0.0, 1e-12, 1e-6, 1.0, 1e3):
+        ctrl.reset()
+        s = ctrl.step(scale * rng.standard_normal(spec.n))
+        assert s.status in GOOD, (scale, s.status, s.qp_status)

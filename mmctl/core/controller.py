@@ -470,6 +470,12 @@ class MinMaxMPC:
         sol = solve_qp(qp, self.qp_settings)
         return self._unscale(sol, cand_up, cand_dn, sigma)
 
+    def _feasible(self, x: np.ndarray, U: np.ndarray) -> bool:
+        """Whether the plan U lies in U0 and meets every model's state box from x."""
+        val = self._M @ U
+        val[self.nu :] += self._PhiXf @ x
+        return bool((val >= self._all_lo).all() and (val <= self._all_hi).all())
+
     def _reduced_qp(self, mu, f, free, Hm, sigma, keep_ulo, keep_uhi, up, dn) -> QPProblem:
         """The scaled QP in (U, eps)/sigma with the rows ``up``/``dn`` (N, Np*n) and the kept
         bounds of U0; one slack per (stage, component) used by a kept row."""

@@ -71,6 +71,24 @@ class ExactMinMaxMPC(MinMaxMPC):
         t0 = time.perf_counter()
         f, c, w0 = self.model_data(x)
         N, nu, ns = self.H.shape[0], self.nu, self.ns
+        # Without a limit that binds, the exact min-max is the unconstrained one: U(mu°) of
+        # (27) by the minimax theorem. When that plan meets every limit it is the optimum of
+        # the constrained problem too, and no cone program is needed (near the origin the
+        # SOCP's far limits, divided by the cost scale, stall an interior point).
+        mu_res = self.mu_solver.solve(f, c, self._mu)
+        if mu_res.converged and self._feasible(x, mu_res.U):
+            self._mu = mu_res.mu
+            self._U_prev = U = mu_res.U
+            self._plan_age = 0
+            m = self.design.model.m
+            t1 = time.perf_counter()
+            return ControllerStep(
+                u0=U[:m].copy(), U=U.copy(), mu=mu_res.mu.copy(), J=float(mu_res.costs.max()),
+                J_models=mu_res.costs, V=float(mu_res.costs.max()), gap=mu_res.gap,
+                mu_iterations=mu_res.iterations, mu_converged=True, status="solved", slack=0.0,
+                iterations=0, rung="", qp_status="unconstrained", solve_time=t1 - t0,
+                mu_time=t1 - t0, qp_time=0.0,
+            )
         sigma = cost_scale(c)
         fs, cs = f / sigma, c / sigma**2
         nv = nu + ns + 1
