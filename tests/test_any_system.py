@@ -222,10 +222,11 @@ def test_simplex_qp_against_enumeration(seed):
     W = rng.standard_normal((r, N))
     K = W.T @ W + (1e-3 if seed % 2 else 0.0) * np.eye(N)  # singular K too
     b = rng.standard_normal(N) * 3
-    v = simplex_qp(K, b)
-    assert v.min() >= 0 and abs(v.sum() - 1) <= 1e-12
     _, val = brute_simplex_qp(K + 1e-12 * np.eye(N), b)
-    assert 0.5 * v @ K @ v - b @ v <= val + 1e-9 * (1 + abs(val))
+    for start in (None, project_simplex(rng.random(N)), np.eye(N)[rng.integers(N)]):
+        v = simplex_qp(K, b, start=start)
+        assert v.min() >= 0 and abs(v.sum() - 1) <= 1e-12
+        assert 0.5 * v @ K @ v - b @ v <= val + 1e-9 * (1 + abs(val))
 
 
 @pytest.mark.parametrize("seed", range(6))

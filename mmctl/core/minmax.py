@@ -80,25 +80,31 @@ def project_simplex(v: np.ndarray) -> np.ndarray:
     return np.maximum(v - css[rho] / (rho + 1), 0.0)
 
 
-def simplex_qp(K: np.ndarray, b: np.ndarray, max_iter: int | None = None) -> np.ndarray:
+def simplex_qp(K: np.ndarray, b: np.ndarray, max_iter: int | None = None,
+               start: np.ndarray | None = None) -> np.ndarray:
     """argmin 1/2 v^T K v - b^T v  s.t.  sum(v) = 1, v >= 0 (K positive semidefinite).
 
     Primal active-set method started at the best vertex: each iteration solves the
     equality-constrained problem on the free set F (the KKT system [K_FF 1; 1^T 0]); a
     negative component is met by a step to the boundary that frees it, a negative multiplier
     of a fixed component adds it to F. K is regularised by 1e-12 of its scale, so the method
-    terminates in finitely many steps; it returns a point of the simplex.
+    terminates in finitely many steps; it returns a point of the simplex. ``start`` (a point
+    of the simplex, e.g. the current mu) starts it there with F its support instead.
     """
     N = b.size
     if N == 1:
         return np.ones(1)
     scale = max(float(np.abs(np.diag(K)).max()), float(np.abs(b).max()), 1e-300)
     Kr = K + (1e-12 * scale) * np.eye(N)
-    j = int(np.argmax(b - 0.5 * np.diag(Kr)))
-    v = np.zeros(N)
-    v[j] = 1.0
-    free = np.zeros(N, dtype=bool)
-    free[j] = True
+    if start is not None:
+        v = np.array(start, dtype=float)
+        free = v > 0.0
+    else:
+        j = int(np.argmax(b - 0.5 * np.diag(Kr)))
+        v = np.zeros(N)
+        v[j] = 1.0
+        free = np.zeros(N, dtype=bool)
+        free[j] = True
     tol = 1e-13 * scale
     for _ in range(max_iter or 10 * N + 10):
         F = np.nonzero(free)[0]
@@ -236,7 +242,7 @@ class MuSolver:
             it += 1
             G = H @ U + f  # (N, nu): gradients of J_alpha at U
             K = G @ Hinv @ G.T  # minus the Hessian of V at mu
-            nu = simplex_qp(K, g + K @ mu)
+            nu = simplex_qp(K, g + K @ mu, start=mu)
             d = nu - mu
             slope = float(g @ d)
             # Near the optimum V is flat (its increase is second order in the step) while the
