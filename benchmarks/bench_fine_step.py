@@ -13,12 +13,12 @@
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -64,11 +64,16 @@ def build_c(tmp: Path) -> Path:
 
 
 def mmctl_wall(step: float, out: Path) -> float:
-    t0 = time.perf_counter()
+    """Wall time of a real `mmctl run` as the run records it (summary.json: from the start of
+    the run to its end, so the interpreter's start-up is out), less its import and kernel-load
+    (JIT) times: those vary by +-0.3 s between processes, more than the whole difference
+    being measured (1.2 M fine steps of ~100 ns)."""
     subprocess.run([sys.executable, "-m", "mmctl", "run", str(ROOT / "configs" / "four_tank.yaml"),
                     "--no-plots", "--out", str(out), "--set", f"simulation.step={step}"],
                    check=True, capture_output=True)
-    return time.perf_counter() - t0
+    summary = json.loads((out / "summary.json").read_text())
+    return (float(summary["wall_time"]) - float(summary["jit_time"])
+            - float(summary["import_time"]))
 
 
 def main() -> None:
