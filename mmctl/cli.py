@@ -364,7 +364,7 @@ def sweep(
         from mmctl.rundir import fresh_run_dir
 
         out = fresh_run_dir(f"sweep-{base_cfg.name}")
-    from mmctl.sweep import run_sweep
+    from mmctl.sweeps import run_sweep
 
     res = run_sweep(spec, out, str(config), workers=workers, executor=executor,
                     scheduler=scheduler, resume=resume, fail_fast=fail_fast,
@@ -400,7 +400,7 @@ def compare(
 
     Exit code 0 when every controller finished ok, 1 when one was degraded, diverged or failed.
     """
-    from mmctl.compare import markdown_table, parse_kinds, run_compare
+    from mmctl.comparison import markdown_table, parse_kinds, run_compare
     from mmctl.config import apply_overrides, read_yaml, validate
 
     kinds = parse_kinds(controllers)
@@ -456,7 +456,7 @@ def plot(
     path = paths[0]
     if x or metric:
         from mmctl.plots import metric_plot, save
-        from mmctl.sweep import load_rows
+        from mmctl.sweeps import load_rows
 
         if not (x and metric):
             raise ConfigError("--x/--metric", "both --x KEY and --metric NAME", None)
@@ -509,7 +509,7 @@ def summarize(
     from rich.table import Table
 
     from mmctl.errors import ConfigError
-    from mmctl.sweep import load_rows
+    from mmctl.sweeps import load_rows
 
     rows = load_rows(sweep_dir)
     if not rows:

@@ -24,7 +24,7 @@ from typing import Any
 
 from mmctl.config import CONTROLLER_KINDS, set_path, uses_ism, validate
 from mmctl.errors import ConfigError
-from mmctl.sweep import has_results
+from mmctl.sweeps import has_results
 
 # (column, header, format) of the metrics table
 COLUMNS = (
@@ -71,7 +71,7 @@ def run_compare(base: dict, kinds: list[str], out: Path, config_path: str, *, wo
                 resume: bool = False, run_figures: bool = False, formats=("png",),
                 stream=None) -> CompareResult:
     """Run ``kinds`` on ``base`` into ``out`` (a sweep folder), then tabulate and overlay."""
-    from mmctl.sweep import run_sweep
+    from mmctl.sweeps import run_sweep
     from mmctl.sweepspec import build_sweep
 
     spec = build_sweep(base, {"controller.kind": list(kinds)}, None)  # validates every variant
@@ -124,7 +124,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def write_tables(out: Path, rows: list[dict[str, Any]]) -> None:
-    from mmctl.sweep import write_csv, write_text
+    from mmctl.sweeps import write_csv, write_text
 
     write_csv(out / "compare.csv", [{k: r.get(k, "") for k, _, _ in COLUMNS} | {"dir": r["dir"]}
                                     for r in rows])

@@ -286,13 +286,43 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
         write_json(out / "summary.json", summary)
         raise
     t_write = time.perf_counter()
+    writer.close(complete=True, status=result.status)
+    write_time = time.perf_counter() - t_write
+    summary = build_summary(cfg, exp, result, prov=prov, import_time=import_time,
+                            design_time=design_time, write_time=write_time)
+    warnings = summary["warnings"]
+    if plots:
+        t_plot = time.perf_counter()
+        try:
+            from mmctl.plots import save_figures  # matplotlib
+            from mmctl.trace import read_trace
+
+            save_figures(read_trace(out / "traces.h5"), out)
+        except Exception as exc:  # the results are safe; say why there are no figures
+            summary["plot_error"] = f"{type(exc).__name__}: {exc}"
+            warnings.append({"code": "no_figures", "message": f"no figures ({summary['plot_error']}"
+                             "); redraw them with mmctl plot"})
+        except BaseException:  # interrupted while drawing: the run itself is complete
+            summary["plot_error"] = "interrupted"
+            summary["wall_time"] = time.perf_counter() - wall0
+            write_json(out / "summary.json", summary)
+            raise
+        summary["plot_time"] = time.perf_counter() - t_plot
+    summary["wall_time"] = time.perf_counter() - wall0
+    write_json(out / "summary.json", summary)
+    return RunOutcome(out, strict(summary))
+
+
+def build_summary(cfg: Config, exp, result, *, prov: dict, import_time: float = 0.0,
+                  design_time: float = 0.0, write_time: float = 0.0) -> dict:
+    """The summary of a finished (or diverged) run, as summary.json holds it: its status and
+    warnings (:func:`assess`), the metrics of the closed loop, the timings, the provenance.
+    No I/O: ``mmctl.simulate`` returns it, :func:`run` writes it."""
     from mmctl.core.simulate import sliding_loss_threshold
 
     threshold = sliding_loss_threshold(exp.ism, exp.sim.step)
     status, warnings = assess(result, sliding_threshold=threshold)
-    writer.close(complete=True, status=result.status)
-    write_time = time.perf_counter() - t_write
-    summary = {
+    return {
         "name": cfg.name,
         "status": status,
         "mmctl_version": __version__,
@@ -326,26 +356,6 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
         "jit_time": result.extra.get("jit_time"),
         "provenance": prov,
     }
-    if plots:
-        t_plot = time.perf_counter()
-        try:
-            from mmctl.plots import save_figures  # matplotlib
-            from mmctl.trace import read_trace
-
-            save_figures(read_trace(out / "traces.h5"), out)
-        except Exception as exc:  # the results are safe; say why there are no figures
-            summary["plot_error"] = f"{type(exc).__name__}: {exc}"
-            warnings.append({"code": "no_figures", "message": f"no figures ({summary['plot_error']}"
-                             "); redraw them with mmctl plot"})
-        except BaseException:  # interrupted while drawing: the run itself is complete
-            summary["plot_error"] = "interrupted"
-            summary["wall_time"] = time.perf_counter() - wall0
-            write_json(out / "summary.json", summary)
-            raise
-        summary["plot_time"] = time.perf_counter() - t_plot
-    summary["wall_time"] = time.perf_counter() - wall0
-    write_json(out / "summary.json", summary)
-    return RunOutcome(out, strict(summary))
 
 
 @contextlib.contextmanager

@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mmctl import __version__  # noqa: E402
-from mmctl.compare import markdown_table, run_compare  # noqa: E402
+from mmctl.comparison import markdown_table, run_compare  # noqa: E402
 from mmctl.config import CONTROLLER_KINDS, read_yaml, uses_ism, validate  # noqa: E402
 from mmctl.rundir import _git_commit  # noqa: E402
 

@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from mmctl.cli import app
 from mmctl.errors import ConfigError
-from mmctl.sweep import TIMING
+from mmctl.sweeps import TIMING
 from mmctl.sweepspec import build_sweep, parse_param, parse_values, read_sweep_file, split_values
 
 runner = CliRunner()
