@@ -87,9 +87,9 @@ def run(
     permissions), 130/143 when interrupted by SIGINT/SIGTERM (the partial trace is kept as
     traces.h5.partial, marked incomplete).
     """
+    from mmctl.api import run as do_run  # the API's run: the CLI is a thin layer over it
     from mmctl.config import load
     from mmctl.errors import ConfigError
-    from mmctl.rundir import run as do_run
 
     t_cmd = time.perf_counter()
     if from_ is not None:

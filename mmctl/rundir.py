@@ -260,16 +260,13 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
             fh.write(config_yaml)
     except FileExistsError:
         raise RunError(f"{out} was taken by another run meanwhile; choose another --out") from None
+    attrs, plant = trace_attrs(cfg, exp, prov)
+    u0 = {k: attrs.pop(k) for k in ("u0_lower", "u0_upper")}
     writer = TraceWriter(
         out / "traces.h5", n=cfg.n, m=cfg.m, N=cfg.N, Np=exp.mpc.Np, config_yaml=config_yaml,
-        attrs={"x_lower": cfg.x_lower, "x_upper": cfg.x_upper, "u_lower": cfg.u_lower,
-               "u_upper": cfg.u_upper, "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed,
-               "provenance": json.dumps(prov), "controller_kind": cfg.cfg.controller.kind},
-        plant=None if cfg.tank is None else {
-            "h_ref": cfg.tank.h_ref, "q_ref": cfg.tank.q_ref, "q_max": cfg.tank.q_max,
-            "flow_unit": cfg.cfg.plant.flow_unit, "h_unit": "m"},
+        attrs=attrs, plant=plant,
     )
-    writer.set_attrs(u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper)
+    writer.set_attrs(**u0)
     try:
         with graceful_stop() as stop:
             result = exp.run(writer, controller, stop=stop)
@@ -311,6 +308,20 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
     summary["wall_time"] = time.perf_counter() - wall0
     write_json(out / "summary.json", summary)
     return RunOutcome(out, strict(summary))
+
+
+def trace_attrs(cfg: Config, exp, prov: dict) -> tuple[dict, dict | None]:
+    """The root attributes of a run's trace (boxes, seed, provenance, controller kind) and
+    the plant group's attributes (nonlinear plant) or None: one definition for the trace
+    file and the in-memory trace of ``mmctl.simulate``."""
+    attrs = {"x_lower": cfg.x_lower, "x_upper": cfg.x_upper, "u_lower": cfg.u_lower,
+             "u_upper": cfg.u_upper, "u0_lower": cfg.u0_lower, "u0_upper": cfg.u0_upper,
+             "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed,
+             "provenance": json.dumps(prov), "controller_kind": cfg.cfg.controller.kind}
+    plant = None if cfg.tank is None else {
+        "h_ref": cfg.tank.h_ref, "q_ref": cfg.tank.q_ref, "q_max": cfg.tank.q_max,
+        "flow_unit": cfg.cfg.plant.flow_unit, "h_unit": "m"}
+    return attrs, plant
 
 
 def build_summary(cfg: Config, exp, result, *, prov: dict, import_time: float = 0.0,

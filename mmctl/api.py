@@ -1,0 +1,220 @@
+"""The Python API: what a notebook needs to load a configuration, simulate, write runs, read
+traces and run studies, over the same code as the command line.
+
+    import mmctl
+    cfg = mmctl.load_config("configs/four_tank.yaml", {"mpc.Np": 8})
+    res = mmctl.simulate(cfg)            # in memory, writes nothing
+    res.summary["ise"], res.status       # the same summary as summary.json
+    mmctl.plots.fig1(res.trace)          # a matplotlib Figure (nothing saved)
+    res.trace.to_xarray()                # coordinates, units, descriptions
+
+Every function raises :class:`mmctl.ConfigError` (a bad key, naming it) or another
+:class:`mmctl.MmctlError`; none prints.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from mmctl.config import Config, apply_overrides, parse_yaml, read_yaml, set_path, validate
+from mmctl.errors import ConfigError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas
+
+    from mmctl.trace import Trace
+
+ConfigSource = Config | str | Path | dict
+
+
+def load_config(source: ConfigSource, overrides: dict[str, Any] | list[str] | None = None) -> Config:
+    """A validated configuration from a path, a YAML string, a mapping or a Config.
+
+    Parameters
+    ----------
+    source
+        A path to a YAML file (``str`` or ``Path`` naming an existing file), a YAML document
+        as a string, a mapping in the YAML layout, or a :class:`Config` (returned as it is
+        unless ``overrides`` are given).
+    overrides
+        ``{"mpc.Np": 8, "mpc.x_bounds.2.upper": 0.05}`` (dotted keys, list items by index,
+        Python values), or ``--set`` style strings ``["mpc.Np=8"]`` (YAML values).
+
+    Raises
+    ------
+    ConfigError
+        Naming the key, what was expected and what was given.
+    """
+    if isinstance(source, Config):
+        if not overrides:
+            return source
+        data = copy.deepcopy(source.raw)
+    elif isinstance(source, dict):
+        data = copy.deepcopy(source)
+    elif isinstance(source, Path) or (isinstance(source, str) and _looks_like_path(source)):
+        data = read_yaml(source)
+    elif isinstance(source, str):
+        data = parse_yaml(source)
+    else:
+        raise ConfigError("<config>", "a path, a YAML string, a mapping or a Config",
+                          type(source).__name__)
+    if isinstance(overrides, dict):
+        for key, value in overrides.items():
+            set_path(data, str(key), copy.deepcopy(value))
+    elif overrides:
+        data = apply_overrides(data, list(overrides))
+    return validate(data)
+
+
+def _looks_like_path(text: str) -> bool:
+    """A one-line string that names an existing file or ends like a YAML file name (a YAML
+    document of one line, e.g. ``"{name: x, ...}"``, is neither)."""
+    if "\n" in text or len(text) > 4096:
+        return False
+    p = Path(text)
+    return p.suffix in (".yaml", ".yml") or p.is_file()
+
+
+@dataclass
+class Result:
+    """The outcome of :func:`simulate` or :func:`run`.
+
+    Attributes
+    ----------
+    config
+        The validated configuration that ran.
+    summary
+        The same mapping as summary.json (status, warnings, metrics, timings, provenance).
+    out
+        The run directory (:func:`run`), or None (:func:`simulate`).
+    """
+
+    config: Config
+    summary: dict
+    out: Path | None = None
+    _trace: Trace | None = field(default=None, repr=False)
+
+    @property
+    def status(self) -> str:
+        """``ok``, ``degraded``, ``diverged`` (or ``interrupted``/``failed`` for a run that
+        stopped)."""
+        return str(self.summary["status"])
+
+    @property
+    def warnings(self) -> list[dict]:
+        """The summary's warnings, each ``{"code", "message"}``."""
+        return list(self.summary.get("warnings", []))
+
+    @property
+    def trace(self) -> Trace:
+        """The closed loop's signals as a :class:`~mmctl.trace.Trace` (the same type that
+        :func:`open_trace` returns for a traces.h5 file)."""
+        if self._trace is None and self.out is not None:
+            from mmctl.trace import read_trace
+
+            self._trace = read_trace(self.out / "traces.h5")
+        return self._trace
+
+
+def simulate(config: ConfigSource) -> Result:
+    """Design the controller and simulate the closed loop in memory (nothing is written).
+
+    Returns a :class:`Result` whose ``summary`` is what summary.json would hold and whose
+    ``trace`` holds every recorded signal.
+    """
+    from mmctl.core.simulate import MemoryRecorder
+    from mmctl.experiment import build
+    from mmctl.rundir import blas_threads, build_summary, provenance
+
+    cfg = load_config(config)
+    t0 = time.perf_counter()
+    with blas_threads():
+        exp = build(cfg)
+        t1 = time.perf_counter()
+        controller = exp.controller()
+        design_time = time.perf_counter() - t1
+        rec = MemoryRecorder()
+        result = exp.run(rec, controller)
+    prov = provenance(cfg.cfg.seed)
+    summary = build_summary(cfg, exp, result, prov=prov, design_time=design_time)
+    summary["wall_time"] = time.perf_counter() - t0
+    from mmctl.rundir import strict
+
+    summary = strict(summary)
+    trace = _memory_trace(cfg, exp, rec, result, prov)
+    return Result(cfg, summary, None, trace)
+
+
+def _memory_trace(cfg: Config, exp, rec, result, prov: dict) -> Trace:
+    """The in-memory run as a :class:`~mmctl.trace.Trace`, with the attributes a trace file
+    of the same run would have."""
+    from mmctl.rundir import trace_attrs
+    from mmctl.trace import Trace
+
+    attrs, plant = trace_attrs(cfg, exp, prov)
+    return Trace.from_memory(rec, attrs=attrs, plant=plant, complete=True, status=result.status)
+
+
+def run(config: ConfigSource, out: str | Path | None = None, plots: bool = True,
+        overwrite: bool = False) -> Result:
+    """Simulate and write a run directory exactly as ``mmctl run`` does (config.yaml,
+    traces.h5, summary.json, figures); ``out`` as ``--out`` (default: a new folder under
+    runs/). Raises :class:`mmctl.RunError` when ``out`` is taken."""
+    from mmctl.rundir import run as write_run
+
+    cfg = load_config(config)
+    outcome = write_run(cfg, None if out is None else Path(out), plots=plots, overwrite=overwrite)
+    return Result(cfg, outcome.summary, outcome.out)
+
+
+def open_trace(path: str | Path) -> Trace:
+    """Read a traces.h5 file (or the one in a run directory) as a :class:`~mmctl.trace.Trace`."""
+    from mmctl.trace import read_trace
+
+    p = Path(path)
+    return read_trace(p / "traces.h5" if p.is_dir() else p)
+
+
+def sweep(config: ConfigSource, params: dict[str, list], out: str | Path, *, workers: int = 1,
+          executor: str = "local", scheduler: str | None = None, resume: bool = False,
+          plots: bool = False, random: dict | None = None) -> pandas.DataFrame:
+    """A parameter study, as ``mmctl sweep``: the grid product of ``params``
+    (``{"mpc.Np": [4, 6, 8], "ism.enabled": [True, False]}``), optionally times seeded
+    ``random`` draws (the sweep file's ``random`` section). Writes ``out`` (sweep.yaml, one
+    run directory per run, summary.csv) and returns summary.csv's table (one row per run)."""
+    from mmctl.sweeps import run_sweep
+    from mmctl.sweepspec import build_sweep
+
+    base = _base(config)
+    grid = {str(k): list(v) for k, v in params.items()}
+    spec = build_sweep(base, grid, random)
+    res = run_sweep(spec, Path(out), "<python>", workers=workers, executor=executor,
+                    scheduler=scheduler, resume=resume, plots=plots)
+    return _frame(res.rows)
+
+
+def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, workers: int = 1,
+            resume: bool = False) -> pandas.DataFrame:
+    """``mmctl compare``: the controller kinds on the same problem; writes ``out`` (runs,
+    compare.md/csv, overlay figures) and returns the metrics table (one row per controller)."""
+    from mmctl.comparison import parse_kinds, run_compare
+
+    kinds = parse_kinds(",".join(controllers))
+    res = run_compare(_base(config), kinds, Path(out), "<python>", workers=workers,
+                      resume=resume)
+    return _frame(res.rows)
+
+
+def _base(config: ConfigSource) -> dict:
+    return copy.deepcopy(load_config(config).raw)
+
+
+def _frame(rows: list[dict]) -> pandas.DataFrame:
+    from mmctl.trace import require_extra
+
+    pd = require_extra("pandas")
+    return pd.DataFrame(rows)
