@@ -54,3 +54,24 @@ def _short(value: object, limit: int = 80) -> str:
     text = repr(value)
     text = " ".join(text.split())
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class MissingExtra(MmctlError, ImportError):  # noqa: N818 - named by the extra it asks for
+    """An optional dependency is not installed; the message names the extra that brings it.
+
+    Parameters
+    ----------
+    what
+        What needed it, e.g. ``Trace.to_xarray``.
+    module
+        The missing module, e.g. ``xarray``.
+    extra
+        The extra of mmctl that installs it.
+    """
+
+    def __init__(self, what: str, module: str, extra: str = "analysis") -> None:
+        self.what = what
+        self.module = module
+        self.extra = extra
+        super().__init__(f"{what} needs {module}, which is not installed: "
+                         f'pip install "mmctl[{extra}]"')

@@ -253,7 +253,7 @@ def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: flo
 
 def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: dict, plots: bool,
                wall0: float, import_time: float, design_time: float) -> RunOutcome:
-    from mmctl.trace import TraceWriter
+    from mmctl.trace import TraceWriter, config_attrs, config_plant_attrs
 
     try:  # exclusive creation: two runs racing for one folder cannot both get it
         with (out / "config.yaml").open("x", encoding="utf-8") as fh:
@@ -262,14 +262,9 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
         raise RunError(f"{out} was taken by another run meanwhile; choose another --out") from None
     writer = TraceWriter(
         out / "traces.h5", n=cfg.n, m=cfg.m, N=cfg.N, Np=exp.mpc.Np, config_yaml=config_yaml,
-        attrs={"x_lower": cfg.x_lower, "x_upper": cfg.x_upper, "u_lower": cfg.u_lower,
-               "u_upper": cfg.u_upper, "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed,
-               "provenance": json.dumps(prov), "controller_kind": cfg.cfg.controller.kind},
-        plant=None if cfg.tank is None else {
-            "h_ref": cfg.tank.h_ref, "q_ref": cfg.tank.q_ref, "q_max": cfg.tank.q_max,
-            "flow_unit": cfg.cfg.plant.flow_unit, "h_unit": "m"},
+        attrs={**config_attrs(cfg), "provenance": json.dumps(prov)},
+        plant=config_plant_attrs(cfg),
     )
-    writer.set_attrs(u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper)
     try:
         with graceful_stop() as stop:
             result = exp.run(writer, controller, stop=stop)

@@ -1,84 +1,273 @@
 """HDF5 traces: streamed in chunks to ``traces.h5.partial``, renamed to ``traces.h5`` when done.
 
-Layout (a contract other tools rely on):
+Layout (a contract other tools rely on; every dataset, unit and attribute is listed in
+docs/trace-format.md):
 
 * root datasets ``t, x, u, u0, u1, s, phi, alpha`` - the recorded fine steps;
-* group ``mpc`` - one row per sample: ``t, x, u0, mu, J, J_models, status, slack,
-  iterations, solve_time`` and also ``U, V, gap, mu_iterations, mu_time, qp_time, qp_status``;
+* group ``mpc`` - one row per sample: ``t, x`` and one dataset per field of
+  :class:`~mmctl.core.controller.ControllerStep` (``u0, U, mu, J, J_models, V, gap, ...``);
   attributes ``u0_lower, u0_upper``;
-* root attributes ``config`` (resolved YAML), ``mmctl_version``, ``complete`` (true only once
-  the run finished), plus ``x_lower, x_upper`` (per-model boxes) and ``status``;
+* root attributes ``format_version`` (2; a trace without it is version 1), ``config``
+  (resolved YAML), ``mmctl_version``, ``complete`` (true only once the run finished),
+  ``status``, ``state_unit``, ``input_unit``, plus ``x_lower, x_upper`` (per-model boxes),
+  ``u_lower, u_upper``, ``u0_lower, u0_upper``, ``seed`` ...;
 * group ``plant``, only with the nonlinear four-tank plant - rows aligned with ``t``:
   ``h`` levels (m), ``q`` saturated pump flows and ``q_out`` tank outflows (input unit,
   attribute ``flow_unit``); attributes ``h_ref, q_ref, q_max``.
+
+Format 2 adds: ``units`` and ``description`` on every dataset, HDF5 dimension scales (``t`` is
+the coordinate of the root signals and ``mpc/t`` of the mpc ones; index coordinates ``state``,
+``input``, ``model`` (1-based) and ``horizon_input`` at the root), so that
+``xarray.open_dataset(path, engine="h5netcdf"[, group="mpc"])`` reads it with coordinates.
+
+:class:`Trace` is the one in-memory form of a trace, read from a file (:func:`open_trace`)
+or built from an in-memory run (:meth:`Trace.from_memory`); the figures draw from it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
 
 from mmctl import __version__
 from mmctl.core.controller import ControllerStep
+from mmctl.errors import MissingExtra
 
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas
+    import xarray
+
+FORMAT_VERSION = 2
 FINE_FIELDS = ("t", "x", "u", "u0", "u1", "s", "phi", "alpha")
 PLANT_FIELDS = ("h", "q", "q_out")
 STR = h5py.string_dtype("utf-8")
+STATE_UNIT = "state unit"  # what a plant without declared units gets
+INPUT_UNIT = "input unit"
+MPC_CHUNK = 256
+
+# Units are templates: {x} is the state unit, {u} the input unit of the run ("1": a number
+# without unit, "": a text label). Dims name the HDF5 dimension scales.
+#                name: (dims, units, description)
+FINE_SIGNALS: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "t": (("t",), "s", "time of the recorded fine step (one in simulation.record_every)"),
+    "x": (("t", "state"), "{x}", "state x(t): deviation from the operating point"),
+    "u": (("t", "input"), "{u}", "applied input u = u0 + u1"),
+    "u0": (("t", "input"), "{u}", "MPC input u0 (the first move, held over each sample)"),
+    "u1": (("t", "input"), "{u}", "ISM input u1 = -beta(x) s/||s|| (6)"),
+    "s": (("t", "input"), "({u}) s", "sliding variable s = B+(x - x0) - int u0 dt (5)"),
+    "phi": (("t", "input"), "{u}", "matched disturbance phi(t)"),
+    "alpha": (("t",), "1", "active model alpha(t), 1-based (1..N): model alpha is row "
+              "alpha - 1 of the per-model arrays (x_lower, mu, J_models, ...)"),
+}
+PLANT_SIGNALS: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "h": (("t", "state"), "m", "tank levels h (absolute, >= 0) of the nonlinear plant"),
+    "q": (("t", "input"), "{u}", "pump flows q, saturated to [0, q_max] (absolute)"),
+    "q_out": (("t", "state"), "{u}", "tank outflows a_i sqrt(2 g h_i) (absolute)"),
+}
+# the mpc group: t, x and one dataset per ControllerStep field (a test checks the table)
+MPC_SIGNALS: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "t": (("t",), "s", "sample time t_k"),
+    "x": (("t", "state"), "{x}", "state x(t_k) the controller saw"),
+    "u0": (("t", "input"), "{u}", "first move u0 applied over [t_k, t_k + Ts), (29)"),
+    "U": (("t", "horizon_input"), "{u}", "planned input sequence, Np*m entries "
+          "[u_0; u_1; ...; u_{Np-1}], each u_k of m entries: U[k*m + j] = u_{k,j+1}"),
+    "mu": (("t", "model"), "1", "optimal model weights mu° of (27) (on the simplex)"),
+    "J": (("t",), "1", "cost (24) of the applied plan with the mu° weights: sum mu_a J_a"),
+    "J_models": (("t", "model"), "1", "cost J_alpha(U) of each model for the applied plan"),
+    "V": (("t",), "1", "value V(mu°) of the dual problem (27)"),
+    "gap": (("t",), "1", "duality gap certificate of mu° (relative)"),
+    "mu_iterations": (("t",), "1", "iterations of the mu° solver"),
+    "mu_converged": (("t",), "1", "1 if mu° met its certificate within its cap, else 0"),
+    "status": (("t",), "", "sample status: solved, softened, fallback or failed"),
+    "slack": (("t",), "{x}", "largest state-constraint slack"),
+    "iterations": (("t",), "1", "QP iterations"),
+    "rung": (("t",), "", "rung of the fallback ladder that gave the move: '' (none), "
+             "retry, shifted_plan or hold"),
+    "qp_status": (("t",), "", "the QP solver's status, or unconstrained (no solver call)"),
+    "solve_time": (("t",), "s", "wall time of the whole controller step"),
+    "mu_time": (("t",), "s", "wall time of mu° (27)"),
+    "qp_time": (("t",), "s", "wall time of the QP"),
+}
+COORDS: dict[str, tuple[str, str]] = {  # index coordinates at the root: (units, description)
+    "state": ("1", "state component i of x_i, 1-based"),
+    "input": ("1", "input component j of u_j, 1-based"),
+    "model": ("1", "model index alpha, 1-based (as in the alpha dataset)"),
+    "horizon_input": ("1", "flat index k*m + j (0-based) of mpc/U: stage k = 0..Np-1, "
+                      "input j = 0..m-1"),
+}
+_TYPES = {"float": np.float64, "int": np.int32, "bool": np.int8, "str": STR,
+          "np.ndarray": np.float64}
+
+
+def step_fields() -> tuple[dataclasses.Field, ...]:
+    """The fields of :class:`ControllerStep`, each a dataset of the mpc group."""
+    return dataclasses.fields(ControllerStep)
+
+
+def _type_name(f: dataclasses.Field) -> str:
+    return f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+
+
+def mpc_schema() -> dict[str, tuple[tuple[str, ...], object, str, str]]:
+    """name -> (dims, dtype, units template, description) of every mpc dataset, derived from
+    the fields of :class:`ControllerStep` (plus ``t`` and ``x``)."""
+    out = {"t": (*MPC_SIGNALS["t"][:1], np.float64, *MPC_SIGNALS["t"][1:]),
+           "x": (*MPC_SIGNALS["x"][:1], np.float64, *MPC_SIGNALS["x"][1:])}
+    for f in step_fields():
+        if f.name not in MPC_SIGNALS:
+            raise KeyError(f"ControllerStep.{f.name} has no entry in mmctl.trace.MPC_SIGNALS "
+                           "(its dims, units and description)")
+        dims, units, desc = MPC_SIGNALS[f.name]
+        out[f.name] = (dims, _TYPES.get(_type_name(f), np.float64), units, desc)
+    return out
+
+
+def _bool_fields() -> set[str]:
+    return {f.name for f in step_fields() if _type_name(f) == "bool"}
+
+
+def plant_units(plant: object) -> dict[str, str]:
+    """``state_unit`` and ``input_unit`` of a plant config (a :class:`PlantCfg` or its mapping):
+    the four-tank one is in m and ``flow_unit``; a linear plant declares none."""
+    get = plant.get if isinstance(plant, dict) else lambda k, d=None: getattr(plant, k, d)
+    if get("kind") == "four_tank":
+        return {"state_unit": "m", "input_unit": str(get("flow_unit", "m3/h") or "m3/h")}
+    return {"state_unit": STATE_UNIT, "input_unit": INPUT_UNIT}
+
+
+def config_attrs(cfg) -> dict:
+    """The root attributes a run of ``cfg`` (a :class:`mmctl.config.Config`) writes besides
+    ``config``/``provenance``: its boxes, seed, controller kind and units."""
+    return {"x_lower": cfg.x_lower, "x_upper": cfg.x_upper, "u_lower": cfg.u_lower,
+            "u_upper": cfg.u_upper, "u0_lower": cfg.u0_lower, "u0_upper": cfg.u0_upper,
+            "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed,
+            "controller_kind": cfg.cfg.controller.kind, **plant_units(cfg.cfg.plant)}
+
+
+def config_plant_attrs(cfg) -> dict | None:
+    """The ``plant`` group's attributes of a run of ``cfg`` (None: a linear plant)."""
+    if cfg.tank is None:
+        return None
+    return {"h_ref": cfg.tank.h_ref, "q_ref": cfg.tank.q_ref, "q_max": cfg.tank.q_max,
+            "flow_unit": cfg.cfg.plant.flow_unit, "h_unit": "m"}
+
+
+def _units_from_config(config_yaml: str) -> dict[str, str]:
+    import yaml
+
+    try:
+        cfg = yaml.safe_load(config_yaml or "") or {}
+        return plant_units(cfg.get("plant") or {})
+    except (yaml.YAMLError, AttributeError):
+        return {"state_unit": STATE_UNIT, "input_unit": INPUT_UNIT}
+
+
+def _fmt(units: str, state_unit: str, input_unit: str) -> str:
+    return units.format(x=state_unit, u=input_unit)
+
+
+def variable_attrs(attrs: dict, *, Np: int | None = None, m: int | None = None,
+                   plant: bool = False) -> dict[str, dict]:
+    """Path -> {units, description, ...} of every dataset of a trace with root ``attrs``."""
+    xu = attrs.get("state_unit") or STATE_UNIT
+    uu = attrs.get("input_unit") or INPUT_UNIT
+    out: dict[str, dict] = {}
+    for name, (_, units, desc) in FINE_SIGNALS.items():
+        out[name] = {"units": _fmt(units, xu, uu), "description": desc}
+    for name, (units, desc) in COORDS.items():
+        out[name] = {"units": units, "description": desc}
+    if plant:
+        for name, (_, units, desc) in PLANT_SIGNALS.items():
+            out[f"plant/{name}"] = {"units": _fmt(units, xu, uu), "description": desc}
+    for name, (_, _, units, desc) in mpc_schema().items():
+        out[f"mpc/{name}"] = {"units": _fmt(units, xu, uu), "description": desc}
+    if Np is not None and m is not None:
+        out["mpc/U"].update(layout="[u_0; u_1; ...; u_{Np-1}], u_k of m entries: "
+                            "U[k*m + j] = u_{k,j+1}", Np=int(Np), m=int(m))
+    return out
+
+
+def _root_attrs(config_yaml: str, attrs: dict | None) -> dict:
+    out = {"format_version": FORMAT_VERSION, "config": config_yaml,
+           "mmctl_version": __version__, "complete": False, "status": "running"}
+    out.update(plant_units({}))
+    out.update(attrs or {})
+    return out
+
+
+MPC_GROUP_ATTRS = ("u0_lower", "u0_upper")  # root attributes repeated on the mpc group
 
 
 class TraceWriter:
     """Implements the simulator's Recorder protocol on an HDF5 file.
 
     Rows are buffered and appended in chunks of ``chunk`` rows, so memory stays bounded
-    whatever the duration.
+    whatever the duration. ``attrs`` become root attributes (``state_unit``/``input_unit``
+    set the units of the datasets: see :func:`plant_units`).
     """
 
     def __init__(self, path: str | Path, *, n: int, m: int, N: int, Np: int, config_yaml: str,
                  attrs: dict | None = None, chunk: int = 8192, plant: dict | None = None) -> None:
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
+        root = _root_attrs(config_yaml, attrs)
+        vattrs = variable_attrs(root, Np=Np, m=m, plant=plant is not None)
         self._f = h5py.File(self.partial, "w")
         f = self._f
-        f.attrs["config"] = config_yaml
-        f.attrs["mmctl_version"] = __version__
-        f.attrs["complete"] = False
-        f.attrs["status"] = "running"
-        for k, v in (attrs or {}).items():
+        for k, v in root.items():
             f.attrs[k] = v
         self._chunk = chunk
-        shapes = {"t": (), "x": (n,), "u": (m,), "u0": (m,), "u1": (m,), "s": (m,),
-                  "phi": (m,), "alpha": ()}
-        for name, shape in shapes.items():
-            dtype = np.int16 if name == "alpha" else np.float64
-            f.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
-                             chunks=(chunk, *shape))
+        sizes = {"state": n, "input": m, "model": N, "horizon_input": m * Np}
+        scales = {}
+        for name, size in sizes.items():  # index coordinates (1-based but horizon_input)
+            base = 0 if name == "horizon_input" else 1
+            ds = f.create_dataset(name, data=np.arange(base, base + size, dtype=np.int32))
+            ds.make_scale(name)
+            ds.attrs.update(vattrs[name])
+            scales[name] = ds
+
+        def create(where: h5py.Group, path: str, name: str, dims: tuple[str, ...], dtype,
+                   rows: int) -> h5py.Dataset:
+            shape = tuple(sizes[d] for d in dims[1:])
+            ds = where.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape),
+                                      dtype=dtype, chunks=(rows, *shape))
+            ds.attrs.update(vattrs[path])
+            if name == "t":
+                ds.make_scale("t")
+            else:
+                ds.dims[0].attach_scale(where["t"] if "t" in where else f["t"])
+            for i, d in enumerate(dims[1:], start=1):
+                ds.dims[i].attach_scale(scales[d])
+            return ds
+
+        for name, (dims, _, _) in FINE_SIGNALS.items():
+            create(f, name, name, dims, np.int16 if name == "alpha" else np.float64, chunk)
         self._fields = {k: k for k in FINE_FIELDS}
         if plant is not None:  # physical levels and flows of the nonlinear plant
             gp = f.create_group("plant")
             for k, v in plant.items():
                 gp.attrs[k] = v
-            for name, shape in (("h", (n,)), ("q", (m,)), ("q_out", (n,))):
-                gp.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape),
-                                  dtype=np.float64, chunks=(chunk, *shape))
+            for name, (dims, _, _) in PLANT_SIGNALS.items():
+                create(gp, f"plant/{name}", name, dims, np.float64, chunk)
                 self._fields[name] = f"plant/{name}"
         g = f.create_group("mpc")
-        mshapes = {"t": ((), float), "x": ((n,), float), "u0": ((m,), float),
-                   "U": ((m * Np,), float), "mu": ((N,), float), "J": ((), float),
-                   "J_models": ((N,), float), "V": ((), float), "gap": ((), float),
-                   "status": ((), STR), "qp_status": ((), STR), "rung": ((), STR),
-                   "slack": ((), float),
-                   "iterations": ((), np.int32), "mu_iterations": ((), np.int32),
-                   "solve_time": ((), float), "mu_time": ((), float), "qp_time": ((), float)}
-        for name, (shape, dtype) in mshapes.items():
-            g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
-                             chunks=(256, *shape))
+        for k in MPC_GROUP_ATTRS:
+            if k in root:
+                g.attrs[k] = root[k]
+        schema = mpc_schema()
+        for name, (dims, dtype, _, _) in schema.items():
+            create(g, f"mpc/{name}", name, dims, dtype, MPC_CHUNK)
+        self._steps = tuple(f.name for f in step_fields())
+        self._dtypes = {k: v[1] for k, v in schema.items()}
         self._fine: dict[str, list[np.ndarray]] = {k: [] for k in self._fields}
         self._fine_rows = 0
-        self._mpc: dict[str, list] = {k: [] for k in mshapes}
+        self._mpc: dict[str, list] = {k: [] for k in schema}
 
     # Recorder protocol ------------------------------------------------------------------
     def fine(self, block: dict[str, np.ndarray]) -> None:
@@ -89,16 +278,12 @@ class TraceWriter:
             self._flush_fine()
 
     def sample(self, t: float, x: np.ndarray, step: ControllerStep) -> None:
-        row = {"t": t, "x": x, "u0": step.u0, "U": step.U, "mu": step.mu, "J": step.J,
-               "J_models": step.J_models, "V": step.V, "gap": step.gap,
-               "status": step.status, "qp_status": step.qp_status, "rung": step.rung,
-               "slack": step.slack,
-               "iterations": step.iterations, "mu_iterations": step.mu_iterations,
-               "solve_time": step.solve_time, "mu_time": step.mu_time,
-               "qp_time": step.qp_time}
-        for k, v in row.items():
-            self._mpc[k].append(v)
-        if len(self._mpc["t"]) >= 256:
+        mpc = self._mpc
+        mpc["t"].append(t)
+        mpc["x"].append(x)
+        for k in self._steps:
+            mpc[k].append(getattr(step, k))
+        if len(mpc["t"]) >= MPC_CHUNK:
             self._flush_mpc()
 
     # ------------------------------------------------------------------------------------
@@ -106,7 +291,7 @@ class TraceWriter:
         for k, v in attrs.items():
             self._f.attrs[k] = v
         g = self._f["mpc"]
-        for k in ("u0_lower", "u0_upper"):
+        for k in MPC_GROUP_ATTRS:
             if k in attrs:
                 g.attrs[k] = attrs[k]
 
@@ -129,11 +314,7 @@ class TraceWriter:
             return
         g = self._f["mpc"]
         for k, rows in self._mpc.items():
-            if k in ("status", "qp_status", "rung"):
-                data = np.array(rows, dtype=object)
-            else:
-                data = np.array(rows)
-            self._append(g[k], data)
+            self._append(g[k], _column(rows, self._dtypes[k], file=True))
             self._mpc[k] = []
 
     def close(self, complete: bool, status: str = "complete") -> Path:
@@ -150,42 +331,269 @@ class TraceWriter:
         return self.partial
 
 
+def _column(rows: list, dtype: object, file: bool) -> np.ndarray:
+    """One mpc dataset from its rows and its file dtype: text as str (object arrays for
+    h5py), flags (int8 in the file) as bool in memory."""
+    if dtype is STR:
+        return np.array(rows, dtype=object) if file else np.array(rows, dtype=str)
+    if dtype is np.int8 and not file:
+        return np.array(rows, dtype=bool)
+    return np.array(rows, dtype=dtype)
+
+
 @dataclass
 class Trace:
-    """A trace read back into memory: what the figures and metrics are drawn from."""
+    """One run's trace in memory: what the figures and metrics are drawn from.
+
+    The same type whether it was read from ``traces.h5`` (:func:`open_trace`) or built from
+    an in-memory run (:meth:`from_memory`). ``data`` holds the fine-step signals (root
+    datasets, and ``h, q, q_out`` of the nonlinear plant), ``mpc`` one row per sample;
+    ``var_attrs`` maps a dataset's path (``"x"``, ``"mpc/U"``, ``"plant/h"``) to its
+    ``units`` and ``description``.
+    """
 
     data: dict[str, np.ndarray]
     mpc: dict[str, np.ndarray]
     attrs: dict
     mpc_attrs: dict
     plant_attrs: dict = field(default_factory=dict)
+    var_attrs: dict[str, dict] = field(default_factory=dict)
 
     @property
     def nonlinear(self) -> bool:
         """Whether the trace holds the levels and flows of the nonlinear plant."""
         return "h" in self.data
 
+    @property
+    def format_version(self) -> int:
+        """2 for traces written since the format was versioned, 1 before."""
+        return int(self.attrs.get("format_version", 1))
+
+    @property
+    def samples(self) -> int:
+        return len(self.mpc.get("t", ()))
+
     def __getitem__(self, key: str) -> np.ndarray:
         return self.data[key]
 
+    def units(self, path: str) -> str:
+        """The unit of a dataset, e.g. ``trace.units("mpc/U")``."""
+        return self.var_attrs[path]["units"]
+
+    # ------------------------------------------------------------------------------------
+    @classmethod
+    def from_memory(cls, recorder, attrs: dict | None = None, *, config=None,
+                    config_yaml: str = "", plant: dict | None = None, status: str = "complete",
+                    complete: bool = True, Np: int | None = None) -> Trace:
+        """The trace of an in-memory run (a :class:`~mmctl.core.simulate.MemoryRecorder`),
+        with the attributes a :class:`TraceWriter` given the same ``config_yaml``, ``attrs``
+        and ``plant`` would write (``status`` and ``complete`` as after ``close``).
+
+        ``config``: a :class:`mmctl.config.Config`; it supplies what ``mmctl run`` writes
+        (the resolved YAML, :func:`config_attrs`, :func:`config_plant_attrs`), ``attrs``
+        then adds to or overrides those (e.g. ``provenance``).
+        """
+        if config is not None:
+            from mmctl.config import to_yaml
+
+            config_yaml = config_yaml or to_yaml(config.raw)
+            attrs = {**config_attrs(config), **(attrs or {})}
+            plant = plant if plant is not None else config_plant_attrs(config)
+        root = _root_attrs(config_yaml, attrs)
+        root["complete"] = bool(complete)
+        root["status"] = status
+        blocks = getattr(recorder, "_fine", None)
+        if blocks is None:
+            raise TypeError("Trace.from_memory needs a MemoryRecorder")
+        keys = list(FINE_FIELDS) + (list(PLANT_FIELDS) if plant is not None else [])
+        data = {}
+        for k in keys:
+            if blocks:
+                v = np.concatenate([b[k] for b in blocks])
+            else:
+                v = np.zeros(0)
+            data[k] = v.astype(np.int16 if k == "alpha" else np.float64)
+        samples = recorder.samples
+        mpc = {"t": np.array([s[0] for s in samples], dtype=np.float64),
+               "x": np.array([s[1] for s in samples], dtype=np.float64)}
+        for name, (_, dtype, _, _) in mpc_schema().items():
+            if name not in mpc:
+                mpc[name] = _column([getattr(s[2], name) for s in samples], dtype, file=False)
+        mpc_attrs = {k: root[k] for k in MPC_GROUP_ATTRS if k in root}
+        if Np is None and samples:
+            m = np.size(samples[0][2].u0)
+            Np = np.size(samples[0][2].U) // max(m, 1)
+        m = data["u"].shape[1] if data["u"].ndim == 2 else None
+        return cls(data, mpc, {k: _attr(v) for k, v in root.items()}, mpc_attrs,
+                   dict(plant or {}), variable_attrs(root, Np=Np, m=m, plant=plant is not None))
+
+    # ------------------------------------------------------------------------------------
+    def to_xarray(self) -> xarray.Dataset:
+        """Root and mpc signals in one :class:`xarray.Dataset`.
+
+        Dims: ``t`` (recorded fine steps, coordinate ``t`` in s), ``sample`` (MPC samples,
+        coordinate ``sample`` = k = 0, 1, ... and ``sample_t`` = t_k in s), ``state``,
+        ``input``, ``model`` (1-based index coordinates), ``horizon_input`` (Np*m, the layout
+        of ``mpc_U``). The fine-step signals keep their names (``x, u, u0, u1, s, phi, alpha``
+        and ``h, q, q_out`` of the nonlinear plant), the mpc ones are prefixed ``mpc_``
+        (``mpc_x, mpc_u0, mpc_U, mpc_mu, mpc_status, ...``). The per-model and input boxes
+        (``x_lower, x_upper, u_lower, u_upper, u0_lower, u0_upper``, and ``h_ref, q_ref,
+        q_max`` of the plant) are variables; every variable has ``units`` and
+        ``description``; the other root attributes are carried.
+        """
+        xr = _require("xarray", "Trace.to_xarray")
+        t = self.data["t"]
+        n = self.data["x"].shape[1] if self.data["x"].ndim == 2 else 0
+        m = self.data["u"].shape[1] if self.data["u"].ndim == 2 else 0
+        N = _n_models(self)
+        HU = self.mpc["U"].shape[1] if "U" in self.mpc and self.mpc["U"].ndim == 2 else 0
+        va = self.var_attrs or variable_attrs(self.attrs, plant=self.nonlinear)
+        coords = {
+            "t": ("t", t, va["t"]),
+            "sample": ("sample", np.arange(self.samples), {
+                "units": "1", "description": "MPC sample number k (0-based)"}),
+            "sample_t": ("sample", self.mpc.get("t", np.zeros(0)), va["mpc/t"]),
+            "state": ("state", np.arange(1, n + 1), va["state"]),
+            "input": ("input", np.arange(1, m + 1), va["input"]),
+            "model": ("model", np.arange(1, N + 1), va["model"]),
+            "horizon_input": ("horizon_input", np.arange(HU), va["horizon_input"]),
+        }
+        dims = {**{k: v[0] for k, v in FINE_SIGNALS.items()},
+                **{k: v[0] for k, v in PLANT_SIGNALS.items()}}
+        variables = {}
+        for k, v in self.data.items():
+            if k == "t":
+                continue
+            path = k if k in FINE_SIGNALS else f"plant/{k}"
+            variables[k] = (dims[k][: v.ndim], v, dict(va.get(path, {})))
+        mdims = {k: v[0] for k, v in MPC_SIGNALS.items()}
+        for k, v in self.mpc.items():
+            if k == "t":
+                continue
+            extra = tuple(f"mpc_{k}_{i}" for i in range(1, v.ndim))  # a dataset not in the table
+            d = ("sample", *mdims.get(k, ("t", *extra))[1:])
+            variables[f"mpc_{k}"] = (d[: v.ndim], v, dict(va.get(f"mpc/{k}", {})))
+        xu, uu = self.attrs.get("state_unit", STATE_UNIT), self.attrs.get("input_unit", INPUT_UNIT)
+        boxes = {"x_lower": (("model", "state"), xu, "lower state bound of each model's box"),
+                 "x_upper": (("model", "state"), xu, "upper state bound of each model's box"),
+                 "u_lower": (("input",), uu, "lower bound of the input box U (u = u0 + u1)"),
+                 "u_upper": (("input",), uu, "upper bound of the input box U (u = u0 + u1)"),
+                 "u0_lower": (("input",), uu, "lower bound of the MPC input box U0"),
+                 "u0_upper": (("input",), uu, "upper bound of the MPC input box U0")}
+        pboxes = {"h_ref": (("state",), "m", "reference levels of the nonlinear plant"),
+                  "q_ref": (("input",), uu, "reference pump flows of the nonlinear plant"),
+                  "q_max": (("input",), uu, "pump flow limits of the nonlinear plant")}
+        attrs = {}
+        for k, v in self.attrs.items():
+            if k in boxes:
+                d, u, desc = boxes[k]
+                variables[k] = (d, np.asarray(v, dtype=float), {"units": u, "description": desc})
+            else:
+                attrs[k] = _nc_attr(v)
+        for k, v in self.plant_attrs.items():
+            if k in pboxes:
+                d, u, desc = pboxes[k]
+                variables[k] = (d, np.asarray(v, dtype=float), {"units": u, "description": desc})
+            else:
+                attrs[f"plant_{k}"] = _nc_attr(v)
+        attrs.setdefault("format_version", 1)
+        return xr.Dataset(variables, coords=coords, attrs=attrs)
+
+    def samples_frame(self) -> pandas.DataFrame:
+        """One row per MPC sample (index ``sample`` = k): ``t`` and every mpc signal, the
+        vectors expanded into columns ``x_1..x_n``, ``u0_1..u0_m``, ``mu_1..mu_N``,
+        ``J_models_1..J_models_N`` and ``U_{k}_{j}`` (stage k = 0..Np-1, input j = 1..m)."""
+        pd = _require("pandas", "Trace.samples_frame")
+        cols: dict[str, np.ndarray] = {}
+        m = int(np.size(self.mpc["u0"][0])) if self.samples and "u0" in self.mpc else 1
+        for k, v in self.mpc.items():
+            if v.ndim == 1:
+                cols[k] = v
+            elif k == "U":
+                for i in range(v.shape[1]):
+                    cols[f"U_{i // m}_{i % m + 1}"] = v[:, i]
+            else:
+                for i in range(v.shape[1]):
+                    cols[f"{k}_{i + 1}"] = v[:, i]
+        return pd.DataFrame(cols, index=pd.RangeIndex(self.samples, name="sample"))
+
+
+def _n_models(trace: Trace) -> int:
+    for k in ("mu", "J_models"):
+        v = trace.mpc.get(k)
+        if v is not None and v.ndim == 2:
+            return v.shape[1]
+    b = trace.attrs.get("x_lower")
+    return int(np.shape(b)[0]) if b is not None and np.ndim(b) == 2 else 0
+
+
+def _require(module: str, what: str):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingExtra(what, module) from None
+
+
+def _nc_attr(v: object) -> object:
+    """An attribute netCDF can store: bools become 0/1."""
+    if isinstance(v, (bool, np.bool_)):
+        return int(v)
+    return v
+
 
 def read_trace(path: str | Path) -> Trace:
+    """Read a trace file (any format version) into a :class:`Trace`."""
     path = Path(path)
     with h5py.File(path, "r") as f:
+        attrs = {k: _attr(v) for k, v in f.attrs.items()}
         data = {k: f[k][()] for k in FINE_FIELDS if k in f}
         plant_attrs = {}
-        if "plant" in f:
+        plant = "plant" in f
+        if plant:
             data.update({k: f["plant"][k][()] for k in PLANT_FIELDS if k in f["plant"]})
             plant_attrs = {k: _attr(v) for k, v in f["plant"].attrs.items()}
+        bools = _bool_fields()
         mpc = {}
+        var_attrs: dict[str, dict] = {}
         for k, ds in f["mpc"].items():
-            v = ds[()]
-            if ds.dtype.kind == "O":
-                v = np.array([x.decode() if isinstance(x, bytes) else x for x in v])
+            if not isinstance(ds, h5py.Dataset):
+                continue
+            if h5py.check_string_dtype(ds.dtype) is not None:
+                v = np.array(ds.asstr()[()], dtype=str)
+            else:
+                v = ds[()]
+                if k in bools:
+                    v = v.astype(bool)
             mpc[k] = v
-        attrs = {k: _attr(v) for k, v in f.attrs.items()}
+            var_attrs[f"mpc/{k}"] = _ds_attrs(ds)
+        for k in (*FINE_FIELDS, *COORDS):
+            if k in f:
+                var_attrs[k] = _ds_attrs(f[k])
+        if plant:
+            for k in PLANT_FIELDS:
+                if k in f["plant"]:
+                    var_attrs[f"plant/{k}"] = _ds_attrs(f["plant"][k])
         mpc_attrs = {k: _attr(v) for k, v in f["mpc"].attrs.items()}
-    return Trace(data, mpc, attrs, mpc_attrs, plant_attrs)
+    order = list(mpc_schema())  # h5py lists a group alphabetically
+    mpc = {k: mpc[k] for k in sorted(mpc, key=lambda k: order.index(k) if k in order else 999)}
+    if "format_version" not in attrs:  # version 1: units from the config, the descriptions
+        attrs_v1 = {**attrs, **_units_from_config(attrs.get("config", ""))}
+        m = data["u"].shape[1] if "u" in data and data["u"].ndim == 2 else None
+        Np = mpc["U"].shape[1] // m if m and "U" in mpc and mpc["U"].ndim == 2 else None
+        var_attrs = variable_attrs(attrs_v1, Np=Np, m=m, plant=plant)
+    return Trace(data, mpc, attrs, mpc_attrs, plant_attrs, var_attrs)
+
+
+def open_trace(path: str | Path) -> Trace:
+    """Open a trace file (``traces.h5``, or a ``.partial`` one) as a :class:`Trace`."""
+    return read_trace(path)
+
+
+def _ds_attrs(ds: h5py.Dataset) -> dict:
+    return {k: _attr(v) for k, v in ds.attrs.items()
+            if k not in ("CLASS", "NAME", "DIMENSION_LIST", "REFERENCE_LIST")}
 
 
 def _attr(v: object) -> object:
@@ -193,4 +601,9 @@ def _attr(v: object) -> object:
         return v.decode()
     if isinstance(v, np.bool_):
         return bool(v)
+    if isinstance(v, np.ndarray) and v.dtype.kind == "O":
+        return np.array([x.decode() if isinstance(x, bytes) else x for x in v.ravel()],
+                        dtype=str).reshape(v.shape)
+    if isinstance(v, np.integer):
+        return int(v)
     return v
