@@ -561,7 +561,7 @@ def read_trace(path: str | Path) -> Trace:
             if not isinstance(ds, h5py.Dataset):
                 continue
             if h5py.check_string_dtype(ds.dtype) is not None:
-                v = np.array(ds.asstr()[()], dtype=str)
+                v = np.array(ds.asstr()[()].tolist(), dtype=str)
             else:
                 v = ds[()]
                 if k in bools:
