@@ -308,3 +308,13 @@ def test_streamed_trace_in_many_chunks_keeps_its_scales(tmp_path):
     assert tr.attrs["complete"] is False and tr.attrs["status"].startswith("interrupted")
     assert tr.mpc["qp_status"][0] == "ünïcode" and tr.mpc["mu_converged"].all()
     assert tr.units("x") == "state unit" and tr.units("mpc/iterations") == "1"
+
+
+def test_docs_list_every_dataset_and_attribute(nonlinear_trace):
+    doc = (ROOT / "docs" / "trace-format.md").read_text(encoding="utf-8")
+    with h5py.File(nonlinear_trace[0]) as f:
+        names = set(_datasets(f)) | set(f.attrs) | set(f["mpc"].attrs) | set(f["plant"].attrs)
+        names |= set(f["mpc/U"].attrs) - {"units", "description", "DIMENSION_LIST"}
+    missing = sorted(n for n in names if f"`{n}`" not in doc)
+    assert not missing, missing
+    assert f"**{FORMAT_VERSION}**" in doc
