@@ -152,11 +152,12 @@ def simulate(config: ConfigSource) -> Result:
 def _memory_trace(cfg: Config, exp, rec, result, prov: dict) -> Trace:
     """The in-memory run as a :class:`~mmctl.trace.Trace`, with the attributes a trace file
     of the same run would have."""
-    from mmctl.rundir import trace_attrs
+    import json
+
     from mmctl.trace import Trace
 
-    attrs, plant = trace_attrs(cfg, exp, prov)
-    return Trace.from_memory(rec, attrs=attrs, plant=plant, complete=True, status=result.status)
+    return Trace.from_memory(rec, {"provenance": json.dumps(prov)}, config=cfg,
+                             status=result.status, complete=True, Np=exp.mpc.Np)
 
 
 def run(config: ConfigSource, out: str | Path | None = None, plots: bool = True,
@@ -216,5 +217,5 @@ def _base(config: ConfigSource) -> dict:
 def _frame(rows: list[dict]) -> pandas.DataFrame:
     from mmctl.trace import require_extra
 
-    pd = require_extra("pandas")
+    pd = require_extra("pandas", "a table as a pandas DataFrame")
     return pd.DataFrame(rows)
