@@ -195,7 +195,7 @@ def sweep(config: ConfigSource, params: dict[str, list], out: str | Path, *, wor
     spec = build_sweep(base, grid, random)
     res = run_sweep(spec, Path(out), "<python>", workers=workers, executor=executor,
                     scheduler=scheduler, resume=resume, plots=plots)
-    return _frame(res.rows)
+    return _csv(res.out / "summary.csv")
 
 
 def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, workers: int = 1,
@@ -207,15 +207,16 @@ def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, wo
     kinds = parse_kinds(",".join(controllers))
     res = run_compare(_base(config), kinds, Path(out), "<python>", workers=workers,
                       resume=resume)
-    return _frame(res.rows)
+    return _csv(res.out / "compare.csv")
 
 
 def _base(config: ConfigSource) -> dict:
     return copy.deepcopy(load_config(config).raw)
 
 
-def _frame(rows: list[dict]) -> pandas.DataFrame:
+def _csv(path: Path) -> pandas.DataFrame:
+    """The table the command writes (summary.csv, compare.csv), read back with its types."""
     from mmctl.trace import require_extra
 
-    pd = require_extra("pandas", "a table as a pandas DataFrame")
-    return pd.DataFrame(rows)
+    pd = require_extra("pandas", "a study's table as a pandas DataFrame")
+    return pd.read_csv(path)

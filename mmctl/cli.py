@@ -18,6 +18,8 @@ import typer
 from mmctl import __version__
 from mmctl.errors import MmctlError
 
+os.environ.setdefault("MPLBACKEND", "Agg")  # the CLI only saves figures, never shows them
+
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,

@@ -1,12 +1,12 @@
-"""Figures in the style of the paper's Fig. 1-4, drawn from a :class:`~mmctl.trace.Trace`."""
+"""Figures in the style of the paper's Fig. 1-4, drawn from a :class:`~mmctl.trace.Trace`.
+
+Every figure function returns a matplotlib Figure and writes nothing. The module does not
+choose a backend (a notebook keeps its own); the CLI and sweep workers use Agg."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 

@@ -133,6 +133,7 @@ def _worker_init(parent: int) -> None:
     global _LIMITS
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"  # for the libraries this worker loads later (scipy, piqp, ...)
+    os.environ.setdefault("MPLBACKEND", "Agg")  # figures are only saved, never shown
     from threadpoolctl import threadpool_limits
 
     _LIMITS = threadpool_limits(limits=1)  # for those already loaded (numpy, via fork)
