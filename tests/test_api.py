@@ -144,8 +144,8 @@ def test_quickstart_example_runs(tmp_path):
 
 
 def test_paper_notebook_executes():
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
+    import nbclient  # the test extra installs them: the notebook cannot rot unnoticed
+    import nbformat
     nb = nbformat.read(ROOT / "examples" / "paper.ipynb", as_version=4)
     client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
                                      resources={"metadata": {"path": str(ROOT / "examples")}})
