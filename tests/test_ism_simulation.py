@@ -139,3 +139,23 @@ def test_input_effort_is_the_integral_of_the_applied_input(paper_raw):
     u0 = np.array([st.u0 for _, _, st in rec.samples])
     assert res.input_effort_u0 == pytest.approx(float(np.sum(u0**2)) * exp.sim.Ts, rel=1e-10)
     assert res.input_effort != pytest.approx(res.input_effort_u0, rel=1e-3)  # u1 counts
+
+
+def test_ism_law_is_the_kernels(paper_raw, monkeypatch):
+    """ISMLaw's methods and the fine-step kernel (compiled and interpreted) share one ISM law:
+    from the recorded x, s they reproduce the recorded s and u1 bit for bit."""
+    raw = short_paper(paper_raw, 3.0, 1e-3)
+    raw["simulation"]["record_every"] = 1
+    for exp, rec, _ in with_each_kernel(monkeypatch, lambda: simulate(raw)):
+        law = exp.ism
+        x, s, u0, u1 = rec["x"], rec["s"], rec["u0"], rec["u1"]
+        x0 = np.asarray(exp.config.x0, dtype=float)
+        int_u0 = np.zeros(u0.shape[1])
+        for j in range(len(x)):  # int u0 accumulated as the kernel does, step by step
+            if j % 97 == 0:
+                assert np.array_equal(law.sliding_variable(x[j], x0, int_u0), s[j])
+                assert np.array_equal(law.u1(x[j], s[j]), u1[j])
+            for i in range(len(int_u0)):
+                int_u0[i] += u0[j, i] * exp.sim.step
+        assert np.isclose(np.linalg.norm(law.u1(x[-1], s[-1])), law.beta(x[-1]), rtol=1e-12)
+        assert not np.any(type(law)(law.Bplus, law.gain, law.offset, law.beta_max, False).u1(x[5], s[5]))

@@ -1,4 +1,11 @@
-"""Integral sliding mode component, eqs. (5)-(10) and Proposition 2."""
+"""Integral sliding mode component, eqs. (5)-(10) and Proposition 2.
+
+The ISM law (5)-(6) is written once, in :func:`sum_squares`, :func:`ism_beta`,
+:func:`sliding_variable_into` and :func:`ism_u1_into`: scalar loops on numpy arrays that
+numba can compile. The fine-step kernel (:mod:`mmctl.core.kernel`) calls compiled copies of
+them, :class:`ISMLaw` the plain Python ones, so that both perform the same floating-point
+operations in the same order.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +14,44 @@ from dataclasses import dataclass
 import numpy as np
 
 from mmctl.core.models import MultiModel
+
+
+def sum_squares(v) -> float:
+    """||v||^2, summed in index order."""
+    acc = 0.0
+    for i in range(v.shape[0]):
+        acc += v[i] * v[i]
+    return acc
+
+
+def ism_beta(xx: float, gain: float, offset: float, beta_max: float) -> float:
+    """beta(x) = min(gain ||x|| + offset, beta_max) of eq. (6), from xx = ||x||^2."""
+    beta = gain * np.sqrt(xx) + offset
+    if beta > beta_max:
+        beta = beta_max
+    return beta
+
+
+def sliding_variable_into(Bp, x, x0, int_u0, s) -> float:
+    """s <- B+ (x - x0) - int_0^t u0 (eq. (5)) in place; returns ||s||^2."""
+    ss = 0.0
+    for i in range(s.shape[0]):
+        si = -int_u0[i]
+        for k in range(x.shape[0]):
+            si += Bp[i, k] * (x[k] - x0[k])
+        s[i] = si
+        ss += si * si
+    return ss
+
+
+def ism_u1_into(xx, s, ss, gain, offset, beta_max, enabled, u1) -> None:
+    """u1 <- -beta(x) s / ||s|| (eq. (6)) in place, from xx = ||x||^2 and ss = ||s||^2;
+    zero when the ISM is disabled or s = 0 exactly."""
+    coef = 0.0
+    if enabled and ss > 0.0:
+        coef = -ism_beta(xx, gain, offset, beta_max) / np.sqrt(ss)
+    for i in range(s.shape[0]):
+        u1[i] = coef * s[i]
 
 
 def left_inverse(B: np.ndarray) -> np.ndarray:
@@ -55,15 +100,21 @@ class ISMLaw:
 
     def beta(self, x: np.ndarray) -> float:
         """Amplitude beta(x) of eq. (6), capped at beta_max."""
-        return min(self.gain * float(np.linalg.norm(x)) + self.offset, self.beta_max)
+        x = np.asarray(x, dtype=float)
+        return float(ism_beta(sum_squares(x), self.gain, self.offset, self.beta_max))
 
     def sliding_variable(self, x: np.ndarray, x0: np.ndarray, int_u0: np.ndarray) -> np.ndarray:
         """s = B+ (x - x0) - int_0^t u0, eq. (5)."""
-        return self.Bplus @ (x - x0) - int_u0
+        Bp = np.asarray(self.Bplus, dtype=float)
+        s = np.empty(Bp.shape[0])
+        sliding_variable_into(Bp, np.asarray(x, dtype=float), np.asarray(x0, dtype=float),
+                              np.asarray(int_u0, dtype=float), s)
+        return s
 
     def u1(self, x: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Discontinuous term of eq. (6); zero when disabled or when s = 0 exactly."""
-        norm = float(np.linalg.norm(s))
-        if not self.enabled or norm == 0.0:
-            return np.zeros_like(s)
-        return -self.beta(x) * s / norm
+        s = np.asarray(s, dtype=float)
+        out = np.empty_like(s)
+        ism_u1_into(sum_squares(np.asarray(x, dtype=float)), s, sum_squares(s), self.gain,
+                    self.offset, self.beta_max, bool(self.enabled), out)
+        return out

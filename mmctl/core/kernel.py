@@ -1,7 +1,8 @@
 """The fine-step loop between two samples, in plain numpy and compiled with numba.
 
 One call advances the plant over the fine steps of one sample interval (Section III-A):
-s = B+(x - x0) - int u0 (5), u1 = -beta(x) s/||s|| (6), x+ = Ad x + Bd (u0 + u1 + phi) with
+s = B+(x - x0) - int u0 (5), u1 = -beta(x) s/||s|| (6) (the helpers of :mod:`mmctl.core.ism`,
+shared with :class:`~mmctl.core.ism.ISMLaw`), x+ = Ad x + Bd (u0 + u1 + phi) with
 the exact ZOH matrices of the active model alpha. With ``tank`` set, the plant is instead the
 nonlinear tank cascade of :class:`~mmctl.core.models.NonlinearFourTank`, stepped by explicit
 Euler on the levels h = href + x with saturated pump flows and mass-conserving outflows.
@@ -14,9 +15,13 @@ the compiled one with).
 from __future__ import annotations
 
 import os
+import types
 from collections.abc import Callable
 
 import numpy as np
+
+from mmctl.core import ism
+from mmctl.core.ism import ism_u1_into, sliding_variable_into
 
 Kernel = Callable[..., None]
 
@@ -53,6 +58,7 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
     n = x.shape[0]
     m = u0.shape[0]
     s = np.empty(m)
+    u1v = np.empty(m)
     v = np.empty(m)
     xn = np.empty(n)
     qv = np.empty(m)
@@ -75,15 +81,10 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
                 stop = j
         if stop >= 0:
             break
-        ss = 0.0
+        ss = sliding_variable_into(Bp, x, x0, int_u0, s)
         for i in range(m):
-            si = -int_u0[i]
-            for k in range(n):
-                si += Bp[i, k] * (x[k] - x0[k])
-            s[i] = si
-            ss += si * si
-            if abs(si) > smax:
-                smax = abs(si)
+            if abs(s[i]) > smax:
+                smax = abs(s[i])
                 if smax > slim and lost < 0.0:
                     lost = j
         xx = 0.0
@@ -97,16 +98,11 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
             if viol > vmax_all:
                 vmax_all = viol
         ise += xx * tau
-        coef = 0.0
-        if enabled and ss > 0.0:
-            beta = gain * np.sqrt(xx) + offset
-            if beta > bmax:
-                beta = bmax
-            coef = -beta / np.sqrt(ss)
+        ism_u1_into(xx, s, ss, gain, offset, bmax, enabled, u1v)
         record = countdown == 0
         uu = 0.0
         for i in range(m):
-            u1 = coef * s[i]
+            u1 = u1v[i]
             ui = u0[i] + u1
             uu += ui * ui
             viol = max(ui - uhi[i], ulo[i] - ui)
@@ -185,6 +181,47 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
 _COMPILED: Kernel | None = None
 
 
+def _njit(numba, fn, **callees):
+    """``fn`` compiled, with the globals named in ``callees`` bound to those (compiled)
+    functions instead of the module's plain Python ones (which the interpreted path keeps)."""
+    ns = dict(fn.__globals__)
+    ns.update(callees)
+    copy = types.FunctionType(fn.__code__, ns, fn.__name__, fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = fn.__qualname__
+    copy.__doc__ = fn.__doc__
+    return numba.njit(cache=True, fastmath=False, nogil=True)(copy)
+
+
+def _source_stamp(*modules) -> tuple:
+    """(mtime, size) of the source files of ``modules``."""
+    out = []
+    for mod in modules:
+        st = os.stat(mod.__file__)
+        out.append((st.st_mtime, st.st_size))
+    return tuple(out)
+
+
+def compile_kernel():
+    """The numba-compiled :func:`fine_steps` (and the ISM helpers it calls).
+
+    numba's cache only checks the source file of the function it compiles, not those of the
+    functions it calls (numba documents this limitation); so the kernel's cache entry is stamped
+    with the source files of the callees' modules too, and is recompiled when one changes.
+    """
+    import numba
+
+    beta = _njit(numba, ism.ism_beta)
+    helpers = {
+        "sliding_variable_into": _njit(numba, ism.sliding_variable_into),
+        "ism_u1_into": _njit(numba, ism.ism_u1_into, ism_beta=beta),
+    }
+    kernel = _njit(numba, fine_steps, **helpers)
+    cache_file = getattr(getattr(kernel, "_cache", None), "_cache_file", None)
+    if cache_file is not None and hasattr(cache_file, "_source_stamp"):
+        cache_file._source_stamp = (cache_file._source_stamp, _source_stamp(ism))
+    return kernel
+
+
 def get_kernel() -> tuple[Kernel, str]:
     """The compiled kernel when numba is available and MMCTL_JIT is not 0, else interpreted."""
     global _COMPILED
@@ -192,8 +229,7 @@ def get_kernel() -> tuple[Kernel, str]:
         return fine_steps, "python"
     if _COMPILED is None:
         try:
-            import numba
+            _COMPILED = compile_kernel()
         except ImportError:
             return fine_steps, "python"
-        _COMPILED = numba.njit(cache=True, fastmath=False, nogil=True)(fine_steps)
     return _COMPILED, "numba"
