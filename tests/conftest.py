@@ -80,12 +80,18 @@ def with_each_kernel(monkeypatch, run):
     import mmctl.core.simulate as sim
     from mmctl.core import kernel
 
-    compiled, name = kernel.get_kernel()
-    if name != "numba":
+    if kernel.get_kernel(kernel_probe())[1] != "numba":
         pytest.skip("numba not available")
     out = []
-    for fn in (kernel.fine_steps, compiled):
-        monkeypatch.setattr(sim, "get_kernel", lambda fn=fn: (fn, "test"))
+    for jit in (False, True):
+        monkeypatch.setattr(sim, "get_kernel", lambda plant, jit=jit: kernel.get_kernel(plant, jit))
         out.append(run())
     return out
 
+
+def kernel_probe():
+    """A small plant, only to ask get_kernel whether numba is available."""
+    from mmctl.core.models import MultiModel
+    from mmctl.core.plants import LinearPlant
+
+    return LinearPlant(MultiModel(-np.eye(1)[None], np.eye(1)), 0.1)

@@ -2,10 +2,11 @@
 
 One call advances the plant over the fine steps of one sample interval (Section III-A):
 s = B+(x - x0) - int u0 (5), u1 = -beta(x) s/||s|| (6) (the helpers of :mod:`mmctl.core.ism`,
-shared with :class:`~mmctl.core.ism.ISMLaw`), x+ = Ad x + Bd (u0 + u1 + phi) with
-the exact ZOH matrices of the active model alpha. With ``tank`` set, the plant is instead the
-nonlinear tank cascade of :class:`~mmctl.core.models.NonlinearFourTank`, stepped by explicit
-Euler on the levels h = href + x with saturated pump flows and mass-conserving outflows.
+shared with :class:`~mmctl.core.ism.ISMLaw`), then one step of the plant under the input
+u0 + u1 + phi: a :class:`~mmctl.core.plants.Plant` (the linear multi-model with the exact ZOH
+matrices of the active model alpha, or the nonlinear tank cascade), whose ``step`` the kernel
+is bound to. The arguments come in a few namedtuples (numba compiles them as structs): the
+plant's data, :class:`ISMArgs`, :class:`Limits`, :class:`Buffers`.
 The disturbance samples ``phi`` and the model indices ``alpha`` are computed beforehand
 (vectorised), so any expression stays allowed. The numba-compiled kernel is the default;
 ``MMCTL_JIT=0`` runs the same function interpreted (slow; the reference the tests compare
@@ -15,62 +16,113 @@ the compiled one with).
 from __future__ import annotations
 
 import os
+import sys
 import types
 from collections.abc import Callable
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from mmctl.core import ism
 from mmctl.core.ism import ism_u1_into, sliding_variable_into
 
+if TYPE_CHECKING:
+    from mmctl.core.plants import Plant
+
 Kernel = Callable[..., None]
 
 
-def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax, enabled,
-               j0, rec, lo, hi, lo_all, hi_all, ulo, uhi, slim, bound, X, S, U1, acc,
-               tank, area, aout, drain, G, href, qref, qlo, qhi, fscale, H, QP, QO) -> int:
+class ISMArgs(NamedTuple):
+    """The ISM law (5)-(6) of one run: s = B+(x - x0) - int u0, beta(x) (see ISMLaw)."""
+
+    Bp: np.ndarray  # (m, n)
+    x0: np.ndarray  # (n,)
+    gain: float
+    offset: float
+    beta_max: float
+    enabled: bool
+
+
+class Limits(NamedTuple):
+    """The boxes the metrics are measured against and the divergence bound."""
+
+    lo: np.ndarray  # (N, n) state box of each model
+    hi: np.ndarray
+    lo_all: np.ndarray  # (n,) the intersection of all the boxes
+    hi_all: np.ndarray
+    ulo: np.ndarray  # (m,) input box U
+    uhi: np.ndarray
+    slim: float  # max |s_i| above which the sliding mode counts as lost
+    bound: float  # divergence bound on |x_k|
+
+
+class Buffers(NamedTuple):
+    """Recorded rows: state, sliding variable, u1 (at the start of the step) and the plant's
+    extras (its ``extras`` side by side)."""
+
+    X: np.ndarray  # (K, n)
+    S: np.ndarray  # (K, m)
+    U1: np.ndarray  # (K, m)
+    E: np.ndarray  # (K, width of the extras)
+
+
+# the entries of the metric accumulator ``acc`` (float64 array of length N_ACC)
+ACC_ISE, ACC_MAX_S, ACC_VIOL, ACC_VIOL_ALL, ACC_EFFORT, ACC_EFFORT_U0, ACC_UVIOL, ACC_LOST = range(8)
+N_ACC = 8
+
+
+def fine_steps(plant, ism, lim, buf, acc, x, int_u0, u0, tau, alpha, phi, j0, rec) -> int:
     """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps.
 
-    Steps j = j0, j0 + rec, ... are written to the rows of X, S, U1 (state, sliding variable and
-    u1 at the start of the step). ``acc`` accumulates the run metrics over every step:
-    acc[0] += ||x||^2 tau (ISE), acc[1] = max |s_i|, acc[2] = max violation of the active
-    model's box (lo[alpha], hi[alpha]), acc[3] = max violation of the box (lo_all, hi_all),
-    acc[4] += ||u0 + u1||^2 tau (input effort; that of u0 alone is ||u0||^2 tau per step,
-    added by the caller), acc[6] = max violation of the input box (ulo, uhi) by u = u0 + u1,
-    acc[7] = the index j (in this call) of the first step at which max |s_i| over the run
-    exceeds ``slim`` (sliding mode lost; checked only when the maximum grows), left as it is
-    when it was set before this call (>= 0) or no step exceeds it (-1).
+    ``plant`` is the data of a :class:`~mmctl.core.plants.Plant` (the compiled kernel is bound
+    to its ``step`` as ``plant_step``), ``ism`` an :class:`ISMArgs`, ``lim`` :class:`Limits`,
+    ``buf`` :class:`Buffers`. Steps j = j0, j0 + rec, ... are written to the rows of the buffers
+    (state, sliding variable, u1 and the plant's extras at the start of the step). ``acc``
+    accumulates the run metrics over every step: acc[ACC_ISE] += ||x||^2 tau,
+    acc[ACC_MAX_S] = max |s_i|, acc[ACC_VIOL] = max violation of the active model's box
+    (lo[alpha], hi[alpha]), acc[ACC_VIOL_ALL] = max violation of the box (lo_all, hi_all),
+    acc[ACC_EFFORT] += ||u0 + u1||^2 tau (input effort; that of u0 alone,
+    acc[ACC_EFFORT_U0], is ||u0||^2 tau per step, added by the caller), acc[ACC_UVIOL] = max
+    violation of the input box (ulo, uhi) by u = u0 + u1, acc[ACC_LOST] = the index j (in this
+    call) of the first step at which max |s_i| over the run exceeds ``slim`` (sliding mode
+    lost; checked only when the maximum grows), left as it is when it was set before this call
+    (>= 0) or no step exceeds it (-1).
 
-    Nonlinear tanks (``tank`` true; the Ad, Bd arguments are then unused): the pump flows
-    q = clip(qref + u0 + u1 + phi, qlo, qhi) (input unit) enter tank k at the rate
-    (G q)_k (m^3/s, G = Gamma * flow scale); tank k loses aout_k sqrt(h_k) (aout = a sqrt(2g)),
-    never more than it holds plus what enters it during the step, into tank drain[k] (or out
-    of the process when -1; drain[k] < k); then h_k += tau (inflow_k - outflow_k) / area_k.
-    So the volume of every tank changes by exactly tau times its net flow (mass balance).
-    Recorded rows also get H = levels (m), QP = pump flows and QO = outflows (input unit).
-
-    Returns -1, or the index of the first step whose state is not finite or exceeds ``bound``
-    in absolute value (the loop stops there, before recording that step).
+    Returns -1, or the index of the first step whose state is not finite or exceeds
+    ``lim.bound`` in absolute value (the loop stops there, before recording that step).
 
     Written as scalar loops so that the interpreted and the compiled version perform the
     same floating-point operations in the same order (their traces are bit-identical).
     """
     n = x.shape[0]
     m = u0.shape[0]
+    ne = buf.E.shape[1]
+    X = buf.X
+    S = buf.S
+    U1 = buf.U1
+    E = buf.E
+    Bp = ism.Bp
+    x0 = ism.x0
+    lo = lim.lo
+    hi = lim.hi
+    lo_all = lim.lo_all
+    hi_all = lim.hi_all
+    ulo = lim.ulo
+    uhi = lim.uhi
+    slim = lim.slim
+    bound = lim.bound
     s = np.empty(m)
     u1v = np.empty(m)
     v = np.empty(m)
     xn = np.empty(n)
-    qv = np.empty(m)
-    fin = np.empty(n)
-    fout = np.empty(n)
-    ise = acc[0]
-    effort = acc[4]
-    smax = acc[1]
-    vmax = acc[2]
-    vmax_all = acc[3]
-    umax = acc[6]
-    lost = acc[7]
+    e = np.zeros(ne)
+    ise = acc[ACC_ISE]
+    effort = acc[ACC_EFFORT]
+    smax = acc[ACC_MAX_S]
+    vmax = acc[ACC_VIOL]
+    vmax_all = acc[ACC_VIOL_ALL]
+    umax = acc[ACC_UVIOL]
+    lost = acc[ACC_LOST]
     r = 0
     countdown = j0  # steps until the next recorded one
     stop = -1
@@ -98,7 +150,7 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
             if viol > vmax_all:
                 vmax_all = viol
         ise += xx * tau
-        ism_u1_into(xx, s, ss, gain, offset, bmax, enabled, u1v)
+        ism_u1_into(xx, s, ss, ism.gain, ism.offset, ism.beta_max, ism.enabled, u1v)
         record = countdown == 0
         uu = 0.0
         for i in range(m):
@@ -113,83 +165,46 @@ def fine_steps(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bma
                 S[r, i] = s[i]
                 U1[r, i] = u1
         effort += uu * tau
-        if tank:
-            for i in range(m):
-                qi = qref[i] + v[i]
-                if qi < qlo[i]:
-                    qi = qlo[i]
-                if qi > qhi[i]:
-                    qi = qhi[i]
-                qv[i] = qi
-            for k in range(n):
-                f = 0.0
-                for i in range(m):
-                    f += G[k, i] * qv[i]
-                fin[k] = f
-            for kk in range(n):
-                k = n - 1 - kk
-                hk = href[k] + x[k]
-                out = 0.0
-                if hk > 0.0:
-                    out = aout[k] * np.sqrt(hk)
-                    cap = area[k] * hk / tau + fin[k]
-                    if out > cap:
-                        out = cap
-                fout[k] = out
-                if drain[k] >= 0:
-                    fin[drain[k]] += out
+        plant_step(plant, x, v, a, tau, xn, e)
         if record:
             for k in range(n):
                 X[r, k] = x[k]
-            if tank:
-                for k in range(n):
-                    H[r, k] = href[k] + x[k]
-                    QO[r, k] = fout[k] / fscale
-                for i in range(m):
-                    QP[r, i] = qv[i]
+            for k in range(ne):
+                E[r, k] = e[k]
             r += 1
             countdown = rec
         countdown -= 1
-        if tank:
-            for k in range(n):
-                xk = x[k] + tau * (fin[k] - fout[k]) / area[k]
-                if href[k] + xk < 0.0:  # only by rounding: the outflow is capped
-                    xk = -href[k]
-                xn[k] = xk
-        else:
-            for q in range(n):
-                xq = 0.0
-                for k in range(n):
-                    xq += Ad[a, q, k] * x[k]
-                for i in range(m):
-                    xq += Bd[a, q, i] * v[i]
-                xn[q] = xq
         for q in range(n):
             x[q] = xn[q]
         for i in range(m):
             int_u0[i] += u0[i] * tau
-    acc[0] = ise
-    acc[1] = smax
-    acc[2] = vmax
-    acc[3] = vmax_all
-    acc[4] = effort
-    acc[6] = umax
-    acc[7] = lost
+    acc[ACC_ISE] = ise
+    acc[ACC_MAX_S] = smax
+    acc[ACC_VIOL] = vmax
+    acc[ACC_VIOL_ALL] = vmax_all
+    acc[ACC_EFFORT] = effort
+    acc[ACC_UVIOL] = umax
+    acc[ACC_LOST] = lost
     return stop
 
 
-_COMPILED: Kernel | None = None
+def plant_step(p, x, v, a, tau, xn, e) -> None:
+    """Placeholder: every kernel :func:`get_kernel` returns binds this to a plant's step."""
+    raise NotImplementedError("fine_steps runs bound to a plant: use get_kernel(plant)")
 
 
-def _njit(numba, fn, **callees):
-    """``fn`` compiled, with the globals named in ``callees`` bound to those (compiled)
-    functions instead of the module's plain Python ones (which the interpreted path keeps)."""
+_COMPILED: dict[str, Kernel] = {}
+
+
+def _bind(fn, name: str | None = None, njit=None, **callees):
+    """A copy of ``fn`` whose globals named in ``callees`` are those functions instead of the
+    module's, compiled with ``njit`` when given (named ``name``: numba's cache file)."""
     ns = dict(fn.__globals__)
     ns.update(callees)
     copy = types.FunctionType(fn.__code__, ns, fn.__name__, fn.__defaults__, fn.__closure__)
-    copy.__qualname__ = fn.__qualname__
+    copy.__qualname__ = name or fn.__qualname__
     copy.__doc__ = fn.__doc__
-    return numba.njit(cache=True, fastmath=False, nogil=True)(copy)
+    return copy if njit is None else njit(copy)
 
 
 def _source_stamp(*modules) -> tuple:
@@ -201,8 +216,8 @@ def _source_stamp(*modules) -> tuple:
     return tuple(out)
 
 
-def compile_kernel():
-    """The numba-compiled :func:`fine_steps` (and the ISM helpers it calls).
+def compile_kernel(plant: Plant) -> Kernel:
+    """:func:`fine_steps` compiled by numba for ``plant`` (with the ISM helpers it calls).
 
     numba's cache only checks the source file of the function it compiles, not those of the
     functions it calls (numba documents this limitation); so the kernel's cache entry is stamped
@@ -210,26 +225,32 @@ def compile_kernel():
     """
     import numba
 
-    beta = _njit(numba, ism.ism_beta)
-    helpers = {
-        "sliding_variable_into": _njit(numba, ism.sliding_variable_into),
-        "ism_u1_into": _njit(numba, ism.ism_u1_into, ism_beta=beta),
-    }
-    kernel = _njit(numba, fine_steps, **helpers)
+    njit = numba.njit(cache=True, fastmath=False, nogil=True)
+    beta = _bind(ism.ism_beta, njit=njit)
+    step_module = sys.modules[plant.step.__module__]
+    kernel = _bind(
+        fine_steps, f"fine_steps_{plant.name}", njit,
+        sliding_variable_into=_bind(ism.sliding_variable_into, njit=njit),
+        ism_u1_into=_bind(ism.ism_u1_into, njit=njit, ism_beta=beta),
+        plant_step=_bind(plant.step, njit=njit),
+    )
     cache_file = getattr(getattr(kernel, "_cache", None), "_cache_file", None)
     if cache_file is not None and hasattr(cache_file, "_source_stamp"):
-        cache_file._source_stamp = (cache_file._source_stamp, _source_stamp(ism))
+        cache_file._source_stamp = (cache_file._source_stamp, _source_stamp(ism, step_module))
     return kernel
 
 
-def get_kernel() -> tuple[Kernel, str]:
-    """The compiled kernel when numba is available and MMCTL_JIT is not 0, else interpreted."""
-    global _COMPILED
-    if os.environ.get("MMCTL_JIT", "1") == "0":
-        return fine_steps, "python"
-    if _COMPILED is None:
-        try:
-            _COMPILED = compile_kernel()
-        except ImportError:
-            return fine_steps, "python"
-    return _COMPILED, "numba"
+def get_kernel(plant: Plant, jit: bool | None = None) -> tuple[Kernel, str]:
+    """The kernel for ``plant``: compiled when ``jit`` (default: numba is available and
+    MMCTL_JIT is not 0), else :func:`fine_steps` interpreted (bound to the plant's step)."""
+    if jit is None:
+        jit = os.environ.get("MMCTL_JIT", "1") != "0"
+    if jit:
+        if plant.name not in _COMPILED:
+            try:
+                _COMPILED[plant.name] = compile_kernel(plant)
+            except ImportError:
+                jit = False
+        if jit:
+            return _COMPILED[plant.name], "numba"
+    return _bind(fine_steps, plant_step=plant.step), "python"

@@ -22,10 +22,24 @@ from typing import Protocol
 import numpy as np
 
 from mmctl.core.controller import STATUSES, ControllerStep
-from mmctl.core.discretize import zoh
 from mmctl.core.ism import ISMLaw
-from mmctl.core.kernel import get_kernel
+from mmctl.core.kernel import (
+    ACC_EFFORT,
+    ACC_EFFORT_U0,
+    ACC_ISE,
+    ACC_LOST,
+    ACC_MAX_S,
+    ACC_UVIOL,
+    ACC_VIOL,
+    ACC_VIOL_ALL,
+    N_ACC,
+    Buffers,
+    ISMArgs,
+    Limits,
+    get_kernel,
+)
 from mmctl.core.models import MultiModel, NonlinearFourTank
+from mmctl.core.plants import Plant, as_plant
 from mmctl.errors import Interrupted
 
 
@@ -120,7 +134,7 @@ def simulate(
     x_lower: np.ndarray,
     x_upper: np.ndarray,
     stop: Callable[[], str | None] | None = None,
-    plant: NonlinearFourTank | None = None,
+    plant: NonlinearFourTank | Plant | None = None,
     u_lower: np.ndarray | None = None,
     u_upper: np.ndarray | None = None,
 ) -> SimulationResult:
@@ -130,8 +144,9 @@ def simulate(
     against the box of the active model, ``max_violation_all`` against every model's box.
     ``stop`` is polled before every sample; when it returns a reason, :class:`Interrupted` is
     raised there, so that the recorder is never interrupted half-way through a write.
-    ``plant``: simulate this nonlinear four-tank process instead of the linear ``model``
-    (which the controller was designed on); ``schedule`` then only labels the trace.
+    ``plant``: simulate this nonlinear four-tank process (or any
+    :class:`~mmctl.core.plants.Plant`) instead of the linear ``model`` (which the controller
+    was designed on); ``schedule`` then only labels the trace.
     ``u_lower``/``u_upper`` (m,): the box U of the applied input u = u0 + u1, only used for
     ``max_input_violation`` (default: no box). ``sliding_lost_at`` is the time of the first
     fine step at which max |s_i| exceeds :func:`sliding_loss_threshold`.
@@ -141,55 +156,38 @@ def simulate(
     K = settings.steps_per_sample
     total = settings.total_steps
     rec = max(1, int(settings.record_every))
-    disc = [zoh(model.A[a], model.B, tau) for a in range(model.N)]
-    Ad = np.stack([d[0] for d in disc])
-    Bd = np.stack([d[1] for d in disc])
-    Bp = ism.Bplus
+    kplant = as_plant(model, tau, plant)
+    pdata = kplant.data
+    extras = kplant.extras
+    ne = sum(w for _, w in extras)
     x0 = np.asarray(x0, dtype=float)
     x = x0.copy()
     int_u0 = np.zeros(m)
     lo = np.ascontiguousarray(x_lower, dtype=float)
     hi = np.ascontiguousarray(x_upper, dtype=float)
-    lo_all = np.ascontiguousarray(lo.max(axis=0))  # the intersection of all boxes
-    hi_all = np.ascontiguousarray(hi.min(axis=0))
-    ulo = np.full(m, -np.inf) if u_lower is None else np.ascontiguousarray(u_lower, dtype=float)
-    uhi = np.full(m, np.inf) if u_upper is None else np.ascontiguousarray(u_upper, dtype=float)
-    slim = float(sliding_loss_threshold(ism, tau))
-    # ISE, max |s|, max violation (active box, all), effort of u and of u0, max violation of U,
-    # chunk-local index of the first step where the sliding mode was lost (-1: not lost)
-    acc = np.zeros(8)
-    acc[7] = -1.0
+    bound = float(settings.divergence_bound)
+    lim = Limits(
+        lo=lo, hi=hi,
+        lo_all=np.ascontiguousarray(lo.max(axis=0)),  # the intersection of all boxes
+        hi_all=np.ascontiguousarray(hi.min(axis=0)),
+        ulo=np.full(m, -np.inf) if u_lower is None else np.ascontiguousarray(u_lower, dtype=float),
+        uhi=np.full(m, np.inf) if u_upper is None else np.ascontiguousarray(u_upper, dtype=float),
+        slim=float(sliding_loss_threshold(ism, tau)), bound=bound,
+    )
+    iargs = ISMArgs(np.ascontiguousarray(ism.Bplus, dtype=float), x0, float(ism.gain),
+                    float(ism.offset), float(ism.beta_max), bool(ism.enabled))
+    acc = np.zeros(N_ACC)
+    acc[ACC_LOST] = -1.0  # chunk-local index of the step where the sliding mode was lost
     lost_at = None
-    tank = plant is not None
-    if tank:
-        pp = plant.params
-        area = np.full(n, float(pp.S))
-        aout = np.asarray(pp.a, dtype=float) * np.sqrt(2.0 * pp.g)
-        drain = np.array(plant.DRAIN, dtype=np.int64)
-        G = np.ascontiguousarray(plant.split * pp.flow_scale)
-        href = np.asarray(plant.h_ref, dtype=float)
-        qref = np.asarray(plant.q_ref, dtype=float)
-        qlo, qhi = np.zeros(m), np.asarray(plant.q_max, dtype=float)
-        fscale = float(pp.flow_scale)
-    else:
-        area = aout = href = np.zeros(n)
-        drain = np.zeros(n, dtype=np.int64)
-        G = np.zeros((n, m))
-        qref = qlo = qhi = np.zeros(m)
-        fscale = 1.0
-    nl = (tank, area, aout, drain, G, href, qref, qlo, qhi, fscale)
     counts = dict.fromkeys(STATUSES, 0)
     ctrl_time = 0.0
     fine_time = 0.0
-    gain, offset, bmax, enabled = ism.gain, ism.offset, ism.beta_max, bool(ism.enabled)
-    kernel, kernel_name = get_kernel()
-    Bp = np.ascontiguousarray(Bp, dtype=float)
+    kernel, kernel_name = get_kernel(kplant)
     j0 = time.perf_counter()  # compile (or load from numba's cache) outside the timed loop
-    kernel(x.copy(), x0, int_u0.copy(), np.zeros(m), tau, Bp, Ad, Bd, np.zeros(0, dtype=np.int64),
-           np.zeros((0, m)), gain, offset, bmax, enabled, 0, rec, lo, hi, lo_all, hi_all, ulo, uhi,
-           slim, 1.0, np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), np.zeros(8), *nl,
-           np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, n)))
-    bound = float(settings.divergence_bound)
+    kernel(pdata, iargs, lim._replace(bound=1.0),
+           Buffers(np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), np.zeros((0, ne))),
+           np.zeros(N_ACC), x.copy(), int_u0.copy(), np.zeros(m), tau,
+           np.zeros(0, dtype=np.int64), np.zeros((0, m)), 0, rec)
     status = "complete"
     diverged_at = None
     jit_time = time.perf_counter() - j0
@@ -221,45 +219,41 @@ def simulate(
             alpha = np.ascontiguousarray(schedule.at(t), dtype=np.int64)
             first = (-i0) % rec  # index in this chunk of its first recorded step
             nrec = len(range(first, nk, rec))
-            X = np.empty((nrec, n))
-            S = np.empty((nrec, m))
-            U1 = np.empty((nrec, m))
-            H = np.empty((nrec if tank else 0, n))
-            QP = np.empty((nrec if tank else 0, m))
-            QO = np.empty((nrec if tank else 0, n))
+            buf = Buffers(np.empty((nrec, n)), np.empty((nrec, m)), np.empty((nrec, m)),
+                          np.empty((nrec, ne)))
             f0 = time.perf_counter()
             if not u0_ok:
                 bad = 0
             else:
-                bad = kernel(x, x0, int_u0, u0, tau, Bp, Ad, Bd, alpha, phi, gain, offset, bmax,
-                             enabled, first, rec, lo, hi, lo_all, hi_all, ulo, uhi, slim, bound,
-                             X, S, U1, acc, *nl, H, QP, QO)
+                bad = kernel(pdata, iargs, lim, buf, acc, x, int_u0, u0, tau, alpha, phi,
+                             first, rec)
             fine_time += time.perf_counter() - f0
-            if lost_at is None and acc[7] >= 0:  # set in this chunk (the kernel sets it once)
-                lost_at = float(t[int(acc[7])])
+            if lost_at is None and acc[ACC_LOST] >= 0:  # set in this chunk (the kernel sets it once)
+                lost_at = float(t[int(acc[ACC_LOST])])
             done = nk if bad < 0 else bad
             if done:
-                acc[5] += float(u0 @ u0) * tau * done  # effort of u0 (held over the steps)
+                acc[ACC_EFFORT_U0] += float(u0 @ u0) * tau * done  # effort of u0 (held over the steps)
             if bad >= 0:  # keep what was recorded before the state left the bound
                 status, diverged_at = "diverged", float(t[bad])
                 nrec = len(range(first, bad, rec))
-                X, S, U1 = X[:nrec], S[:nrec], U1[:nrec]
-                H, QP, QO = H[:nrec], QP[:nrec], QO[:nrec]
+                buf = Buffers(*(b[:nrec] for b in buf))
             if nrec:
                 sel = slice(first, first + rec * (nrec - 1) + 1, rec)
                 U0 = np.broadcast_to(u0, (nrec, m))
                 block = {
                     "t": t[sel],
-                    "x": X,
-                    "u": U0 + U1,
+                    "x": buf.X,
+                    "u": U0 + buf.U1,
                     "u0": np.array(U0),
-                    "u1": U1,
-                    "s": S,
+                    "u1": buf.U1,
+                    "s": buf.S,
                     "phi": phi[sel],
                     "alpha": alpha[sel] + 1,
                 }
-                if tank:
-                    block.update(h=H, q=QP, q_out=QO)
+                c = 0
+                for name, w in extras:
+                    block[name] = buf.E[:, c : c + w]
+                    c += w
                 recorder.fine(block)
             i0 += nk
         if status != "complete":
@@ -267,12 +261,13 @@ def simulate(
     if status == "complete" and not np.all(np.abs(x) <= bound):  # the state after the last step
         status, diverged_at = "diverged", total * tau
     return SimulationResult(
-        x_final=x, ise=float(acc[0]), input_effort=float(acc[4]),
-        input_effort_u0=float(acc[5]), max_abs_s=float(acc[1]), max_violation=float(acc[2]),
-        max_violation_all=float(acc[3]), status_counts=counts, samples=k,
+        x_final=x, ise=float(acc[ACC_ISE]), input_effort=float(acc[ACC_EFFORT]),
+        input_effort_u0=float(acc[ACC_EFFORT_U0]), max_abs_s=float(acc[ACC_MAX_S]),
+        max_violation=float(acc[ACC_VIOL]), max_violation_all=float(acc[ACC_VIOL_ALL]),
+        status_counts=counts, samples=k,
         fine_steps=total if diverged_at is None else round(diverged_at / tau),
         controller_time=ctrl_time, fine_time=fine_time, status=status, diverged_at=diverged_at,
-        max_input_violation=float(acc[6]), sliding_lost_at=lost_at,
+        max_input_violation=float(acc[ACC_UVIOL]), sliding_lost_at=lost_at,
         extra={"kernel": kernel_name, "jit_time": jit_time},
     )
 

@@ -1,0 +1,159 @@
+"""What the fine-step kernel needs of a plant: its data and one numba-compatible step.
+
+A :class:`Plant` provides a namedtuple of arrays and scalars (``data``), a ``step`` function
+written as scalar loops (compiled with the kernel by numba, interpreted with ``MMCTL_JIT=0``)
+and the names and widths of the extra per-step quantities it records (``extras``). The
+kernel (:mod:`mmctl.core.kernel`) is compiled once per plant kind, with ``plant_step`` bound
+to that plant's ``step``; adding a plant touches this module only.
+
+``step(p, x, v, a, tau, xn, e)``: from the state ``x`` (deviation variables) and the input
+``v = u0 + u1 + phi`` held over the step, with ``a`` the 0-based index of the active model,
+write the next state into ``xn`` and the extras of the step (at its start) into ``e``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from mmctl.core.discretize import zoh
+from mmctl.core.models import MultiModel, NonlinearFourTank
+
+
+class Plant(Protocol):
+    name: str  # a Python identifier: names the compiled kernel (and its numba cache file)
+    extras: tuple[tuple[str, int], ...]  # (trace name, width) of each recorded extra
+
+    @property
+    def data(self) -> tuple: ...
+
+    @staticmethod
+    def step(p, x, v, a, tau, xn, e) -> None: ...
+
+
+class LinearData(NamedTuple):
+    Ad: np.ndarray  # (N, n, n) exact ZOH matrices of every model over one fine step
+    Bd: np.ndarray  # (N, n, m)
+
+
+def linear_step(p, x, v, a, tau, xn, e) -> None:
+    """x+ = Ad[a] x + Bd[a] v (exact under a zero-order hold of v over the step)."""
+    Ad = p.Ad
+    Bd = p.Bd
+    n = x.shape[0]
+    m = v.shape[0]
+    for q in range(n):
+        xq = 0.0
+        for k in range(n):
+            xq += Ad[a, q, k] * x[k]
+        for i in range(m):
+            xq += Bd[a, q, i] * v[i]
+        xn[q] = xq
+
+
+class LinearPlant:
+    """The switched linear multi-model (3), discretised exactly over the fine step tau."""
+
+    name = "linear"
+    extras: tuple[tuple[str, int], ...] = ()
+    step = staticmethod(linear_step)
+
+    def __init__(self, model: MultiModel, tau: float) -> None:
+        disc = [zoh(model.A[a], model.B, tau) for a in range(model.N)]
+        self.data = LinearData(np.stack([d[0] for d in disc]), np.stack([d[1] for d in disc]))
+
+
+class TankData(NamedTuple):
+    area: np.ndarray  # (n,) cross sections, m^2
+    aout: np.ndarray  # (n,) a sqrt(2 g)
+    drain: np.ndarray  # (n,) int64: the tank each one drains into (-1: out of the process)
+    G: np.ndarray  # (n, m) valve split times the flow scale
+    href: np.ndarray  # (n,) reference levels, m
+    qref: np.ndarray  # (m,) reference flows (input unit)
+    qlo: np.ndarray  # (m,) pump limits (input unit)
+    qhi: np.ndarray
+    fscale: float  # input unit -> m^3/s
+    fin: np.ndarray  # (n,) scratch: inflows of the step
+    qv: np.ndarray  # (m,) scratch: pump flows of the step
+
+
+def tank_step(p, x, v, a, tau, xn, e) -> None:
+    """The nonlinear tank cascade, explicit Euler on the levels h = href + x.
+
+    The pump flows q = clip(qref + v, qlo, qhi) (input unit) enter tank k at the rate (G q)_k
+    (m^3/s); tank k loses aout_k sqrt(h_k), never more than it holds plus what enters it during
+    the step, into tank drain[k] (or out of the process when -1; drain[k] < k); then
+    h_k += tau (inflow_k - outflow_k) / area_k, so the volume of every tank changes by exactly
+    tau times its net flow (mass balance). Extras: levels h (m), pump flows q and outflows
+    (input unit), at the start of the step.
+    """
+    n = x.shape[0]
+    m = v.shape[0]
+    qv = p.qv
+    fin = p.fin
+    for i in range(m):
+        qi = p.qref[i] + v[i]
+        if qi < p.qlo[i]:
+            qi = p.qlo[i]
+        if qi > p.qhi[i]:
+            qi = p.qhi[i]
+        qv[i] = qi
+    for k in range(n):
+        f = 0.0
+        for i in range(m):
+            f += p.G[k, i] * qv[i]
+        fin[k] = f
+    for kk in range(n):
+        k = n - 1 - kk
+        hk = p.href[k] + x[k]
+        out = 0.0
+        if hk > 0.0:
+            out = p.aout[k] * np.sqrt(hk)
+            cap = p.area[k] * hk / tau + fin[k]
+            if out > cap:
+                out = cap
+        e[n + m + k] = out / p.fscale
+        if p.drain[k] >= 0:
+            fin[p.drain[k]] += out
+        xk = x[k] + tau * (fin[k] - out) / p.area[k]
+        if p.href[k] + xk < 0.0:  # only by rounding: the outflow is capped
+            xk = -p.href[k]
+        xn[k] = xk
+        e[k] = hk
+    for i in range(m):
+        e[n + i] = qv[i]
+
+
+class FourTankPlant:
+    """The physical quadruple-tank process of :class:`~mmctl.core.models.NonlinearFourTank`."""
+
+    name = "four_tank"
+    step = staticmethod(tank_step)
+
+    def __init__(self, tank: NonlinearFourTank) -> None:
+        pp = tank.params
+        n, m = len(tank.h_ref), len(tank.q_ref)
+        self.extras = (("h", n), ("q", m), ("q_out", n))
+        self.data = TankData(
+            area=np.full(n, float(pp.S)),
+            aout=np.asarray(pp.a, dtype=float) * np.sqrt(2.0 * pp.g),
+            drain=np.array(tank.DRAIN, dtype=np.int64),
+            G=np.ascontiguousarray(tank.split * pp.flow_scale),
+            href=np.asarray(tank.h_ref, dtype=float),
+            qref=np.asarray(tank.q_ref, dtype=float),
+            qlo=np.zeros(m),
+            qhi=np.asarray(tank.q_max, dtype=float),
+            fscale=float(pp.flow_scale),
+            fin=np.zeros(n),
+            qv=np.zeros(m),
+        )
+
+
+def as_plant(model: MultiModel, tau: float, plant: NonlinearFourTank | Plant | None) -> Plant:
+    """The kernel's plant: the linear ``model`` by default, else ``plant``."""
+    if plant is None:
+        return LinearPlant(model, tau)
+    if isinstance(plant, NonlinearFourTank):
+        return FourTankPlant(plant)
+    return plant
