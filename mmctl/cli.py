@@ -117,12 +117,10 @@ def run(
     s = outcome.summary
     counts = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items())
     typer.echo(f"run written to {outcome.out}: {s['status']}")
-    typer.echo(
-        f"  final |x| = {_num(s['final_norm_x'], '.3e')}, ISE = {_num(s['ise'], '.4e')}, "
-        f"max |s| = {_num(s['max_abs_s'], '.2e')}, max state violation = "
-        f"{_num(s['max_state_violation'], '.2e')}, max input violation = "
-        f"{_num(s['max_input_violation'], '.2e')}"
-    )
+    from mmctl.metrics import RUN_METRICS
+
+    typer.echo("  " + ", ".join(f"{m.cli} = {_num(s[m.name], m.cli_fmt)}" for m in RUN_METRICS
+                                if m.cli is not None))
     typer.echo(f"  samples: {counts}; wall time {s['wall_time']:.1f} s "
                f"({1e9 * s['time_per_fine_step']:.0f} ns per fine step, "
                f"{1e3 * s['time_per_sample']:.2f} ms per sample)")

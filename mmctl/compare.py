@@ -24,21 +24,15 @@ from typing import Any
 
 from mmctl.config import CONTROLLER_KINDS, set_path, uses_ism, validate
 from mmctl.errors import ConfigError
+from mmctl.metrics import RUN_METRICS
 from mmctl.sweep import has_results
 
 # (column, header, format) of the metrics table
 COLUMNS = (
     ("controller", "controller", "{}"),
     ("status", "status", "{}"),
-    ("ise", "ISE", "{:.4g}"),
-    ("max_state_violation", "max violation", "{:.3g}"),
-    ("max_state_violation_all_models", "max violation (all boxes)", "{:.3g}"),
-    ("max_abs_s", "max abs(s)", "{:.3g}"),
-    ("max_input_violation", "max input violation", "{:.3g}"),
-    ("input_effort", "input effort", "{:.4g}"),
-    ("input_effort_u0", "effort of u0", "{:.4g}"),
+    *((m.name, m.label, m.fmt) for m in RUN_METRICS if m.label is not None),
     ("time_per_sample_ms", "time per sample [ms]", "{:.2f}"),
-    ("final_norm_x", "final norm(x)", "{:.3g}"),
     ("samples", "samples (solved/softened/fallback/failed)", "{}"),
 )
 SIGNALS = ("x", "u0", "u", "s", "J")
@@ -94,9 +88,9 @@ def table_row(sweep_row: dict) -> dict[str, Any]:
     row: dict[str, Any] = {"controller": kind, "status": sweep_row["status"], "dir": sweep_row["dir"]}
     if not has_results(sweep_row["status"]):
         return row
-    for key in ("ise", "max_state_violation", "max_state_violation_all_models", "max_abs_s",
-                "max_input_violation", "input_effort", "input_effort_u0", "final_norm_x"):
-        row[key] = sweep_row.get(key)
+    for m in RUN_METRICS:
+        if m.label is not None:
+            row[m.name] = sweep_row.get(m.name)
     tps = sweep_row.get("time_per_sample")
     row["time_per_sample_ms"] = None if tps in (None, "") else 1e3 * tps
     row["samples"] = "/".join(str(sweep_row.get(k, 0)) for k in ("solved", "softened", "fallback",

@@ -19,6 +19,7 @@ import numpy as np
 from mmctl import __version__
 from mmctl.config import Config, to_yaml
 from mmctl.errors import Interrupted, RunError
+from mmctl.metrics import metric_values
 
 
 @dataclass
@@ -298,15 +299,7 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
         "mmctl_version": __version__,
         "controller": cfg.cfg.controller.kind,
         "plant": "nonlinear" if cfg.tank is not None else "linear",
-        "ise": result.ise,
-        "input_effort": result.input_effort,
-        "input_effort_u0": result.input_effort_u0,
-        "final_norm_x": float(np.linalg.norm(result.x_final)),
-        "max_abs_s": result.max_abs_s,
-        "max_state_violation": result.max_violation,
-        "max_state_violation_all_models": result.max_violation_all,
-        "max_input_violation": result.max_input_violation,
-        "sliding_mode_lost_at": result.sliding_lost_at,
+        **metric_values(result),
         "sliding_loss_threshold": threshold,
         "status_counts": result.status_counts,
         "samples": result.samples,

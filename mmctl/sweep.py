@@ -29,11 +29,11 @@ from typing import Any
 import yaml
 
 from mmctl.errors import ConfigError, RunError
+from mmctl.metrics import RUN_METRICS
 from mmctl.sweepspec import RunSpec, SweepSpec, format_value
 
 METRICS = (
-    "ise", "input_effort", "input_effort_u0", "final_norm_x", "max_abs_s", "max_state_violation",
-    "max_state_violation_all_models", "max_input_violation", "sliding_mode_lost_at",
+    *(m.name for m in RUN_METRICS),
     "samples", "solved", "softened", "fallback", "failed", "fine_steps", "wall_time", "time_per_sample",
     "time_per_fine_step",
 )

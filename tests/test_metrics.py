@@ -1,0 +1,14 @@
+"""The run metrics are defined once (mmctl.metrics) and everything else derives from them."""
+
+from __future__ import annotations
+
+from mmctl import compare, sweep
+from mmctl.metrics import RUN_METRICS
+
+
+def test_one_list_of_metrics():
+    names = [m.name for m in RUN_METRICS]
+    assert len(set(names)) == len(names)
+    assert list(sweep.METRICS[: len(names)]) == names
+    table = [k for k, _, _ in compare.COLUMNS]
+    assert [n for n in table if n in names] == [m.name for m in RUN_METRICS if m.label]
