@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from mmctl import compare, sweep
+from mmctl import comparison as compare
+from mmctl import sweeps as sweep
 from mmctl.metrics import RUN_METRICS
 
 
