@@ -401,7 +401,7 @@ def section_reduction(img: Path, quick: bool) -> str:
                                   np.tensordot(mu, d.Rd, axes=1), ext.stack(d.Pw, mu), st.Np)
                 reps.append(time.perf_counter() - t0)
             res[N, form] = {
-                "ne": ext.ne, "vars": ctrl.nu + ctrl.ns, "rows": ctrl._G.shape[0],
+                "ne": ext.ne, "vars": ctrl.nu + ctrl.ns, "rows": ctrl.constraints.G.shape[0],
                 "sparse_vars": st.Np * (ext.ne + 2), "design": t_design,
                 "sample": statistics.median(per), "mu": statistics.median(mu_t),
                 "qp": statistics.median(qp_t), "ric": min(reps), "u0": np.array(U0),

@@ -34,10 +34,11 @@ def soft_qp_reference(ctrl, x, mu):
     fm = mu @ f
     N = ctrl.H.shape[0]
     nu = ctrl.nu
-    lo, hi = ctrl._lo_rows, ctrl._hi_rows
+    cons = ctrl.constraints
+    lo, hi = cons.lower, cons.upper
     rows = lo.shape[1]
-    free = (ctrl._PhiX @ x)
-    Gam = ctrl._Gam
+    free = cons.free(x)
+    Gam = cons.Gam
     nv = nu + rows
     A, b = [], []
     for a in range(N):
@@ -46,7 +47,7 @@ def soft_qp_reference(ctrl, x, mu):
         b += [hi[a] - free[a], free[a] - lo[a]]
     A += [np.hstack([np.eye(nu), np.zeros((nu, rows))]), np.hstack([-np.eye(nu), np.zeros((nu, rows))]),
           np.hstack([np.zeros((rows, nu)), -np.eye(rows)])]
-    b += [ctrl._u_hi, -ctrl._u_lo, np.zeros(rows)]
+    b += [cons.u_upper, -cons.u_lower, np.zeros(rows)]
     A, b = np.vstack(A), np.concatenate(b)
     keep = np.isfinite(b)
     # scale like the controller does, so that the reference is accurate near the origin
@@ -69,10 +70,7 @@ def soft_objective(ctrl, x, mu, U):
     """sum mu_a J_a(U) + the slack cost of the least slacks that make U feasible."""
     st = ctrl.design.settings
     f, c, _ = ctrl.model_data(x)
-    X = (ctrl._PhiX @ x) + ctrl._Gam @ U
-    with np.errstate(invalid="ignore"):
-        eps = np.clip(np.nan_to_num(np.fmax(X - ctrl._hi_rows, ctrl._lo_rows - X).max(axis=0),
-                                    neginf=0.0), 0.0, None)
+    eps = ctrl.constraints.least_slacks(x, U)
     return float(mu @ model_costs(ctrl.H, f, c, U) + st.slack_penalty * eps.sum()
                  + 0.5 * st.slack_quadratic * eps @ eps)
 
@@ -283,3 +281,28 @@ def test_exact_minmax_solves_every_scale(spec):
         ctrl.reset()
         s = ctrl.step(scale * rng.standard_normal(spec.n))
         assert s.status in GOOD, (scale, s.status, s.qp_status)
+
+
+@pytest.mark.parametrize("spec", [s for s in SPECS if s.binding][:4], ids=lambda s: s.label)
+def test_soft_constraints_object_is_consistent(spec):
+    """The public constraint data: G's rows reproduce the predicted states, full_rows their
+    limits, least_slacks the smallest slacks that make a plan feasible."""
+    _, ctrl = controller_for(spec)
+    cons = ctrl.constraints
+    rng = np.random.default_rng(spec.seed)
+    x = rng.standard_normal(spec.n)
+    U = rng.uniform(cons.u_lower, cons.u_upper)
+    X = cons.predict(x, U)
+    up = np.isfinite(cons.upper)
+    hu, hl = cons.full_rows(x)
+    eps = cons.least_slacks(x, U)
+    v = np.concatenate([U, eps[cons.used]])
+    rows = cons.G @ v
+    assert np.all(rows[: cons.n_up] <= hu + 1e-9) and np.all(rows[cons.n_up :] >= hl - 1e-9)
+    assert np.allclose(cons.G[: cons.n_up, : ctrl.nu] @ U - hu, X[up] - cons.upper[up])
+    tight = eps > 0  # each positive slack is needed: some row is violated by exactly it
+    viol = np.fmax(X - cons.upper, cons.lower - X).max(axis=0)
+    assert np.allclose(eps[tight], viol[tight])
+    assert cons.feasible(x, U) == (not tight.any())
+    _, _, w0 = ctrl.model_data(x)
+    assert all(np.allclose(a, b) for a, b in zip(ctrl.state_rows(w0, 1.0), (hu, hl), strict=True))

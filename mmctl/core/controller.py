@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 
 from mmctl.core.condense import Condensed, condense
+from mmctl.core.constraints import SoftConstraints
 from mmctl.core.discretize import paper_cost, zoh, zoh_cost
 from mmctl.core.ism import left_inverse, projected_dynamics
 from mmctl.core.minmax import MuResult, MuSolver, model_costs, weighted
@@ -272,7 +273,7 @@ class MinMaxMPC:
     def __init__(self, d: MPCDesign) -> None:
         self.design = d
         st = d.settings
-        N, n, m, Np = d.model.N, d.model.n, d.model.m, st.Np
+        n, m, Np = d.model.n, d.model.m, st.Np
         self.H = np.stack([c.H for c in d.condensed])
         self._F = np.stack([c.F for c in d.condensed])
         self._Y = np.stack([c.Y for c in d.condensed])
@@ -291,11 +292,12 @@ class MinMaxMPC:
         self.nu = nu
         self.mu_solver = MuSolver(self.H, tol_rel=st.mu_tol, max_iter=st.mu_max_iter)
         self.qp_settings = QPSettings(max_iter=st.qp_max_iter)
-        lo = np.tile(st.x_lower, (1, Np)).reshape(N, Np * n)
-        hi = np.tile(st.x_upper, (1, Np)).reshape(N, Np * n)
-        self._lo_rows, self._hi_rows = lo, hi
-        self._u_lo = np.tile(st.u0_lower, Np)
-        self._u_hi = np.tile(st.u0_upper, Np)
+        self.constraints = cons = SoftConstraints.build(
+            Gam, self._PhiX, st.x_lower, st.x_upper, st.u0_lower, st.u0_upper, Np,
+            st.soft_constraints)
+        lo, hi = cons.lower, cons.upper
+        self._lo_rows, self._hi_rows = lo, hi  # local names of the hot path
+        self._u_lo, self._u_hi = cons.u_lower, cons.u_upper
         # [U; X] = M U + [0; free]: the bounds of U0 and every model's state box in one check
         self._M = np.vstack([np.eye(nu), Gam.reshape(-1, nu)])
         self._all_lo = np.concatenate([self._u_lo, lo.ravel()])
@@ -308,26 +310,8 @@ class MinMaxMPC:
             self._row_c = Gam @ uc
             absG = np.abs(Gam)
             self._row_r = np.where(absG > 0, absG * ur, 0.0).sum(axis=2)
-        # Full soft-constraint data (25a), one slack per (stage, state component), shared by the
-        # N models' boxes and by both sides (Np*n slacks at most), kept for the exact SOCP:
-        #   Gam_a U - eps <= hi_a - Phi_a w0,   Gam_a U + eps >= lo_a - Phi_a w0.
-        up = np.isfinite(hi)
-        dn = np.isfinite(lo)
-        used = (up | dn).any(axis=0)
-        col = np.cumsum(used) - 1
-        ns = int(used.sum())
-        self._up, self._dn = up, dn
-        self._hi, self._lo = hi[up], lo[dn]
-        rows_up, rows_dn = Gam[up], Gam[dn]
-        E_up = np.zeros((rows_up.shape[0], ns))
-        E_up[np.arange(rows_up.shape[0]), col[np.nonzero(up)[1]]] = 1.0
-        E_dn = np.zeros((rows_dn.shape[0], ns))
-        E_dn[np.arange(rows_dn.shape[0]), col[np.nonzero(dn)[1]]] = 1.0
-        self._G = np.block([[rows_up, -E_up], [rows_dn, E_dn]])
-        self.ns = ns
-        self._n_up = rows_up.shape[0]
-        self._x_l = np.concatenate([self._u_lo, np.zeros(ns)])
-        self._x_u = np.concatenate([self._u_hi, np.full(ns, np.inf if st.soft_constraints else 0.0)])
+        self._up, self._dn = np.isfinite(hi), np.isfinite(lo)
+        self.ns = cons.ns
         self._plan_age = 0  # samples since the plan in _U_prev came from a solve
         self._mu = None
         self._U_prev: np.ndarray | None = None
@@ -352,9 +336,10 @@ class MinMaxMPC:
 
     def state_rows(self, w0: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
         """Right-hand sides of the soft state constraints (25a) at w0, divided by sigma: the
-        upper rows (hi - free) and the lower rows (lo - free) of the constraint matrix G."""
+        upper rows (hi - free) and the lower rows (lo - free) of ``constraints.G``."""
         free = self.free_response(w0)
-        return (self._hi - free[self._up]) / sigma, (self._lo - free[self._dn]) / sigma
+        return ((self._hi_rows[self._up] - free[self._up]) / sigma,
+                (self._lo_rows[self._dn] - free[self._dn]) / sigma)
 
     def predict(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Predicted states x^alpha_1..x^alpha_Np of every model, shape (N, Np, n)."""
@@ -432,10 +417,7 @@ class MinMaxMPC:
             cands.append(np.clip(np.concatenate([self._U_prev[m:], self._U_prev[-m:]]), ulo, uhi))
         for Uf in cands:
             dU = Uf - U0
-            Xf = free + self._Gam @ Uf
-            with np.errstate(invalid="ignore"):
-                viol = np.fmax(Xf - hi, lo - Xf).max(axis=0)
-            eps = np.clip(np.nan_to_num(viol, nan=0.0, neginf=0.0), 0.0, None)
+            eps = self.constraints.least_slacks(x, Uf)
             if not st.soft_constraints and eps.max(initial=0.0) > 0.0:
                 continue
             pen = st.slack_penalty * eps.sum() + 0.5 * st.slack_quadratic * (eps @ eps)
@@ -469,12 +451,6 @@ class MinMaxMPC:
         self.last_qp = qp
         sol = solve_qp(qp, self.qp_settings)
         return self._unscale(sol, cand_up, cand_dn, sigma)
-
-    def _feasible(self, x: np.ndarray, U: np.ndarray) -> bool:
-        """Whether the plan U lies in U0 and meets every model's state box from x."""
-        val = self._M @ U
-        val[self.nu :] += self._PhiXf @ x
-        return bool((val >= self._all_lo).all() and (val <= self._all_hi).all())
 
     def _reduced_qp(self, mu, f, free, Hm, sigma, keep_ulo, keep_uhi, up, dn) -> QPProblem:
         """The scaled QP in (U, eps)/sigma with the rows ``up``/``dn`` (N, Np*n) and the kept

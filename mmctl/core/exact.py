@@ -3,7 +3,8 @@ constraints, as one convex SOCP per sample (the epigraph problem), solved with C
 
     min  t + rho ||eps||_1 + rho_2/2 ||eps||^2
     s.t. 1/2 U^T H_a U + f_a^T U + c_a <= t        (each model, a rotated second-order cone)
-         the soft state constraints (25a) and the box U0 (25b) of :class:`MinMaxMPC`.
+         the soft state constraints (25a) and the box U0 (25b)
+         (:class:`~mmctl.core.constraints.SoftConstraints`).
 
 The multipliers of the N cone constraints are the exact mu (they sum to one by stationarity in
 t) and are recorded as mu. An interior point is accurate in the cost to its tolerance (TOL)
@@ -41,10 +42,11 @@ class ExactMinMaxMPC(MinMaxMPC):
         # box, eps >= 0, and eps <= 0 for hard constraints), the cone blocks -sqrt(2) L_a^T,
         # P, q's t entry and the cones; per sample only the cone rows' f_a and the right-hand
         # sides move
-        G = np.hstack([self._G, np.zeros((self._G.shape[0], 1))])
+        cons = self.constraints
+        G = np.hstack([cons.G, np.zeros((cons.G.shape[0], 1))])
         eye = np.eye(nv)
-        self._fin_u, self._fin_l = np.isfinite(self._x_u[:nu]), np.isfinite(self._x_l[:nu])
-        rows = [G[: self._n_up], -G[self._n_up :], eye[:nu][self._fin_u], -eye[:nu][self._fin_l],
+        self._fin_u, self._fin_l = np.isfinite(cons.u_upper), np.isfinite(cons.u_lower)
+        rows = [G[: cons.n_up], -G[cons.n_up :], eye[:nu][self._fin_u], -eye[:nu][self._fin_l],
                 -eye[nu : nu + ns]]
         if not st.soft_constraints:
             rows.append(eye[nu : nu + ns])
@@ -76,7 +78,7 @@ class ExactMinMaxMPC(MinMaxMPC):
         # the constrained problem too, and no cone program is needed (near the origin the
         # SOCP's far limits, divided by the cost scale, stall an interior point).
         mu_res = self.mu_solver.solve(f, c, self._mu)
-        if mu_res.converged and self._feasible(x, mu_res.U):
+        if mu_res.converged and self.constraints.feasible(x, mu_res.U):
             self._mu = mu_res.mu
             self._U_prev = U = mu_res.U
             self._plan_age = 0
@@ -93,7 +95,7 @@ class ExactMinMaxMPC(MinMaxMPC):
         fs, cs = f / sigma, c / sigma**2
         nv = nu + ns + 1
         hu, hl = self.state_rows(w0, sigma)
-        ub, lb = self._x_u[:nu] / sigma, self._x_l[:nu] / sigma
+        ub, lb = self.constraints.u_upper / sigma, self.constraints.u_lower / sigma
         n_up, n_dn = hu.size, hl.size
         b = self._b
         b[:n_up] = hu
