@@ -13,7 +13,8 @@ name is used, so that ``import mmctl`` and ``mmctl --help`` stay light::
 
 import time as _time
 
-__version__ = "0.1.0"
+from mmctl._version import __version__
+
 IMPORTED_AT = _time.perf_counter()  # for `mmctl run --profile`
 
 _API = ("load_config", "simulate", "run", "open_trace", "sweep", "compare", "Result")

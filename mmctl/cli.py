@@ -15,7 +15,7 @@ from typing import Annotated
 
 import typer
 
-from mmctl import __version__
+from mmctl._version import __version__
 from mmctl.errors import MmctlError
 
 os.environ.setdefault("MPLBACKEND", "Agg")  # the CLI only saves figures, never shows them

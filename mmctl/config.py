@@ -192,6 +192,11 @@ class Config:
         return self.cfg.name
 
     @property
+    def yaml(self) -> str:
+        """The resolved configuration as written to config.yaml."""
+        return to_yaml(self.raw)
+
+    @property
     def N(self) -> int:
         return self.A.shape[0]
 

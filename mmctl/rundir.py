@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mmctl import __version__
+from mmctl._version import __version__
 from mmctl.config import Config, to_yaml
 from mmctl.errors import Interrupted, RunError
 from mmctl.metrics import metric_values

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from mmctl import __version__
+from mmctl._version import __version__
 from mmctl.errors import ConfigError, MmctlError
 
 _FUNC = re.compile(r"^\s*(range|linspace)\s*\((.*)\)\s*$", re.S)

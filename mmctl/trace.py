@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 import h5py
 import numpy as np
 
-from mmctl import __version__
+from mmctl._version import __version__
 from mmctl.core.controller import ControllerStep
 from mmctl.errors import MissingExtra
 
@@ -394,9 +394,7 @@ class Trace:
         then adds to or overrides those (e.g. ``provenance``).
         """
         if config is not None:
-            from mmctl.config import to_yaml
-
-            config_yaml = config_yaml or to_yaml(config.raw)
+            config_yaml = config_yaml or config.yaml
             attrs = {**config_attrs(config), **(attrs or {})}
             plant = plant if plant is not None else config_plant_attrs(config)
         root = _root_attrs(config_yaml, attrs)

@@ -1,4 +1,4 @@
-"""Each fact of ../shared/paper/NOTES.md (and of docs/paper-notes.md) as a test."""
+"""Each fact of the paper that docs/paper-notes.md records, as a test."""
 
 from __future__ import annotations
 
@@ -102,7 +102,7 @@ def test_paper_x0_violates_models_3_and_4(paper_cfg):
     x0 = paper_cfg.x0
     inside = (paper_cfg.x_lower <= x0) & (x0 <= paper_cfg.x_upper)
     assert inside[0].all() and inside[1].all()
-    assert np.nonzero(~inside[2])[0].tolist() == [0, 2]  # tanks 1 and 3 (NOTES.md)
+    assert np.nonzero(~inside[2])[0].tolist() == [0, 2]  # tanks 1 and 3 (docs/paper-notes.md)
     assert np.nonzero(~inside[3])[0].tolist() == [1, 3]  # tanks 2 and 4 (also, see docs)
     assert paper_cfg.x_upper[2, 0] == pytest.approx(0.0204)
     assert paper_cfg.x_upper[2, 2] == pytest.approx(0.021)

@@ -203,7 +203,7 @@ def _memory_trace(raw: dict) -> Trace:
     exp = build(cfg)
     rec = MemoryRecorder()
     result = exp.run(rec, exp.controller())
-    return rec.to_trace(config=cfg, status=result.status)
+    return Trace.from_memory(rec, config=cfg, status=result.status)
 
 
 def _assert_same(a: np.ndarray, b: np.ndarray, key: str) -> None:
@@ -247,7 +247,7 @@ def test_memory_and_file_traces_of_one_run_are_the_same(request, which):
 
 
 def test_an_empty_memory_run_is_a_trace():
-    tr = MemoryRecorder().to_trace({"state_unit": "m"})
+    tr = Trace.from_memory(MemoryRecorder(), {"state_unit": "m"})
     assert tr.samples == 0 and tr["t"].shape == (0,) and tr.attrs["complete"] is True
     assert tr.var_attrs["x"]["units"] == "m" and tr.format_version == 2
 

@@ -9,7 +9,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Condensed:
-    """Condensed form of one model over a horizon Np (NOTES.md, "Condensed form").
+    """Condensed form of one model over a horizon Np (docs/paper-notes.md, "The min-max problem").
 
     For U = [u_0; ...; u_{Np-1}] and the model's initial coordinates w0:
 

@@ -127,7 +127,7 @@ def cost_weights(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Qbar = Q + Abar^T B+^T R B+ Abar and S = Abar^T B+^T R of eq. (13).
 
-    Since B+ Abar = 0 (NOTES.md), Qbar = Q and S = 0; the general formula is kept and the
+    Since B+ Abar = 0 (docs/paper-notes.md), Qbar = Q and S = 0; the general formula is kept and the
     identity is checked by the tests rather than assumed.
     """
     K = np.einsum("ij,ajk->aik", Bplus, Abar)  # B+ Abar^alpha

@@ -10,10 +10,12 @@ operations in the same order.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmctl.core.models import MultiModel
+if TYPE_CHECKING:  # no import cycle: models imports this module
+    from mmctl.core.models import MultiModel
 
 
 def sum_squares(v) -> float:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mmctl.core.ism import left_inverse
 from mmctl.errors import DesignError
 
 
@@ -186,8 +187,6 @@ class NonlinearFourTank:
         """dh/dt at x = 0, u = 0 split as B (B+ f) + (I - B B+) f: returns the matched part
         B+ f (input unit, what the ISM must reject besides phi) and the unmatched part (m/s,
         what leaves an offset). Both vanish when h_ref is an equilibrium of q_ref."""
-        from mmctl.core.ism import left_inverse
-
         B = four_tank_B(self.params)
         f = self.rhs(self.h_ref, self.q_ref)
         matched = left_inverse(B) @ f

@@ -287,10 +287,3 @@ class MemoryRecorder:
 
     def __getitem__(self, key: str) -> np.ndarray:
         return np.concatenate([b[key] for b in self._fine])
-
-    def to_trace(self, attrs: dict | None = None, **kw):
-        """This run as a :class:`mmctl.trace.Trace` (the type the figures draw from), with the
-        attributes a trace file would have: see :meth:`mmctl.trace.Trace.from_memory`."""
-        from mmctl.trace import Trace  # h5py: not a dependency of the core
-
-        return Trace.from_memory(self, attrs, **kw)
