@@ -18,6 +18,7 @@ import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from mmctl.core.disturbance import compile_expression
+from mmctl.core.models import Dimensions
 from mmctl.errors import ConfigError, ExpressionError
 
 MAX_STATES = 200
@@ -161,7 +162,7 @@ class RawConfig(_Strict):
     simulation: SimulationCfg
 
 
-class Config:
+class Config(Dimensions):
     """A validated configuration: the raw mapping, the schema object and derived arrays.
 
     Attributes
@@ -195,18 +196,6 @@ class Config:
     def yaml(self) -> str:
         """The resolved configuration as written to config.yaml."""
         return to_yaml(self.raw)
-
-    @property
-    def N(self) -> int:
-        return self.A.shape[0]
-
-    @property
-    def n(self) -> int:
-        return self.A.shape[1]
-
-    @property
-    def m(self) -> int:
-        return self.B.shape[1]
 
     # ----------------------------------------------------------------------------------
     def _derive(self) -> None:

@@ -11,8 +11,30 @@ from mmctl.core.ism import left_inverse
 from mmctl.errors import DesignError
 
 
+class Dimensions:
+    """N, n, m of anything holding the stack A (N, n, n) and B (n, m) of a multi-model."""
+
+    A: np.ndarray
+    B: np.ndarray
+
+    @property
+    def N(self) -> int:
+        """Number of models."""
+        return self.A.shape[0]
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self.A.shape[1]
+
+    @property
+    def m(self) -> int:
+        """Input dimension."""
+        return self.B.shape[1]
+
+
 @dataclass(frozen=True)
-class MultiModel:
+class MultiModel(Dimensions):
     """Multi-model x' = A^alpha x + B (u + phi), alpha in {1..N}, eq. (3).
 
     Attributes
@@ -38,20 +60,6 @@ class MultiModel:
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "B", B)
 
-    @property
-    def N(self) -> int:
-        """Number of models."""
-        return self.A.shape[0]
-
-    @property
-    def n(self) -> int:
-        """State dimension."""
-        return self.A.shape[1]
-
-    @property
-    def m(self) -> int:
-        """Input dimension."""
-        return self.B.shape[1]
 
 
 @dataclass(frozen=True)
