@@ -2,22 +2,36 @@
 
 Loading never executes anything: YAML is read with ``yaml.safe_load`` and disturbance
 expressions go through :mod:`mmctl.core.disturbance`'s whitelist. Every problem is reported
-as a :class:`~mmctl.errors.ConfigError` naming the dotted key. This module imports numpy
-but neither scipy, h5py nor matplotlib, so ``mmctl validate`` stays light.
+as a :class:`~mmctl.errors.ConfigError` naming the dotted key. This module imports the core
+(numpy, scipy, piqp: the settings dataclasses it maps onto) but neither h5py nor matplotlib.
+
+Each setting is defined once: a section that configures a core object (:class:`MPCCfg`,
+:class:`SimulationCfg`, :class:`ISMCfg`, :class:`PlantCfg`, :class:`OperatingPointCfg`) is a
+:class:`CoreSection` that names its core dataclass, takes its defaults from it
+(:func:`core_defaults`) and builds it with :meth:`CoreSection.to_core`, which copies the fields
+shared by name and requires the few ``derived`` ones (arrays computed by :class:`Config`, or
+what :func:`mmctl.experiment.build` decides from the controller kind). The section's keys the
+core does not take are listed as ``config_only``; tests/test_settings.py checks that every
+field of the core dataclass has a source and that shared defaults agree.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, ClassVar, Literal, get_args
 
 import numpy as np
 import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
+from mmctl.core.controller import MPCSettings
 from mmctl.core.disturbance import compile_expression
+from mmctl.core.ism import ISMLaw
+from mmctl.core.models import FourTankParameters, OperatingPoint
+from mmctl.core.simulate import SimulationSettings
 from mmctl.errors import ConfigError, ExpressionError
 
 MAX_STATES = 200
@@ -41,8 +55,48 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_default=True)
 
 
-class OperatingPointCfg(_Strict):
+def core_defaults(cls: type) -> dict[str, Any]:
+    """name -> default of each field of the core dataclass ``cls`` that has one (the defaults
+    of the config keys of the same name: written once, in the core)."""
+    return {f.name: f.default for f in dataclasses.fields(cls)
+            if f.default is not dataclasses.MISSING}
+
+
+class CoreSection(_Strict):
+    """A section that configures one core dataclass, ``core``.
+
+    Every field of ``core`` is either a key of this section of the same name (copied as it is,
+    a list as a tuple) or one of ``derived`` (name -> where its value comes from, passed to
+    :meth:`to_core`); every key of this section is either a field of ``core`` or one of
+    ``config_only`` (name -> why the core does not take it).
+    """
+
+    core: ClassVar[type]
+    derived: ClassVar[dict[str, str]] = {}
+    config_only: ClassVar[dict[str, str]] = {}
+
+    def to_core(self, **values: Any) -> Any:
+        """``core`` built from the fields shared by name and ``values``: every derived field,
+        and any shared one whose value the caller decides instead (e.g. mpc.formulation forced
+        to full)."""
+        names = [f.name for f in dataclasses.fields(self.core)]
+        missing = [k for k in self.derived if k not in values]
+        unknown = [k for k in values if k not in names]
+        if missing or unknown:
+            raise TypeError(f"{type(self).__name__}.to_core: derived fields missing {missing}, "
+                            f"not fields of {self.core.__name__} {unknown}")
+        shared = {k: _frozen(getattr(self, k)) for k in names if k not in values}
+        return self.core(**shared, **values)
+
+
+def _frozen(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value
+
+
+class OperatingPointCfg(CoreSection):
     """One row of Table I."""
+
+    core: ClassVar[type] = OperatingPoint
 
     h_lin: list[Finite] = Field(min_length=2, max_length=2)
     q_lin: list[Finite] = Field(min_length=2, max_length=2)
@@ -50,7 +104,22 @@ class OperatingPointCfg(_Strict):
     q_s: list[Finite] = Field(min_length=2, max_length=2)
 
 
-class PlantCfg(_Strict):
+class PlantCfg(CoreSection):
+    """The plant; for four_tank its physical parameters are a :class:`FourTankParameters`."""
+
+    core: ClassVar[type] = FourTankParameters
+    derived: ClassVar[dict[str, str]] = {
+        "gamma_a": "plant.gamma[0]", "gamma_b": "plant.gamma[1]",
+        "flow_scale": "plant.flow_unit (1/3600 for m3/h, 1 for m3/s)",
+    }
+    config_only: ClassVar[dict[str, str]] = {
+        "kind": "which plant", "A": "linear: Config.A", "B": "linear: Config.B",
+        "gamma": "gamma_a, gamma_b", "flow_unit": "flow_scale",
+        "operating_points": "four_tank: OperatingPointCfg, then Config.A, Config.B",
+        "simulate": "Config.tank", "reference": "Config.tank and the schedule",
+        "reference_levels": "Config.tank", "q_max": "Config.tank",
+    }
+
     kind: Literal["linear", "four_tank"]
     # linear
     A: Any = None
@@ -82,13 +151,16 @@ class SwitchingCfg(_Strict):
     models: list[Int] = Field(min_length=1)
 
 
-class ISMCfg(_Strict):
+class ISMCfg(CoreSection):
     """beta(x) = min(gain ||x|| + offset, beta_max). With ``enabled`` (the default when the
     section is given) gain, offset and beta_max are required (checked in :class:`Config`, which
     names the key); disabled, the missing ones are 0 (no ISM: beta = 0, U0 not shrunk).
     No ``ism:`` section at all means ``enabled: false``."""
 
-    enabled: bool = True
+    core: ClassVar[type] = ISMLaw
+    derived: ClassVar[dict[str, str]] = {"Bplus": "left inverse of Config.B"}
+
+    enabled: bool = core_defaults(ISMLaw)["enabled"]
     gain: NonNeg | None = None
     offset: NonNeg | None = None
     beta_max: NonNeg | None = None
@@ -102,7 +174,26 @@ class ISMCfg(_Strict):
         return self
 
 
-class MPCCfg(_Strict):
+_MPC = core_defaults(MPCSettings)
+
+
+class MPCCfg(CoreSection):
+    """The min-max MPC: a :class:`MPCSettings` (its defaults are the defaults here)."""
+
+    core: ClassVar[type] = MPCSettings
+    derived: ClassVar[dict[str, str]] = {
+        "Q": "Config.Q (from mpc.Q)", "R": "Config.R (from mpc.R)",
+        "x_lower": "Config.x_lower (from mpc.x_bounds)",
+        "x_upper": "Config.x_upper (from mpc.x_bounds)",
+        "u0_lower": "Config.u0_lower (mpc.u0_bounds, or mpc.u_bounds shrunk by (11))",
+        "u0_upper": "Config.u0_upper (mpc.u0_bounds, or mpc.u_bounds shrunk by (11))",
+        "dynamics": "controller.kind: sliding with ISM, plant without",
+    }
+    config_only: ClassVar[dict[str, str]] = {
+        "x_bounds": "x_lower, x_upper", "u_bounds": "u0_lower, u0_upper and the plant's U",
+        "u0_bounds": "u0_lower, u0_upper",
+    }
+
     Np: Int = Field(ge=1, le=MAX_HORIZON)
     Ts: Positive
     Q: Any = 1.0
@@ -110,25 +201,33 @@ class MPCCfg(_Strict):
     x_bounds: Any = None
     u_bounds: Any = None
     u0_bounds: Any = None
-    cost_discretization: Literal["exact", "paper"] = "exact"
-    terminal: Literal["care", "dare"] = "care"
-    formulation: Literal["reduced", "full"] = "reduced"
-    slack_penalty: Positive = 1e4
-    slack_quadratic: NonNeg = 1.0
-    slack_tol: Positive = 1e-7
-    mu_tol: Positive = 1e-10
-    mu_max_iter: Int = Field(default=50, ge=1, le=10_000)
-    soft_constraints: bool = True
-    qp_max_iter: Int = Field(default=200, ge=1, le=100_000)
-    qp_retry: bool = True
-    qp_retry_max_iter: Int = Field(default=2000, ge=1, le=100_000)
+    cost_discretization: Literal["exact", "paper"] = _MPC["cost_discretization"]
+    terminal: Literal["care", "dare"] = _MPC["terminal"]
+    formulation: Literal["reduced", "full"] = _MPC["formulation"]
+    slack_penalty: Positive = _MPC["slack_penalty"]
+    slack_quadratic: NonNeg = _MPC["slack_quadratic"]
+    slack_tol: Positive = _MPC["slack_tol"]
+    mu_tol: Positive = _MPC["mu_tol"]
+    mu_max_iter: Int = Field(default=_MPC["mu_max_iter"], ge=1, le=10_000)
+    soft_constraints: bool = _MPC["soft_constraints"]
+    qp_max_iter: Int = Field(default=_MPC["qp_max_iter"], ge=1, le=100_000)
+    qp_retry: bool = _MPC["qp_retry"]
+    qp_retry_max_iter: Int = Field(default=_MPC["qp_retry_max_iter"], ge=1, le=100_000)
 
 
-class SimulationCfg(_Strict):
+_SIM = core_defaults(SimulationSettings)
+
+
+class SimulationCfg(CoreSection):
+    """The closed-loop simulation: a :class:`SimulationSettings`."""
+
+    core: ClassVar[type] = SimulationSettings
+    derived: ClassVar[dict[str, str]] = {"Ts": "mpc.Ts"}
+
     duration: Positive
     step: Positive
-    record_every: Int = Field(default=1, ge=1, le=MAX_FINE_STEPS)
-    divergence_bound: Positive = 1e6
+    record_every: Int = Field(default=_SIM["record_every"], ge=1, le=MAX_FINE_STEPS)
+    divergence_bound: Positive = _SIM["divergence_bound"]
 
 
 ControllerKind = Literal["ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax",
@@ -389,22 +488,13 @@ class Config:
             h_ref = four_tank_equilibrium(params, q_ref)
         return NonlinearFourTank(params, h_ref, q_ref, q_max)
 
-    def four_tank_parameters(self):
-        from mmctl.core.models import FourTankParameters
-
+    def four_tank_parameters(self) -> FourTankParameters:
         p = self.cfg.plant
-        return FourTankParameters(
-            S=p.S, a=tuple(p.a), g=p.g, gamma_a=p.gamma[0], gamma_b=p.gamma[1],
-            flow_scale=1.0 / 3600.0 if p.flow_unit == "m3/h" else 1.0,
-        )
+        return p.to_core(gamma_a=p.gamma[0], gamma_b=p.gamma[1],
+                         flow_scale=1.0 / 3600.0 if p.flow_unit == "m3/h" else 1.0)
 
-    def four_tank_points(self):
-        from mmctl.core.models import OperatingPoint
-
-        return [
-            OperatingPoint(tuple(o.h_lin), tuple(o.q_lin), tuple(o.h_s), tuple(o.q_s))
-            for o in self.cfg.plant.operating_points
-        ]
+    def four_tank_points(self) -> list[OperatingPoint]:
+        return [o.to_core() for o in self.cfg.plant.operating_points]
 
     def _switching(self, N: int) -> None:
         sw = self.cfg.switching

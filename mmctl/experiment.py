@@ -64,31 +64,25 @@ class Experiment:
 
 
 def build(cfg: Config) -> Experiment:
+    """The core objects of ``cfg``: each settings dataclass from its config section
+    (:meth:`~mmctl.config.CoreSection.to_core`), given the derived fields and what the
+    controller kind decides: without ISM (minmax, nominal) the ISM law is off, the MPC predicts
+    with the plant dynamics and the full formulation; ism_minmax_full forces the full one."""
     c = cfg.cfg
     kind = c.controller.kind
     with_ism = uses_ism(kind)
     model = MultiModel(cfg.A, cfg.B)
-    ism = ISMLaw(left_inverse(cfg.B), c.ism.gain, c.ism.offset, c.ism.beta_max,
-                 c.ism.enabled and with_ism)
-    mp = c.mpc
-    formulation = mp.formulation
+    ism = c.ism.to_core(Bplus=left_inverse(cfg.B), enabled=c.ism.enabled and with_ism)
+    formulation = c.mpc.formulation
     if kind == "ism_minmax_full" or not with_ism:
         formulation = "full"
-    settings = MPCSettings(
-        Np=mp.Np, Ts=mp.Ts, Q=cfg.Q, R=cfg.R, x_lower=cfg.x_lower, x_upper=cfg.x_upper,
+    settings = c.mpc.to_core(
+        Q=cfg.Q, R=cfg.R, x_lower=cfg.x_lower, x_upper=cfg.x_upper,
         u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper,
-        cost_discretization=mp.cost_discretization, terminal=mp.terminal,
-        formulation=formulation, dynamics="sliding" if with_ism else "plant",
-        slack_penalty=mp.slack_penalty,
-        slack_quadratic=mp.slack_quadratic, slack_tol=mp.slack_tol, mu_tol=mp.mu_tol,
-        mu_max_iter=mp.mu_max_iter, soft_constraints=mp.soft_constraints,
-        qp_max_iter=mp.qp_max_iter, qp_retry=mp.qp_retry, qp_retry_max_iter=mp.qp_retry_max_iter,
+        dynamics="sliding" if with_ism else "plant", formulation=formulation,
     )
+    sim = c.simulation.to_core(Ts=c.mpc.Ts)
     exprs = c.disturbance.expr if c.disturbance is not None else []
-    sim = SimulationSettings(
-        duration=c.simulation.duration, step=c.simulation.step, Ts=mp.Ts,
-        record_every=c.simulation.record_every, divergence_bound=c.simulation.divergence_bound,
-    )
     if cfg.tank is not None:  # one physical plant: alpha only labels the reference point
         schedule = Schedule(np.array([0.0]), np.array([c.plant.reference - 1]))
     else:
