@@ -34,6 +34,10 @@ STATUSES = ("solved", "softened", "fallback", "failed")
 class MPCSettings:
     """Design parameters of the min-max MPC.
 
+    This class is the one definition of these settings: the configuration's ``mpc:`` keys of
+    the same names take their defaults from here (a new field needs a config key of its name
+    or to be listed as derived there; the tests check it).
+
     Attributes
     ----------
     Np, Ts

@@ -82,7 +82,10 @@ class Schedule:
 
 @dataclass(frozen=True)
 class SimulationSettings:
-    """Duration (s), fine step tau_i (s), recording stride and sampling time Ts (s)."""
+    """Duration (s), fine step tau_i (s), recording stride and sampling time Ts (s).
+
+    The one definition of these settings: the configuration's ``simulation:`` keys of the same
+    names take their defaults from here (Ts is the MPC's)."""
 
     duration: float
     step: float
