@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from typing import Literal
 
 import numpy as np
 
@@ -24,75 +23,12 @@ from mmctl.core.ism import left_inverse, projected_dynamics
 from mmctl.core.minmax import MuResult, MuSolver, model_costs, weighted
 from mmctl.core.models import MultiModel
 from mmctl.core.qp import QPProblem, QPSolution, solve_qp
-from mmctl.core.reduction import ExtendedModel, Formulation, extended_model
+from mmctl.core.reduction import ExtendedModel, extended_model
 from mmctl.core.riccati import care, dare
+from mmctl.core.settings import MPCSettings
 from mmctl.errors import DesignError
 
 STATUSES = ("solved", "softened", "fallback", "failed")
-
-
-@dataclass(frozen=True)
-class MPCSettings:
-    """Design parameters of the min-max MPC.
-
-    Attributes
-    ----------
-    Np, Ts
-        Horizon and sampling time (s).
-    Q, R
-        (N, n, n) and (N, m, m) weights Q^alpha, R^alpha of (13).
-    x_lower, x_upper
-        (N, n) per-model state boxes X^alpha (may hold +-inf).
-    u0_lower, u0_upper
-        (m,) box U0 of the MPC input (25b).
-    cost_discretization
-        ``"exact"`` (Van Loan ZOH equivalent of (13)) or ``"paper"`` (Ts * Gamma of (24)).
-    terminal
-        ``"care"`` (the paper: continuous ARE of (Abar, B, Qbar, R)) or ``"dare"`` (discrete ARE
-        of the discretised stage cost).
-    formulation
-        ``"reduced"`` ((n-m)N+m states, the paper) or ``"full"`` (nN states).
-    dynamics
-        ``"sliding"``: predict with the sliding-mode dynamics Abar^alpha of (8) and the cost
-        (13) (the paper: an ISM removes the matched terms). ``"plant"``: predict with A^alpha
-        itself and the plain cost x^T Q x + u^T R u (a baseline without ISM; full form only,
-        since the reduction needs B+ Abar = 0).
-    slack_penalty, slack_quadratic
-        l1 and quadratic weights of the state-constraint slacks (exact penalty when the l1
-        weight exceeds the constraint multipliers).
-    slack_tol
-        A sample whose largest slack exceeds this (state units) is reported ``softened``.
-    mu_tol
-        Relative duality-gap tolerance of (27).
-    soft_constraints
-        False makes the state constraints hard (the slacks are fixed at 0): the QP can then be
-        infeasible and the fallback ladder takes over.
-    qp_max_iter, qp_retry, qp_retry_max_iter
-        piqp iteration limit; whether a failed solve is retried once with a fresh solver,
-        looser tolerances and ``qp_retry_max_iter`` iterations (the first rung of the ladder).
-    """
-
-    Np: int
-    Ts: float
-    Q: np.ndarray
-    R: np.ndarray
-    x_lower: np.ndarray
-    x_upper: np.ndarray
-    u0_lower: np.ndarray
-    u0_upper: np.ndarray
-    cost_discretization: Literal["exact", "paper"] = "exact"
-    terminal: Literal["care", "dare"] = "care"
-    formulation: Formulation = "reduced"
-    dynamics: Literal["sliding", "plant"] = "sliding"
-    slack_penalty: float = 1e4
-    slack_quadratic: float = 1.0
-    slack_tol: float = 1e-7
-    mu_tol: float = 1e-10
-    mu_max_iter: int = 50
-    soft_constraints: bool = True
-    qp_max_iter: int = 200
-    qp_retry: bool = True
-    qp_retry_max_iter: int = 2000
 
 
 @dataclass(frozen=True)
@@ -247,7 +183,7 @@ class QPSettings:
 
     eps_abs: float = 1e-9
     eps_rel: float = 1e-10
-    max_iter: int = 200
+    max_iter: int = MPCSettings.qp_max_iter  # one default: mpc.qp_max_iter
 
 
 class MinMaxMPC:

@@ -10,12 +10,11 @@ w^alpha = z^alpha = T x^alpha = [z1^alpha; z2] with z2 shared by all models.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from scipy.linalg import block_diag, null_space
 
-Formulation = Literal["reduced", "full"]
+from mmctl.core.settings import Formulation
 
 
 def transformation(B: np.ndarray, Bplus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -40,6 +40,7 @@ from mmctl.core.kernel import (
 )
 from mmctl.core.models import MultiModel, NonlinearFourTank
 from mmctl.core.plants import Plant, as_plant
+from mmctl.core.settings import SimulationSettings
 from mmctl.errors import Interrupted
 
 
@@ -78,25 +79,6 @@ class Schedule:
     def at(self, t: np.ndarray) -> np.ndarray:
         idx = np.searchsorted(self.times, t, side="right") - 1
         return self.models[np.clip(idx, 0, None)]
-
-
-@dataclass(frozen=True)
-class SimulationSettings:
-    """Duration (s), fine step tau_i (s), recording stride and sampling time Ts (s)."""
-
-    duration: float
-    step: float
-    Ts: float
-    record_every: int = 1
-    divergence_bound: float = 1e6
-
-    @property
-    def steps_per_sample(self) -> int:
-        return round(self.Ts / self.step)
-
-    @property
-    def total_steps(self) -> int:
-        return round(self.duration / self.step)
 
 
 @dataclass

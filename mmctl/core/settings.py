@@ -1,0 +1,102 @@
+"""The settings of the controller and of the simulation: the one definition of every setting
+(the configuration's sections take their keys, defaults and choices from these classes).
+numpy only, so that reading and validating a configuration stays light."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+Formulation = Literal["reduced", "full"]
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Design parameters of the min-max MPC.
+
+    This class is the one definition of these settings: the configuration's ``mpc:`` keys of
+    the same names take their defaults from here (a new field needs a config key of its name
+    or to be listed as derived there; the tests check it).
+
+    Attributes
+    ----------
+    Np, Ts
+        Horizon and sampling time (s).
+    Q, R
+        (N, n, n) and (N, m, m) weights Q^alpha, R^alpha of (13).
+    x_lower, x_upper
+        (N, n) per-model state boxes X^alpha (may hold +-inf).
+    u0_lower, u0_upper
+        (m,) box U0 of the MPC input (25b).
+    cost_discretization
+        ``"exact"`` (Van Loan ZOH equivalent of (13)) or ``"paper"`` (Ts * Gamma of (24)).
+    terminal
+        ``"care"`` (the paper: continuous ARE of (Abar, B, Qbar, R)) or ``"dare"`` (discrete ARE
+        of the discretised stage cost).
+    formulation
+        ``"reduced"`` ((n-m)N+m states, the paper) or ``"full"`` (nN states).
+    dynamics
+        ``"sliding"``: predict with the sliding-mode dynamics Abar^alpha of (8) and the cost
+        (13) (the paper: an ISM removes the matched terms). ``"plant"``: predict with A^alpha
+        itself and the plain cost x^T Q x + u^T R u (a baseline without ISM; full form only,
+        since the reduction needs B+ Abar = 0).
+    slack_penalty, slack_quadratic
+        l1 and quadratic weights of the state-constraint slacks (exact penalty when the l1
+        weight exceeds the constraint multipliers).
+    slack_tol
+        A sample whose largest slack exceeds this (state units) is reported ``softened``.
+    mu_tol
+        Relative duality-gap tolerance of (27).
+    soft_constraints
+        False makes the state constraints hard (the slacks are fixed at 0): the QP can then be
+        infeasible and the fallback ladder takes over.
+    qp_max_iter, qp_retry, qp_retry_max_iter
+        piqp iteration limit; whether a failed solve is retried once with a fresh solver,
+        looser tolerances and ``qp_retry_max_iter`` iterations (the first rung of the ladder).
+    """
+
+    Np: int
+    Ts: float
+    Q: np.ndarray
+    R: np.ndarray
+    x_lower: np.ndarray
+    x_upper: np.ndarray
+    u0_lower: np.ndarray
+    u0_upper: np.ndarray
+    cost_discretization: Literal["exact", "paper"] = "exact"
+    terminal: Literal["care", "dare"] = "care"
+    formulation: Formulation = "reduced"
+    dynamics: Literal["sliding", "plant"] = "sliding"
+    slack_penalty: float = 1e4
+    slack_quadratic: float = 1.0
+    slack_tol: float = 1e-7
+    mu_tol: float = 1e-10
+    mu_max_iter: int = 50
+    soft_constraints: bool = True
+    qp_max_iter: int = 200
+    qp_retry: bool = True
+    qp_retry_max_iter: int = 2000
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Duration (s), fine step tau_i (s), recording stride and sampling time Ts (s).
+
+    The one definition of these settings: the configuration's ``simulation:`` keys of the same
+    names take their defaults from here (Ts is the MPC's)."""
+
+    duration: float
+    step: float
+    Ts: float
+    record_every: int = 1
+    divergence_bound: float = 1e6
+
+    @property
+    def steps_per_sample(self) -> int:
+        return round(self.Ts / self.step)
+
+    @property
+    def total_steps(self) -> int:
+        return round(self.duration / self.step)
