@@ -6,6 +6,7 @@ Every :class:`~mmctl.errors.MmctlError` ends the command with exit code 2 and on
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import sys
@@ -36,19 +37,48 @@ ConfigArg = Annotated[Path, typer.Argument(help="YAML configuration file.")]
 
 
 def _clean_errors(fn):
+    """One line and an exit code for every error: 2 for the input (``mmctl: config error:
+    ...``, ``trace error``, ``run error``, ...: the category says what failed), 3 for the system
+    (disk full, I/O, permissions); a closed pipe (``mmctl info ... | head -1``) ends quietly
+    with 0, as Unix tools do."""
+
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
+        except BrokenPipeError:
+            _quiet_pipe()
         except MmctlError as exc:
-            kind = "config error" if type(exc).__name__ == "ConfigError" else "error"
-            typer.echo(f"mmctl: {kind}: {exc}", err=True)
-            raise typer.Exit(2) from None
+            _fail(f"mmctl: {exc.category}: {exc}", 2)
         except OSError as exc:  # the system, not the input: disk full, permissions, ...
-            typer.echo(f"mmctl: system error: {exc}", err=True)
-            raise typer.Exit(3) from None
+            _fail(f"mmctl: system error: {exc}", 3)
 
     return wrapper
+
+
+def _fail(line: str, code: int) -> None:
+    try:
+        typer.echo(line, err=True)
+    except BrokenPipeError:
+        pass
+    trace = sys.modules.get("mmctl.trace")  # never imported here: it loads h5py
+    if trace is not None and getattr(trace, "UNCLEAN", None):
+        # an HDF5 file the library could not close after a write error: HDF5 would crash at
+        # exit (a segfault), so leave now, with what has been said and written
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(code)
+    raise typer.Exit(code) from None
+
+
+def _quiet_pipe() -> None:
+    """stdout's reader went away: stop quietly (exit 0), and keep Python from complaining
+    when it flushes stdout at exit."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    raise typer.Exit(0) from None
 
 
 def _version(value: bool) -> None:
@@ -112,9 +142,8 @@ def run(
     try:
         outcome = do_run(cfg, out, plots=not no_plots, overwrite=overwrite)
     except (KeyboardInterrupt, Interrupted) as exc:
-        reason = str(exc) if isinstance(exc, Interrupted) else "SIGINT"
-        typer.echo(f"mmctl: stopped by {reason}: the partial trace is kept as traces.h5.partial",
-                   err=True)
+        reason = exc.signal if isinstance(exc, Interrupted) else "SIGINT"
+        typer.echo(f"mmctl: stopped by {reason}: {_kept(exc)}", err=True)
         raise typer.Exit(143 if reason == "SIGTERM" else 130) from None
     s = outcome.summary
     counts = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items())
@@ -134,6 +163,19 @@ def run(
         raise typer.Exit(1)
     if s["status"] == "degraded":
         raise typer.Exit(4)
+
+
+def _kept(exc: BaseException) -> str:
+    """What an interrupted run left, as :func:`mmctl.rundir.run` recorded it."""
+    if getattr(exc, "complete", False):
+        return (f"the run is complete ({exc.kept}, summary.json) but its figures are missing; "
+                "redraw them with mmctl plot")
+    if getattr(exc, "note", ""):
+        return exc.note
+    kept = getattr(exc, "kept", None)
+    if kept is not None:
+        return f"the partial trace is kept as {kept}, marked incomplete"
+    return "no trace was written"
 
 
 def _num(v: float | None, spec: str) -> str:
@@ -483,17 +525,18 @@ def plot(
 
 
 def _open_trace(path: Path):
-    from mmctl.errors import ConfigError
+    from mmctl.errors import TraceError
 
     p = path / "traces.h5" if path.is_dir() else path
     if not p.is_file():
-        raise ConfigError("PATH", "a traces.h5 file or a run folder that holds one", str(path))
+        raise TraceError(f"PATH: {path} is not a traces.h5 file or a run folder that holds one")
     from mmctl.trace import read_trace
 
     try:
         return read_trace(p)
-    except (OSError, KeyError) as exc:
-        raise ConfigError("PATH", "a readable mmctl traces.h5", f"{p} ({exc})") from None
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        reason = " ".join(str(exc).split())[:160] or type(exc).__name__
+        raise TraceError(f"PATH: {p} is not a readable mmctl trace ({reason})") from None
 
 
 @app.command()
@@ -554,3 +597,7 @@ def main() -> None:
     except KeyboardInterrupt:
         typer.echo("mmctl: interrupted", err=True)
         sys.exit(130)
+    except BrokenPipeError:
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(0)

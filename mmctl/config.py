@@ -25,7 +25,15 @@ from typing import Annotated, Any, ClassVar, Literal, get_args
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
 
 from mmctl.core.disturbance import compile_expression
 from mmctl.core.ism import ISMLaw
@@ -45,6 +53,23 @@ def _no_bool(v: Any) -> Any:
 
 
 Int = Annotated[int, BeforeValidator(_no_bool)]
+MAX_SEED = 2**64 - 1
+
+
+def _seed(v: Any) -> Any:
+    """A seed numpy's ``default_rng`` accepts and a trace attribute can hold: 0..2**64 - 1."""
+    if isinstance(v, int) and not isinstance(v, bool):
+        if not 0 <= v <= MAX_SEED:
+            raise ValueError("a seed in 0..2**64 - 1 (numpy's default_rng takes no negative "
+                             "seed; the trace stores it as a 64-bit integer)")
+        try:
+            np.random.default_rng(v)
+        except (ValueError, TypeError, OverflowError) as exc:
+            raise ValueError(f"a seed numpy's default_rng accepts ({exc})") from None
+    return v
+
+
+Seed = Annotated[Int, AfterValidator(_seed)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -248,7 +273,7 @@ class ControllerCfg(_Strict):
 
 class RawConfig(_Strict):
     name: str = Field(min_length=1, max_length=200)
-    seed: Int | None = None
+    seed: Seed | None = None
     plant: PlantCfg
     x0: list[Finite]
     disturbance: DisturbanceCfg | None = None
@@ -358,6 +383,9 @@ class Config(Dimensions):
             raise ConfigError("simulation.step", f"a fine step smaller than mpc.Ts = {mp.Ts:g}",
                               sim.step)
         ratio = mp.Ts / sim.step
+        if ratio > MAX_FINE_STEPS:  # e.g. Ts = 1e300: no design or simulation can use it
+            raise ConfigError("mpc.Ts", f"at most {MAX_FINE_STEPS} fine steps per sample "
+                              f"(mpc.Ts / simulation.step, simulation.step = {sim.step:g})", mp.Ts)
         if abs(ratio - round(ratio)) > 1e-6 * ratio:
             raise ConfigError("simulation.step", f"a step that divides mpc.Ts = {mp.Ts:g} "
                               "into a whole number of fine steps", sim.step)
@@ -654,16 +682,58 @@ def _box(value: Any, k: int, key: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 # -------------------------------------------------------------------------------------------
+MAX_FILE_BYTES = 10 * 1024 * 1024  # a config or sweep file larger than this is refused
+MAX_INT_DIGITS = 4300  # Python's limit for int <-> str conversions (sys.get_int_max_str_digits)
+
+
+def read_text_file(path: str | Path, key: str = "<file>", what: str = "YAML file") -> str:
+    """The text of a regular file of at most :data:`MAX_FILE_BYTES`, checked before it is read:
+    a directory, a device (``/dev/zero``), a FIFO (which would block) or a larger file is a
+    ConfigError on ``key``. The file is opened non-blocking and checked again on the open
+    descriptor, so that a file swapped for a FIFO meanwhile cannot hang the reader."""
+    import os
+    import stat
+
+    path = Path(path)
+    limit = f"a regular {what} of at most {MAX_FILE_BYTES // (1024 * 1024)} MB"
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise ConfigError(key, f"an existing {what}", str(path)) from None
+    except OSError as exc:
+        raise ConfigError(key, f"a readable {what}", f"{path} ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
+                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
+                else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise ConfigError(key, limit, f"{path} ({kind})")
+    if st.st_size > MAX_FILE_BYTES:
+        raise ConfigError(key, limit, f"{path} ({st.st_size:,} bytes)")
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+    except OSError as exc:
+        raise ConfigError(key, f"a readable {what}", f"{path} ({exc.strerror})") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise ConfigError(key, limit, f"{path} (not a regular file)")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(key, f"a readable {what}", f"{path} ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    if len(data) > MAX_FILE_BYTES:  # it grew meanwhile, or a size the system does not report
+        raise ConfigError(key, limit, f"{path} (more than {MAX_FILE_BYTES:,} bytes)")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(key, f"a UTF-8 {what}", f"{path} ({exc})") from None
+
+
 def read_yaml(path: str | Path, key: str = "<file>", mapping: bool = True) -> Any:
     """Read a YAML file (a mapping unless ``mapping`` is False); any problem is a ConfigError
-    on ``key``."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(key, "an existing YAML file", str(path)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(key, "a readable UTF-8 YAML file", f"{path} ({exc})") from None
+    on ``key`` (see :func:`read_text_file` for what a readable file is)."""
+    text = read_text_file(path, key)
     return parse_yaml(text, str(path), key, mapping)
 
 
@@ -671,7 +741,11 @@ def parse_value(text: str, key: str) -> Any:
     """One YAML value (of --set or -p), with the loader's safety and the size limits."""
     try:
         value = yaml.load(text, Loader=_UniqueKeyLoader)
-    except (yaml.YAMLError, RecursionError):
+    except yaml.YAMLError as exc:
+        problem = getattr(exc, "problem", None)
+        raise ConfigError(key, f"a YAML value ({problem})" if problem else "a YAML value",
+                          text[:40]) from None
+    except RecursionError:
         raise ConfigError(key, "a YAML value", text[:40]) from None
     check_size(value, key)
     return value
@@ -726,6 +800,11 @@ class _UniqueKeyLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
 def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
     seen = set()
     for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":  # <<: *alias
+            raise yaml.constructor.ConstructorError(
+                None, None, "the YAML merge key << is not supported (write the keys out)",
+                key_node.start_mark
+            )
         key = loader.construct_object(key_node, deep=deep)
         try:
             hash(key)
@@ -744,6 +823,21 @@ def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bo
 _UniqueKeyLoader.add_constructor(
     yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping
 )
+
+
+def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
+    """YAML's int, but an integer beyond Python's int-string limit (more than
+    :data:`MAX_INT_DIGITS` digits) is a YAML error naming the limit, not a ValueError."""
+    try:
+        return yaml.constructor.SafeConstructor.construct_yaml_int(loader, node)
+    except ValueError:
+        raise yaml.constructor.ConstructorError(
+            None, None, f"integers of at most {MAX_INT_DIGITS} digits (Python's limit)",
+            node.start_mark
+        ) from None
+
+
+_UniqueKeyLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
 
 
 def split_assignment(item: str, option: str, form: str) -> tuple[str, str]:
@@ -776,7 +870,8 @@ def set_path(data: Any, key: str, value: Any) -> None:
         last = depth == len(parts) - 1
         here = ".".join(parts[: depth + 1])
         if isinstance(node, list):
-            if not (part.isascii() and part.isdecimal()) or int(part) >= len(node):
+            if not (part.isascii() and part.isdecimal()) or len(part) > 18 or \
+                    int(part) >= len(node):
                 raise ConfigError(here, f"a list index in 0..{len(node) - 1}", part)
             idx = int(part)
             if last:

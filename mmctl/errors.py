@@ -4,7 +4,12 @@ from __future__ import annotations
 
 
 class MmctlError(Exception):
-    """Root of every error mmctl raises on purpose."""
+    """Root of every error mmctl raises on purpose (exit code 2 in the CLI).
+
+    ``category`` is what the CLI's one line says failed (``mmctl: <category>: ...``).
+    """
+
+    category = "error"
 
 
 class ConfigError(MmctlError):
@@ -20,6 +25,8 @@ class ConfigError(MmctlError):
         A short rendering of the value that was given.
     """
 
+    category = "config error"
+
     def __init__(self, key: str, expected: str, got: object | None = None) -> None:
         self.key = key
         self.expected = expected
@@ -33,6 +40,8 @@ class ConfigError(MmctlError):
 class DesignError(MmctlError):
     """The controller cannot be designed for this plant (e.g. no stabilising Riccati solution)."""
 
+    category = "design error"
+
 
 class ExpressionError(MmctlError):
     """A disturbance expression is not in the safe expression language."""
@@ -41,13 +50,44 @@ class ExpressionError(MmctlError):
 class RunError(MmctlError):
     """A run cannot be started or written (e.g. the run directory exists)."""
 
+    category = "run error"
+
+
+class TraceError(MmctlError):
+    """A trace file cannot be read: missing, unreadable, truncated or not an mmctl trace."""
+
+    category = "trace error"
+
+
+class StorageError(OSError):
+    """Writing a run failed for a reason of the system, not of the input: the disk is full, an
+    I/O error, a permission. Exit code 3 in the CLI; the message says what was being written
+    and what was kept. ``errno`` is the system's error number when there is one."""
+
+    def __init__(self, message: str, errno: int | None = None) -> None:
+        super().__init__(errno, message)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
 
 class Interrupted(Exception):  # noqa: N818 - it is the event, not an error
-    """A run was asked to stop (SIGINT/SIGTERM); raised between two samples.
+    """A run was asked to stop (SIGINT/SIGTERM); raised between two samples, or at once while
+    the figures are drawn.
 
     Not an :class:`MmctlError`: it is no fault of the input, and it maps to exit codes
-    130/143, not 2.
+    130/143, not 2. ``str(exc)`` is the signal's name. :func:`mmctl.rundir.run` fills in what
+    was kept: ``complete`` (True when the run itself had ended: a trace ``traces.h5`` and a
+    summary.json; only the figures are missing) and ``kept`` (the trace file kept, or None).
     """
+
+    def __init__(self, signal: str = "SIGINT") -> None:
+        super().__init__(signal)
+        self.signal = signal
+        self.complete = False
+        self.kept = None
+        self.note = ""
 
 
 def _short(value: object, limit: int = 80) -> str:

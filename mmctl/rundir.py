@@ -4,6 +4,7 @@ fig5.png, levels and flows, for the nonlinear plant)."""
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
@@ -18,7 +19,7 @@ import numpy as np
 
 from mmctl._version import __version__
 from mmctl.config import Config, to_yaml
-from mmctl.errors import Interrupted, RunError
+from mmctl.errors import Interrupted, RunError, StorageError
 from mmctl.metrics import metric_values
 
 
@@ -97,20 +98,114 @@ def fresh_run_dir(name: str, root: Path = Path("runs")) -> Path:
 
 
 RUN_MARKERS = ("config.yaml", "summary.json", "traces.h5", "traces.h5.partial")
+COMPLETE = ("ok", "degraded", "diverged")  # summary statuses of a run that ended
 
 
-def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> tuple[Path, int]:
+def run_is_complete(run_dir: str | Path) -> bool:
+    """Whether ``run_dir`` holds a complete run: the one definition (``--resume`` uses it).
+
+    A run ends in one atomic step: its trace is closed (``complete = True``) under the name
+    ``traces.h5.partial``, its summary.json is written (status ``ok``, ``degraded`` or
+    ``diverged``), and then the trace is renamed to ``traces.h5``: that rename is the commit
+    point. So a ``traces.h5`` beside such a summary is a complete run, whatever happened after
+    (a kill during the figures leaves a complete run without figures), and a run killed before
+    the rename has no ``traces.h5`` and is not complete.
+    """
+    run_dir = Path(run_dir)
+    if not (run_dir / "traces.h5").is_file():
+        return False
+    try:
+        s = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(s, dict) and s.get("status") in COMPLETE
+
+
+@dataclass
+class _Target:
+    """Where a run is written (``write``) and where it ends up (``final``): the same folder,
+    or with --overwrite a staging folder beside the previous run, swapped in at the commit."""
+
+    write: Path
+    final: Path
+    lock: int
+    old_lock: int | None = None  # the lock held on the previous run while it is replaced
+
+    @property
+    def replacing(self) -> bool:
+        return self.old_lock is not None
+
+    def swap(self) -> None:
+        """Put the new run (complete) in place of the previous one, which is then removed."""
+        aside = self.final.with_name(f".{self.final.name}.mmctl-old-{os.getpid()}")
+        try:
+            if not _exchange(self.write, self.final):
+                os.rename(self.final, aside)
+                os.rename(self.write, self.final)
+                self.write = aside
+        except OSError as exc:
+            raise StorageError(f"cannot replace {self.final} by the new run in {self.write}: "
+                               f"{exc.strerror}", exc.errno) from None
+        old, self.write = self.write, self.final
+        shutil.rmtree(old, ignore_errors=True)  # the previous run, now out of the way
+        os.close(self.old_lock)
+        self.old_lock = None
+
+    def discard(self) -> None:
+        """The new run did not end: remove it, keep the previous run untouched."""
+        if self.replacing:
+            shutil.rmtree(self.write, ignore_errors=True)
+            os.close(self.old_lock)
+            self.old_lock = None
+
+    def release(self) -> None:
+        os.close(self.lock)
+        if self.old_lock is not None:
+            os.close(self.old_lock)
+            self.old_lock = None
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    if renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _mkdir(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # the system (permissions, a full disk), not the input: exit 3
+        raise StorageError(f"cannot create the run directory {out}: {exc.strerror}",
+                           exc.errno) from None
+
+
+def _claim(out: Path | None, name: str, overwrite: bool = False) -> _Target:
     """Create the run directory and lock it; an existing non-empty directory is never reused.
 
-    With ``overwrite`` an existing *run* directory (one holding only what mmctl writes) is
-    cleared first; any other non-empty directory is still refused, so a mistyped ``--out``
-    cannot wipe unrelated files, and so is a run directory another mmctl process is writing
-    (every run holds an flock on its directory while it writes).
-
-    Returns the directory and the descriptor that holds its lock (close it when done).
+    With ``overwrite`` an existing *run* directory (one holding only what mmctl writes, not a
+    symbolic link, and not being written by another mmctl process: every run holds an flock on
+    its directory) is replaced, but only at the commit point of the new run: the new run is
+    written to a staging folder beside it (``.NAME.mmctl-new-PID``), and swapped in once it
+    has ended. Any other non-empty directory is refused, so a mistyped ``--out`` cannot wipe
+    unrelated files.
     """
     if out is None:
         out = fresh_run_dir(name)
+    if overwrite and out.is_symlink():
+        raise RunError(f"{out} is a symbolic link: --overwrite only replaces a run directory "
+                       "itself (give the real path)")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         if not overwrite:
             raise RunError(f"{out} already exists and is not empty: mmctl never overwrites a run "
@@ -122,18 +217,31 @@ def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> tuple[P
         if old is None:
             raise RunError(f"{out} is being written by another mmctl process: --overwrite only "
                            "replaces a finished run")
+        staging = out.with_name(f".{out.name}.mmctl-new-{os.getpid()}")
         try:
-            shutil.rmtree(out)
-        finally:
+            if staging.exists():
+                shutil.rmtree(staging)
+            _mkdir(staging)
+        except BaseException:
             os.close(old)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RunError(f"cannot create run directory {out}: {exc}") from None
+            raise
+        fd = _lock_dir(staging)
+        return _Target(staging, out, fd, old)
+    _mkdir(out)
     fd = _lock_dir(out)
     if fd is None:
         raise RunError(f"{out} was taken by another run meanwhile; choose another --out")
-    return out, fd
+    return _Target(out, out, fd)
+
+
+def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> tuple[Path, int]:
+    """Create and lock a run directory (see :func:`_claim`); returns it and its lock's
+    descriptor. With ``overwrite`` the previous run is cleared at once (the CLI and
+    :func:`run` replace it only at the commit of the new run instead)."""
+    target = _claim(out, name, overwrite)
+    if target.replacing:
+        target.swap()
+    return target.final, target.lock
 
 
 def _lock_dir(path: Path) -> int | None:
@@ -244,69 +352,192 @@ def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: flo
     design_time = time.perf_counter() - t_design
     prov = provenance(cfg.cfg.seed)
     config_yaml = to_yaml(cfg.raw)
-    out, lock = prepare_out(out, cfg.name, overwrite)
+    target = _claim(out, cfg.name, overwrite)
     try:
-        return _write_run(cfg, exp, controller, out, config_yaml, prov, plots, wall0,
+        return _write_run(cfg, exp, controller, target, config_yaml, prov, plots, wall0,
                           import_time, design_time)
+    except BaseException as exc:
+        if target.replacing:  # the new run did not end: the previous one stays as it was
+            target.discard()
+            kept = f"the previous run in {target.final} is kept, the new one discarded"
+            if isinstance(exc, Interrupted):
+                exc.kept, exc.note = None, kept
+            elif isinstance(exc, StorageError):
+                raise StorageError(f"{exc}; {kept}", exc.errno) from None
+        raise
     finally:
-        os.close(lock)
+        target.release()
 
 
-def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: dict, plots: bool,
-               wall0: float, import_time: float, design_time: float) -> RunOutcome:
+class _Signals:
+    """SIGINT and SIGTERM during one run, outside the simulation's own polling
+    (:func:`graceful_stop`): ``immediate`` raises :class:`Interrupted` at once (the figures,
+    a second signal during the simulation), ``defer`` only notes the signal (the commit: closing
+    the trace, writing summary.json and the rename are never cut in the middle). Outside the
+    main thread signals cannot be caught and nothing changes."""
+
+    def __init__(self) -> None:
+        self.mode = "immediate"
+        self.caught: str | None = None
+        self._previous: dict = {}
+
+    def __enter__(self) -> _Signals:
+        import signal
+
+        try:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handler)
+        except ValueError:  # not the main thread
+            pass
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        for sig, h in self._previous.items():
+            signal.signal(sig, h)
+
+    def _handler(self, signum, frame) -> None:
+        import signal
+
+        name = signal.Signals(signum).name
+        self.caught = self.caught or name
+        if self.mode == "immediate":
+            raise Interrupted(name)
+
+
+def _write_run(cfg: Config, exp, controller, target: _Target, config_yaml: str, prov: dict,
+               plots: bool, wall0: float, import_time: float, design_time: float) -> RunOutcome:
+    with _Signals() as signals:
+        return _write_run_signals(cfg, exp, controller, target, config_yaml, prov, plots, wall0,
+                                  import_time, design_time, signals)
+
+
+NOT_DRAWN = ("figures not drawn: the run stopped before they were finished; redraw them with "
+             "mmctl plot")
+SYSTEM_ERRNOS = {errno.ENOSPC, errno.EIO, errno.EACCES, errno.EPERM, errno.EROFS,
+                 getattr(errno, "EDQUOT", errno.ENOSPC)}
+
+
+def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yaml: str,
+                       prov: dict, plots: bool, wall0: float, import_time: float,
+                       design_time: float, signals: _Signals) -> RunOutcome:
     from mmctl.trace import TraceWriter, config_attrs, config_plant_attrs
 
-    try:  # exclusive creation: two runs racing for one folder cannot both get it
-        with (out / "config.yaml").open("x", encoding="utf-8") as fh:
-            fh.write(config_yaml)
-    except FileExistsError:
-        raise RunError(f"{out} was taken by another run meanwhile; choose another --out") from None
-    writer = TraceWriter(
-        out / "traces.h5", n=cfg.n, m=cfg.m, N=cfg.N, Np=exp.mpc.Np, config_yaml=config_yaml,
-        attrs={**config_attrs(cfg), "provenance": json.dumps(prov)},
-        plant=config_plant_attrs(cfg),
-    )
+    out = target.write
+    writer = None
     try:
+        try:  # exclusive creation: two runs racing for one folder cannot both get it
+            with (out / "config.yaml").open("x", encoding="utf-8") as fh:
+                fh.write(config_yaml)
+        except FileExistsError:
+            raise RunError(f"{out} was taken by another run meanwhile; choose another --out") from None
+        except OSError as exc:
+            raise StorageError(f"cannot write {out / 'config.yaml'}: {exc.strerror}",
+                               exc.errno) from None
+        writer = TraceWriter(
+            out / "traces.h5", n=cfg.n, m=cfg.m, N=cfg.N, Np=exp.mpc.Np, config_yaml=config_yaml,
+            attrs={**config_attrs(cfg), "provenance": json.dumps(prov)},
+            plant=config_plant_attrs(cfg),
+        )
         with graceful_stop() as stop:
             result = exp.run(writer, controller, stop=stop)
+        # the commit: close the trace (complete, still .partial), write summary.json, rename
+        # the trace to traces.h5 (the commit point: run_is_complete); signals wait until after
+        signals.mode = "defer"
+        t_write = time.perf_counter()
+        writer.close(complete=True, status=result.status, rename=False)
+        write_time = time.perf_counter() - t_write
+        summary = build_summary(cfg, exp, result, prov=prov, import_time=import_time,
+                                design_time=design_time, write_time=write_time)
+        summary["wall_time"] = time.perf_counter() - wall0
+        first = dict(summary)
+        if plots:  # what a kill during the figures leaves: a complete run that says so
+            first["plot_error"] = NOT_DRAWN
+            first["warnings"] = [*summary["warnings"], {"code": "no_figures", "message": NOT_DRAWN}]
+        write_json(out / "summary.json", first, sync=True)
     except BaseException as exc:
-        # an interrupted run is incomplete (a sweep's --resume reruns it); any other
-        # exception is a failure of this configuration
-        status = "interrupted" if isinstance(exc, (KeyboardInterrupt, Interrupted)) else "failed"
-        writer.close(complete=False, status=f"{status}: {type(exc).__name__}")
-        error = str(exc) or type(exc).__name__
-        summary = {"name": cfg.name, "status": status, "error": error,
-                   "warnings": [{"code": "interrupted" if status == "interrupted" else "run_failed",
-                                 "message": f"the run stopped before its end: {error}"}],
-                   "provenance": prov, "mmctl_version": __version__}
-        write_json(out / "summary.json", summary)
-        raise
-    t_write = time.perf_counter()
-    writer.close(complete=True, status=result.status)
-    write_time = time.perf_counter() - t_write
-    summary = build_summary(cfg, exp, result, prov=prov, import_time=import_time,
-                            design_time=design_time, write_time=write_time)
+        _mark_failed(cfg, out, writer, exc, prov)
+        stop = _as_interrupt(exc, writer)
+        if stop is exc:
+            raise
+        raise stop from None
+    writer.commit()  # the commit point
+    if target.replacing:
+        target.swap()
+    out = target.final
     warnings = summary["warnings"]
+    if signals.caught:  # a signal during the commit: the run is complete, no figures
+        exc = Interrupted(signals.caught)
+        summary["plot_error"] = f"interrupted by {signals.caught} before the figures were drawn"
+        warnings.append({"code": "no_figures", "message": summary["plot_error"]})
+        write_json(out / "summary.json", summary)
+        exc.complete, exc.kept = True, out / "traces.h5"
+        raise exc
     if plots:
+        signals.mode = "immediate"
         t_plot = time.perf_counter()
         try:
             from mmctl.plots import save_figures  # matplotlib
             from mmctl.trace import read_trace
 
             save_figures(read_trace(out / "traces.h5"), out)
+        except (KeyboardInterrupt, Interrupted) as exc:  # the run itself is complete
+            sig = exc.signal if isinstance(exc, Interrupted) else "SIGINT"
+            summary["plot_error"] = f"interrupted by {sig} while drawing the figures"
+            warnings.append({"code": "no_figures", "message": f"no figures ({summary['plot_error']}"
+                             "); redraw them with mmctl plot"})
+            summary["wall_time"] = time.perf_counter() - wall0
+            signals.mode = "defer"
+            write_json(out / "summary.json", summary)
+            stop = Interrupted(sig)
+            stop.complete, stop.kept = True, out / "traces.h5"
+            raise stop from None
         except Exception as exc:  # the results are safe; say why there are no figures
+            signals.mode = "defer"
             summary["plot_error"] = f"{type(exc).__name__}: {exc}"
             warnings.append({"code": "no_figures", "message": f"no figures ({summary['plot_error']}"
                              "); redraw them with mmctl plot"})
-        except BaseException:  # interrupted while drawing: the run itself is complete
-            summary["plot_error"] = "interrupted"
-            summary["wall_time"] = time.perf_counter() - wall0
-            write_json(out / "summary.json", summary)
-            raise
+            if isinstance(exc, OSError) and exc.errno in SYSTEM_ERRNOS:  # a full disk, ...
+                summary["wall_time"] = time.perf_counter() - wall0
+                with contextlib.suppress(OSError):
+                    write_json(out / "summary.json", summary)
+                raise StorageError(f"cannot write the figures in {out}: {exc.strerror}; the run "
+                                   "itself is complete (traces.h5, summary.json)",
+                                   exc.errno) from None
         summary["plot_time"] = time.perf_counter() - t_plot
+    signals.mode = "defer"
     summary["wall_time"] = time.perf_counter() - wall0
     write_json(out / "summary.json", summary)
     return RunOutcome(out, strict(summary))
+
+
+def _as_interrupt(exc: BaseException, writer) -> BaseException:
+    """A KeyboardInterrupt as the Interrupted("SIGINT") it is, with the trace it left."""
+    if isinstance(exc, KeyboardInterrupt):
+        exc = Interrupted("SIGINT")
+    if isinstance(exc, Interrupted) and writer is not None:
+        exc.kept = writer.partial
+    return exc
+
+
+def _mark_failed(cfg: Config, out: Path, writer, exc: BaseException, prov: dict) -> None:
+    """An interrupted run is incomplete (a sweep's --resume reruns it), any other exception is a
+    failure of this configuration: the partial trace and summary.json say which and why.
+    Nothing here raises (the disk may be full: the first error is the one reported)."""
+    interrupted = isinstance(exc, (KeyboardInterrupt, Interrupted))
+    status = "interrupted" if interrupted else "failed"
+    error = (exc.signal if isinstance(exc, Interrupted) else "SIGINT") if interrupted else \
+        (str(exc) or type(exc).__name__)
+    if writer is not None:
+        with contextlib.suppress(Exception):
+            writer.close(complete=False, status=f"{status}: {error}")
+    summary = {"name": cfg.name, "status": status, "error": error,
+               "warnings": [{"code": "interrupted" if interrupted else "run_failed",
+                             "message": f"the run stopped before its end: {error}"}],
+               "provenance": prov, "mmctl_version": __version__}
+    with contextlib.suppress(OSError, TypeError, ValueError):
+        write_json(out / "summary.json", summary)
 
 
 def build_summary(cfg: Config, exp, result, *, prov: dict, import_time: float = 0.0,
@@ -376,11 +607,22 @@ def graceful_stop():
             signal.signal(sig, h)
 
 
-def write_json(path: Path, data: dict) -> None:
-    """Strict JSON (non-finite numbers become null), written to a temporary name and renamed."""
+def write_json(path: Path, data: dict, sync: bool = False) -> None:
+    """Strict JSON (non-finite numbers become null), written to a temporary name and renamed
+    (``sync``: flushed to the disk before the rename). A failed write leaves no temporary."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(strict(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    text = json.dumps(strict(data), indent=2, allow_nan=False) + "\n"
+    try:
+        with tmp.open("w", encoding="utf-8") as fh:
+            fh.write(text)
+            if sync:
+                fh.flush()
+                os.fsync(fh.fileno())
+        tmp.replace(path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def strict(v: object) -> object:

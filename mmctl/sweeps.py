@@ -226,8 +226,10 @@ def run_state(run_dir: Path) -> tuple[str, dict | None]:
     ``missing``, the summary.json read to decide it)."""
     if not run_dir.exists():
         return "missing", None
+    from mmctl.rundir import run_is_complete  # the one definition of the commit point
+
     s = read_summary(run_dir)
-    if s is not None and s.get("status") in FINISHED and (run_dir / "traces.h5").is_file():
+    if s is not None and run_is_complete(run_dir):
         return "complete", s
     if s is not None and s.get("status") == "failed":
         return "failed", s

@@ -64,7 +64,7 @@ def split_values(text: str) -> list[str]:
 def _number(text: str, key: str) -> float:
     try:
         v = yaml.safe_load(text)
-    except yaml.YAMLError:
+    except (yaml.YAMLError, ValueError):  # ValueError: an int beyond Python's 4300 digits
         v = None
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ConfigError(key, "numeric arguments", text)

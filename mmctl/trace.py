@@ -26,6 +26,7 @@ or built from an in-memory run (:meth:`Trace.from_memory`); the figures draw fro
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 from dataclasses import dataclass, field
@@ -37,7 +38,7 @@ import numpy as np
 
 from mmctl._version import __version__
 from mmctl.core.controller import ControllerStep
-from mmctl.errors import MissingExtra
+from mmctl.errors import MissingExtra, StorageError
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
@@ -202,6 +203,45 @@ def _root_attrs(config_yaml: str, attrs: dict | None) -> dict:
 
 
 MPC_GROUP_ATTRS = ("u0_lower", "u0_upper")  # root attributes repeated on the mpc group
+# free space the writer keeps for closing the trace (its status) and writing summary.json: a
+# write that would leave less is refused before HDF5 sees it (an HDF5 write that fails for
+# lack of space leaves the library unable to close the file, and the process crashes at exit)
+SPACE_MARGIN = 256 * 1024
+UNCLEAN: list[Path] = []  # traces whose HDF5 file could not be closed after a write error
+
+
+def _quiet_h5py_dealloc() -> None:
+    """After a write error h5py reports every object it fails to release ("Exception ignored
+    in ObjectID.__dealloc__", hundreds of lines): drop those, the error is reported once."""
+    import sys
+
+    previous = sys.unraisablehook
+    if getattr(previous, "_mmctl", False):
+        return
+
+    def hook(unraisable) -> None:
+        if "h5py" in repr(getattr(unraisable, "object", "")) or \
+                "h5py" in str(getattr(unraisable, "err_msg", "") or ""):
+            return
+        previous(unraisable)
+
+    hook._mmctl = True
+    sys.unraisablehook = hook
+
+
+def _os_reason(exc: BaseException) -> tuple[str, int | None]:
+    """A short reason and the errno of an exception of h5py or the OS."""
+    import errno as errno_mod
+    import re
+
+    code = getattr(exc, "errno", None)
+    text = str(exc)
+    if not isinstance(code, int):
+        m = re.search(r"errno = (\d+)", text)
+        code = int(m.group(1)) if m else None
+    if isinstance(code, int) and code in errno_mod.errorcode:
+        return f"{os.strerror(code)} ({errno_mod.errorcode[code]})", code
+    return " ".join(text.split())[:200] or type(exc).__name__, code
 
 
 class TraceWriter:
@@ -218,7 +258,19 @@ class TraceWriter:
         self.partial = self.path.with_name(self.path.name + ".partial")
         root = _root_attrs(config_yaml, attrs)
         vattrs = variable_attrs(root, Np=Np, m=m, plant=plant is not None)
-        self._f = h5py.File(self.partial, "w")
+        self._failed: StorageError | None = None
+        self._f = None
+        self._ensure_space(0)
+        try:
+            self._f = h5py.File(self.partial, "w")
+            self._create(root, vattrs, n=n, m=m, N=N, Np=Np, chunk=chunk, plant=plant)
+        except Exception as exc:
+            err = self._fail(exc, "create")
+            self._abandon()
+            raise err from None
+
+    def _create(self, root: dict, vattrs: dict, *, n: int, m: int, N: int, Np: int, chunk: int,
+                plant: dict | None) -> None:
         f = self._f
         for k, v in root.items():
             f.attrs[k] = v
@@ -288,47 +340,165 @@ class TraceWriter:
 
     # ------------------------------------------------------------------------------------
     def set_attrs(self, **attrs: object) -> None:
-        for k, v in attrs.items():
-            self._f.attrs[k] = v
-        g = self._f["mpc"]
-        for k in MPC_GROUP_ATTRS:
-            if k in attrs:
-                g.attrs[k] = attrs[k]
+        try:
+            for k, v in attrs.items():
+                self._f.attrs[k] = v
+            g = self._f["mpc"]
+            for k in MPC_GROUP_ATTRS:
+                if k in attrs:
+                    g.attrs[k] = attrs[k]
+        except Exception as exc:
+            raise self._fail(exc, "write") from None
 
     def _append(self, ds: h5py.Dataset, data: np.ndarray) -> None:
         start = ds.shape[0]
         ds.resize(start + len(data), axis=0)
         ds[start:] = data
 
+    # errors: every HDF5 write is checked for space first and guarded --------------------
+    def _ensure_space(self, nbytes: int) -> None:
+        """Refuse (ENOSPC) a write of ``nbytes`` that would leave less than SPACE_MARGIN free."""
+        try:
+            st = os.statvfs(self.partial.parent)
+        except (OSError, AttributeError):  # no statvfs: rely on the guard
+            return
+        free = st.f_bavail * st.f_frsize
+        if free < nbytes + SPACE_MARGIN:
+            import errno
+
+            raise self._fail(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), "write",
+                             f"; {free / 1e6:.2f} MB free, {(nbytes + SPACE_MARGIN) / 1e6:.2f} "
+                             "MB needed")
+
+    def _fail(self, exc: BaseException, what: str, note: str = "") -> StorageError:
+        """Record the first write error and return it as a one-line StorageError."""
+        if self._failed is None:
+            _quiet_h5py_dealloc()
+            reason, code = _os_reason(exc)
+            self._failed = StorageError(f"cannot {what} the trace {self.partial}: {reason}{note}",
+                                        code)
+            self._failed.reason = reason
+        return self._failed
+
+    def _abandon(self) -> None:
+        """Close the HDF5 file after an error, whatever state it is in."""
+        f, self._f = self._f, None
+        if f is None:
+            return
+        import gc
+        import sys
+
+        # h5py prints a traceback for every object it cannot release after a write error:
+        # the error is reported once by the caller, so stderr is muted while they go
+        saved = None
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            sys.stderr.flush()
+            saved = os.dup(2)
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 2)
+            os.close(devnull)
+        try:
+            f.close()
+        except Exception:
+            UNCLEAN.append(self.partial)
+        finally:
+            del f
+            self._fine = {k: [] for k in self._fine}
+            gc.collect()
+            if saved is not None:
+                with contextlib.suppress(OSError, ValueError):
+                    sys.stderr.flush()
+                    os.dup2(saved, 2)
+                    os.close(saved)
+
     def _flush_fine(self) -> None:
         if not self._fine_rows:
             return
-        for k, where in self._fields.items():
-            self._append(self._f[where], np.concatenate(self._fine[k]))
-            self._fine[k] = []
+        blocks = {k: np.concatenate(self._fine[k]) for k in self._fields}
+        self._ensure_space(_append_bytes(self._f, self._fields, blocks, self._chunk))
+        try:
+            for k, where in self._fields.items():
+                self._append(self._f[where], blocks[k])
+            self._f.flush()  # what is on disk stays readable if the process is killed
+        except Exception as exc:
+            raise self._fail(exc, "write") from None
+        self._fine = {k: [] for k in self._fields}
         self._fine_rows = 0
-        self._f.flush()  # what is on disk stays readable if the process is killed
 
     def _flush_mpc(self) -> None:
         if not self._mpc["t"]:
             return
         g = self._f["mpc"]
-        for k, rows in self._mpc.items():
-            self._append(g[k], _column(rows, self._dtypes[k], file=True))
-            self._mpc[k] = []
+        cols = {k: _column(rows, self._dtypes[k], file=True) for k, rows in self._mpc.items()}
+        self._ensure_space(_append_bytes(g, {k: k for k in cols}, cols, MPC_CHUNK))
+        try:
+            for k, col in cols.items():
+                self._append(g[k], col)
+            self._f.flush()
+        except Exception as exc:
+            raise self._fail(exc, "write") from None
+        self._mpc = {k: [] for k in self._mpc}
 
-    def close(self, complete: bool, status: str = "complete") -> Path:
-        """Flush, mark and close. Only a complete trace is renamed to its final name."""
-        self._flush_fine()
-        self._flush_mpc()
-        self._f.attrs["complete"] = bool(complete)
-        self._f.attrs["status"] = status
-        self._f.flush()
-        self._f.close()
-        if complete:
-            os.replace(self.partial, self.path)
-            return self.path
+    @property
+    def failed(self) -> StorageError | None:
+        """The write error that stopped this trace, if any."""
+        return self._failed
+
+    def close(self, complete: bool, status: str = "complete", rename: bool = True) -> Path:
+        """Flush, mark and close. Only a complete trace is renamed to its final name (with
+        ``rename=False`` it stays ``.partial`` until :meth:`commit`).
+
+        After a write error (the disk is full, an I/O error) the rows not yet written are
+        dropped, the trace is marked ``complete = False`` and ``status = "failed: <why>"`` and
+        closed, and the error is raised (a :class:`~mmctl.errors.StorageError`). Closing again
+        does nothing."""
+        if self._f is None:
+            return self.partial
+        if self._failed is None:
+            try:
+                self._flush_fine()
+                self._flush_mpc()
+            except StorageError:
+                pass
+        if self._failed is not None:
+            complete = False
+            if not status.startswith("failed"):
+                status = f"failed: {self._failed.reason}"
+        try:
+            self._f.attrs["complete"] = bool(complete)
+            self._f.attrs["status"] = status
+            self._f.flush()
+            self._f.close()
+            self._f = None
+        except Exception as exc:
+            err = self._fail(exc, "close")
+            self._abandon()
+            raise err from None
+        if self._failed is not None:
+            raise self._failed
+        if complete and rename:
+            return self.commit()
         return self.partial
+
+    def commit(self) -> Path:
+        """Rename the closed, complete ``traces.h5.partial`` to ``traces.h5`` (atomic)."""
+        os.replace(self.partial, self.path)
+        return self.path
+
+
+def _append_bytes(where, fields: dict, blocks: dict, rows_per_chunk: int) -> int:
+    """The bytes that appending ``blocks`` allocates: the new whole chunks of each dataset
+    (a partly filled chunk is already allocated), variable-length strings counted generously."""
+    total = 0
+    for k, path in fields.items():
+        data = blocks[k]
+        start = where[path].shape[0]
+        new_chunks = -(-(start + len(data)) // rows_per_chunk) - -(-start // rows_per_chunk)
+        row = data[:1].nbytes if len(data) else 0
+        if data.dtype.kind == "O":  # strings: the heap grows with every row
+            total += 64 * data.size
+        total += new_chunks * rows_per_chunk * row
+    return total
 
 
 def _column(rows: list, dtype: object, file: bool) -> np.ndarray:

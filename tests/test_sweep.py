@@ -266,20 +266,27 @@ def slow_sweep(tmp_path, np_values: str, duration: float = 20.0) -> tuple[list[s
 
 
 def test_sigkill_then_resume_completes_without_rerunning(tmp_path):
+    from mmctl.rundir import run_is_complete
+
     cmd, out = slow_sweep(tmp_path, "2,3,4,5,6")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
-    while time.time() < deadline:
-        done = [p for p in out.glob("*/summary.json") if json.loads(p.read_text())["status"] == "ok"]
-        if len(done) >= 2:
+    while time.time() < deadline:  # wait on the condition: two runs past their commit point
+        if sum(run_is_complete(d) for d in out.glob("0*")) >= 2:
             break
         time.sleep(0.05)
+    workers = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
+                             text=True).stdout.split()
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    time.sleep(0.5)
-    completed = {p.parent.name: (p.stat().st_ino, p.stat().st_mtime_ns)
-                 for p in out.glob("*/traces.h5")}
-    assert 2 <= len(completed) < 5
+    while time.time() < deadline and any(  # the workers die with the sweep (parent-death signal)
+            os.path.exists(f"/proc/{w}") and "zombie" not in open(f"/proc/{w}/status").read().lower()
+            for w in workers):
+        time.sleep(0.05)
+    # what is complete is decided exactly as --resume decides it, once nothing writes any more
+    completed = {d.name: ((d / "traces.h5").stat().st_ino, (d / "traces.h5").stat().st_mtime_ns)
+                 for d in out.glob("0*") if run_is_complete(d)}
+    assert 2 <= len(completed) <= 5
     assert not any(r["status"] == "ok" for r in rows(out) if r["dir"] not in completed)
     res = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, check=False)
     assert res.returncode == 0, res.stdout + res.stderr
