@@ -364,14 +364,24 @@ def sweep(
         from mmctl.rundir import fresh_run_dir
 
         out = fresh_run_dir(f"sweep-{base_cfg.name}")
+    from mmctl.errors import Interrupted
     from mmctl.sweeps import run_sweep
 
-    res = run_sweep(spec, out, str(config), workers=workers, executor=executor,
-                    scheduler=scheduler, resume=resume, fail_fast=fail_fast,
-                    retry_failed=retry_failed, plots=not no_plots)
+    try:
+        res = run_sweep(spec, out, str(config), workers=workers, executor=executor,
+                        scheduler=scheduler, resume=resume, fail_fast=fail_fast,
+                        retry_failed=retry_failed, plots=not no_plots)
+    except Interrupted as exc:
+        reason = str(exc)
+        typer.echo(f"mmctl: sweep stopped by {reason}: summary.csv in {out} says what is on disk; "
+                   "complete it with --resume", err=True)
+        raise typer.Exit(143 if reason == "SIGTERM" else 130) from None
+    for name, why in res.damaged:
+        typer.echo(f"mmctl: note: {name} was damaged ({why}): rerun", err=True)
     bad = [r for r in res.rows if r["status"] != "ok"]
+    damaged = f"; {len(res.damaged)} damaged, rerun" if res.damaged else ""
     typer.echo(f"sweep written to {res.out}: {len(res.rows) - len(bad)} ok, {len(bad)} not ok "
-               f"({res.ran} run now, {res.skipped} already done)")
+               f"({res.ran} run now, {res.skipped} already done{damaged})")
     for r in bad[:10]:
         typer.echo(f"  {r['name']}: {r['status']}")
     if bad:

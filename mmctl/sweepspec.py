@@ -64,7 +64,7 @@ def split_values(text: str) -> list[str]:
 def _number(text: str, key: str) -> float:
     try:
         v = yaml.safe_load(text)
-    except yaml.YAMLError:
+    except (yaml.YAMLError, ValueError):  # ValueError: an integer beyond Python's digit limit
         v = None
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ConfigError(key, "numeric arguments", text)
@@ -284,12 +284,14 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
         if clash:
             raise ConfigError(sorted(clash)[0], "a key either in the grid or in random.params, not both",
                               None)
+    # the run count is the product of the value counts: checked before anything is built
+    total = math.prod(len(v) for v in grid.values()) * (random["samples"] if random else 1)
+    if total > MAX_RUNS:
+        raise ConfigError("-p", f"at most {MAX_RUNS} runs (the run-count cap; the grid is the "
+                          "product of the value counts)", total)
     points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] \
         if grid else [{}]
     draws = draw_samples(random) if random else [{}]
-    total = len(points) * len(draws)
-    if total > MAX_RUNS:
-        raise ConfigError("-p", f"at most {MAX_RUNS} runs", total)
     spec = SweepSpec(base=base, grid=grid, random=random)
     seen: dict[str, int] = {}
     for i, (p, d) in enumerate(itertools.product(points, draws)):
