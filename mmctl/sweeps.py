@@ -170,7 +170,7 @@ def _worker_init(parent: int) -> None:
         os._exit(1)
 
 
-def _worker_main(conn, parent: int) -> None:
+def _worker_main(conn, parent: int, log_dir: str | None = None) -> None:
     """A pool worker: runs one task at a time, received on ``conn``, and sends its result back.
 
     SIGINT and SIGTERM never raise here: outside a run they are only noted (the sweep
@@ -186,6 +186,7 @@ def _worker_main(conn, parent: int) -> None:
     signal.signal(signal.SIGINT, note)
     signal.signal(signal.SIGTERM, note)
     _worker_init(parent)
+    _redirect_stderr(log_dir)
     while True:
         try:
             msg = conn.recv()
@@ -202,6 +203,22 @@ def _worker_main(conn, parent: int) -> None:
             conn.send((tag, result))
         except (OSError, ValueError):
             os._exit(1)
+
+
+def _redirect_stderr(log_dir: str | None) -> None:
+    """A worker writes its stderr (library noise: HDF5 errors on a full disk, warnings) to
+    ``DIR/.logs/worker-<pid>.log``: the sweep prints one line per failed run, not that."""
+    if log_dir is None:
+        return
+    try:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
+        fd = os.open(Path(log_dir) / f"worker-{os.getpid()}.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND,
+                     0o644)
+    except OSError:
+        fd = os.open(os.devnull, os.O_WRONLY)
+    sys.stderr.flush()
+    os.dup2(fd, 2)
+    os.close(fd)
 
 
 @dataclass
@@ -222,9 +239,10 @@ class LocalExecutor(Executor):
 
     RELAY_EVERY = 0.5  # seconds between the signals relayed to busy workers after a stop
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, log_dir: Path | None = None) -> None:
         import multiprocessing as mp
 
+        self._log_dir = None if log_dir is None else str(log_dir)
         self._ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
         self._size = workers
         self._idle: list[_Worker] = []
@@ -236,7 +254,8 @@ class LocalExecutor(Executor):
 
     def _start(self) -> _Worker:
         parent_conn, child_conn = self._ctx.Pipe()
-        proc = self._ctx.Process(target=_worker_main, args=(child_conn, os.getpid()), daemon=True)
+        proc = self._ctx.Process(target=_worker_main, args=(child_conn, os.getpid(), self._log_dir),
+                                 daemon=True)
         proc.start()
         child_conn.close()
         return _Worker(proc, parent_conn)
@@ -566,12 +585,27 @@ def write_csv(path: Path, rows: list[dict]) -> None:
 
     if not rows:
         return
+    import errno
+    import io
+
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(strict(r) for r in rows)
     tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(strict(r) for r in rows)
-    tmp.replace(path)
+    try:
+        with tmp.open("w", newline="", encoding="utf-8") as fh:
+            fh.write(buf.getvalue())
+        tmp.replace(path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if exc.errno != errno.ENOSPC or not path.is_file():
+            raise
+        # a full disk: rewrite in place, in the blocks the old table holds (the table is
+        # rebuilt from the run folders by --resume should this be cut short)
+        with path.open("w", newline="", encoding="utf-8") as fh:
+            fh.write(buf.getvalue())
 
 
 def write_text(path: Path, text: str) -> None:
@@ -616,7 +650,8 @@ class Reporter:
             return
         elapsed = time.perf_counter() - self._t0
         eta = elapsed / self.done * (self.total - self.done)
-        print(f"[{self.done}/{self.total}] {row['status'].split(':')[0]} {r.name} "
+        why = "" if row["status"] in ("ok", "not run") else f": {row['status'][:300]}"
+        print(f"[{self.done}/{self.total}] {row['status'].split(':')[0]} {r.name}{why} "
               f"(elapsed {elapsed:.1f} s, eta {eta:.1f} s)", file=self.stream, flush=True)
 
     def close(self) -> None:
@@ -647,7 +682,7 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
             raise RunError(f"the sweep definition changed since {out} was started (fingerprint "
                            f"{old.get('fingerprint')} there, {spec.fingerprint} now): --resume "
                            "only completes the same sweep; choose another --out")
-    elif out.exists() and any(p.name != ".locks" for p in out.iterdir()):
+    elif out.exists() and any(p.name not in (".locks", ".logs") for p in out.iterdir()):
         raise RunError(f"{out} exists, is not empty and holds no sweep.yaml: choose another --out")
     created = [p for p in (out, out / ".locks") if not p.exists()]
     out.mkdir(parents=True, exist_ok=True)
@@ -656,7 +691,7 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
             if not got:
                 raise RunError(f"another mmctl sweep is running in {out}")
             plan = [_needs_run(r, out, retry_failed) for r in spec.runs]
-            ex = _start_executor(workers, executor, scheduler) if any(p[0] for p in plan) else None
+            ex = _start_executor(workers, executor, scheduler, out) if any(p[0] for p in plan) else None
             created = []  # the sweep's folder is in use from here on
             try:
                 write_text(sweep_file, spec.to_yaml(config_path))
@@ -674,12 +709,12 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
                     p.rmdir()
 
 
-def _start_executor(workers: int, executor: str, scheduler: str | None) -> Executor:
+def _start_executor(workers: int, executor: str, scheduler: str | None, out: Path) -> Executor:
     """Started only when something is to run: a resume of a finished sweep needs no cluster."""
     if executor == "dask":
         return DaskExecutor(workers, scheduler)
     try:
-        return LocalExecutor(workers)
+        return LocalExecutor(workers, out / ".logs")
     except OSError as exc:
         raise RunError(f"cannot start the worker processes: {one_line(exc)}") from None
 
