@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 import h5py
-import psutil
 import pytest
 import yaml
 from test_sweep import SLOW, TINY
@@ -58,14 +57,20 @@ def slow_cmd(tmp_path: Path, values: str, duration: float = 20.0) -> tuple[list[
 
 
 def busy_workers(pid: int) -> dict[int, str]:
-    """Pool workers of sweep ``pid`` that hold a partial trace open: {pid: run folder}."""
+    """Pool workers of sweep ``pid`` (its children, read from /proc) that hold a partial
+    trace open: {pid: run folder}."""
     found = {}
-    for c in psutil.Process(pid).children():
+    try:
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return found
+    for c in map(int, children):
         try:
-            for f in c.open_files():
-                if f.path.endswith("traces.h5.partial"):
-                    found[c.pid] = Path(f.path).parent.name
-        except psutil.Error:
+            for fd in Path(f"/proc/{c}/fd").iterdir():
+                target = os.readlink(fd)
+                if target.endswith("traces.h5.partial"):
+                    found[c] = Path(target).parent.name
+        except OSError:
             pass
     return found
 
