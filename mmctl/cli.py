@@ -491,7 +491,7 @@ def _open_trace(path: Path):
     from mmctl.trace import read_trace
 
     try:
-        return read_trace(p)
+        return read_trace(p, lazy=True)
     except (OSError, KeyError) as exc:
         raise ConfigError("PATH", "a readable mmctl traces.h5", f"{p} ({exc})") from None
 

@@ -13,15 +13,135 @@ import numpy as np
 from mmctl.trace import Trace
 
 FIGURES = (1, 2, 3, 4, 5)  # 5: levels and flows, only for the nonlinear plant
+DPI = 130  # of the saved figures
+WIDTH = 8.0  # inches: every figure of a run is this wide
+# columns of the min/max envelope: one per pixel of the saved figure's width (an axes is
+# narrower, so a column is at most one pixel); a signal with at most RAW_ROWS samples is
+# drawn as it is
+COLUMNS = int(WIDTH * DPI)
+RAW_ROWS = 4 * COLUMNS
 
 
-def _bounds_over_time(trace: Trace, key: str) -> np.ndarray | None:
+class Envelope:
+    """Per-pixel min/max envelope of sampled signals, built block by block in O(columns).
+
+    The time span [t0, t1] is cut into ``columns`` equal columns; for each column and each
+    component it keeps the min, the max, the first and the last value and the times of the
+    first and last sample. :meth:`points` draws a line through (first time, min or max) and
+    (last time, max or min) of every column (min first when the signal rises across the
+    column): at the figure's resolution this is the signal itself, a chattering one
+    included, with at most 2 points per column."""
+
+    def __init__(self, t0: float, t1: float, width: int, columns: int = COLUMNS) -> None:
+        self.t0, self.columns = float(t0), int(columns)
+        self.scale = self.columns / (t1 - t0) if t1 > t0 else 0.0
+        C = self.columns
+        self.count = np.zeros(C, dtype=np.int64)
+        self.t_first, self.t_last = np.full(C, np.nan), np.full(C, np.nan)
+        self.y_first, self.y_last = np.full((C, width), np.nan), np.full((C, width), np.nan)
+        self.lo, self.hi = np.full((C, width), np.inf), np.full((C, width), -np.inf)
+
+    def add(self, t: np.ndarray, y: np.ndarray) -> None:
+        """Add a block of samples (times increasing, after those already added)."""
+        if not len(t):
+            return
+        y = np.asarray(y, dtype=float).reshape(len(t), -1)
+        col = np.clip(((t - self.t0) * self.scale).astype(np.int64), 0, self.columns - 1)
+        starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+        ends = np.r_[starts[1:], len(t)] - 1
+        cols = col[starts]
+        new = self.count[cols] == 0
+        self.t_first[cols[new]] = t[starts[new]]
+        self.y_first[cols[new]] = y[starts[new]]
+        self.t_last[cols] = t[ends]
+        self.y_last[cols] = y[ends]
+        self.lo[cols] = np.minimum(self.lo[cols], np.minimum.reduceat(y, starts, axis=0))
+        self.hi[cols] = np.maximum(self.hi[cols], np.maximum.reduceat(y, starts, axis=0))
+        self.count[cols] += ends - starts + 1
+
+    def points(self) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """(x, y, (lo, hi)): x of 2 points per filled column, y of shape (len(x), width) the
+        line through them, lo and hi the column's min and max at both points (the band that
+        a chattering signal fills)."""
+        used = self.count > 0
+        rising = self.y_first[used] <= self.y_last[used]
+        lo, hi = self.lo[used], self.hi[used]
+        a, b = np.where(rising, lo, hi), np.where(rising, hi, lo)
+        x = np.column_stack([self.t_first[used], self.t_last[used]]).ravel()
+        y = np.stack([a, b], axis=1).reshape(len(x), lo.shape[1])
+        return x, y, (np.repeat(lo, 2, axis=0), np.repeat(hi, 2, axis=0))
+
+
+def _series(trace: Trace, signals: dict, keys: tuple[str, ...]) -> tuple[bool, dict]:
+    """name -> (t, y 2-D) of each signal, ``signals`` mapping a name to a function of a block
+    of the fine-step ``keys`` (a dict, from :meth:`Trace.chunks`). A short trace gives its
+    samples (raw = True), a long one the envelopes (raw = False), read block by block."""
+    span = trace.time_span()
+    if trace.rows <= RAW_ROWS or span is None:
+        blocks = list(trace.chunks("t", *keys)) or [
+            {k: np.zeros((0, *trace.shape(k)[1:])) for k in ("t", *keys)}]
+        out = {}
+        for name, fn in signals.items():
+            ys = [np.asarray(fn(b), dtype=float) for b in blocks]
+            y = np.concatenate([v.reshape(len(v), -1) for v in ys])
+            out[name] = (np.concatenate([b["t"] for b in blocks]), y, None)
+        return True, out
+    envs: dict[str, Envelope] = {}
+    for b in trace.chunks("t", *keys):
+        for name, fn in signals.items():
+            y = np.asarray(fn(b), dtype=float)
+            y = y.reshape(len(y), -1)
+            if name not in envs:
+                envs[name] = Envelope(*span, y.shape[1])
+            envs[name].add(b["t"], y)
+    return False, {name: env.points() for name, env in envs.items()}
+
+
+def _rows_series(t: np.ndarray, y: np.ndarray) -> tuple:
+    """An in-memory series (mpc rows): (t, y, None) when short, else its envelope."""
+    y = np.asarray(y, dtype=float).reshape(len(t), -1)
+    if len(t) <= RAW_ROWS:
+        return t, y, None
+    env = Envelope(t[0], t[-1], y.shape[1])
+    env.add(t, y)
+    return env.points()
+
+
+def _line(ax, series: tuple, i: int, *args, step: bool = False, **kw):
+    """Component ``i`` of a series: its samples as a line (a step, post, with ``step``), or
+    its envelope: the line through the min/max pairs and the band between them filled in the
+    line's colour (what a chattering signal fills when every sample is drawn)."""
+    t, y, band = series
+    if band is None:
+        if step:
+            return ax.step(t, y[:, i], *args, where="post", **kw)
+        return ax.plot(t, y[:, i], *args, **kw)
+    lines = ax.plot(t, y[:, i], *args, **kw)
+    ax.fill_between(t, band[0][:, i], band[1][:, i], color=lines[0].get_color(),
+                    alpha=kw.get("alpha", 1.0), lw=0, zorder=lines[0].get_zorder())
+    return lines
+
+
+def _savefig(fig: plt.Figure, p: Path, fmt: str) -> None:
+    # fast zlib level for PNG: a quarter of the encoding time, files about 1.5 times larger
+    fig.savefig(p, dpi=DPI, **({"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}))
+
+
+def _layout(fig: plt.Figure, left: float = 0.8, right: float = 0.2, top: float = 0.35,
+            bottom: float = 0.5, gap: float = 0.25) -> None:
+    """Fixed margins and gaps between stacked panels in inches (instead of tight_layout,
+    which costs a draw per figure): room for tick labels of up to 6 characters, the y label,
+    the title and the x label."""
+    w, h = fig.get_size_inches()
+    k = len([ax for ax in fig.axes if ax.get_subplotspec() is not None])
+    axh = max((h - top - bottom - (k - 1) * gap) / max(k, 1), 0.1)
+    fig.subplots_adjust(left=left / w, right=1 - right / w, top=1 - top / h,
+                        bottom=bottom / h, hspace=gap / axh)
+
+
+def _bounds(trace: Trace, key: str) -> np.ndarray | None:
     b = trace.attrs.get(key)
-    if b is None:
-        return None
-    b = np.asarray(b, dtype=float)
-    alpha = trace["alpha"].astype(int) - 1
-    return b[alpha]
+    return None if b is None else np.asarray(b, dtype=float)
 
 
 def _disturbance_exprs(trace: Trace) -> list[str]:
@@ -34,38 +154,49 @@ def _disturbance_exprs(trace: Trace) -> list[str]:
         return []
 
 
+def _alpha_rows(block: dict) -> np.ndarray:
+    return block["alpha"].astype(int) - 1
+
+
 def fig1(trace: Trace) -> plt.Figure:
     """State x(t) with the active model's state box (dashed red) and the disturbance phi(t)."""
-    t, x, phi = trace["t"], trace["x"], trace["phi"]
-    n = x.shape[1]
-    lo, hi = _bounds_over_time(trace, "x_lower"), _bounds_over_time(trace, "x_upper")
+    n = trace.shape("x")[1]
+    lo, hi = _bounds(trace, "x_lower"), _bounds(trace, "x_upper")
     panels = n if n <= 6 else 1
-    fig, axes = plt.subplots(panels + 1, 1, figsize=(8, 1.6 * (panels + 1) + 0.6), sharex=True)
+    signals = {"x": lambda b: b["x"], "phi": lambda b: b["phi"]}
+    if panels > 1 and lo is not None and hi is not None:
+        signals["lo"] = lambda b: lo[_alpha_rows(b)]
+        signals["hi"] = lambda b: hi[_alpha_rows(b)]
+    _, ser = _series(trace, signals, ("x", "phi", "alpha"))
+    fig, axes = plt.subplots(panels + 1, 1, figsize=(WIDTH, 1.6 * (panels + 1) + 0.6), sharex=True)
     for i in range(n):
         ax = axes[i if panels > 1 else 0]
-        ax.plot(t, x[:, i], lw=1.2, label=f"$x_{i + 1}$")
-        if panels > 1 and lo is not None:
-            for b in (lo[:, i], hi[:, i]):
-                if np.all(np.isfinite(b)):
-                    ax.plot(t, b, "r--", lw=0.9)
+        _line(ax, ser["x"], i, lw=1.2, label=f"$x_{i + 1}$")
+        if "lo" in ser:
+            for name in ("lo", "hi"):
+                tb, b, _ = ser[name]  # piecewise constant: the line through min/max pairs
+                if np.all(np.isfinite(b[:, i])):
+                    ax.plot(tb, b[:, i], "r--", lw=0.9)
         if panels > 1:
             ax.set_ylabel(f"$x_{i + 1}$")
     if panels == 1:
         axes[0].legend(ncol=4, fontsize="small")
-    axes[0].set_title("Fig. 1: state (dashed red: constraints of the active model)")
+    axes[0].set_title("Fig. 1: state (dashed red: constraints of the active model)", y=1.0)
     ax = axes[-1]
+    phi = ser["phi"][1]
     for j in range(phi.shape[1]):
-        ax.plot(t, phi[:, j], lw=0.6, label=rf"$\phi_{{m,{j + 1}}}$")
+        _line(ax, ser["phi"], j, lw=0.6, label=rf"$\phi_{{m,{j + 1}}}$")
     ax.set_ylabel(r"$\phi_m$")
     ax.set_xlabel("t [s]")
     ax.legend(loc="upper left", fontsize="small")
     exprs = _disturbance_exprs(trace)
-    if exprs and t.size and t[-1] - t[0] > 40.0:
+    span = trace.time_span()
+    if exprs and span and span[1] - span[0] > 40.0:
         # the recorded phi is sampled every record_every fine steps and aliases a fast
         # disturbance; the zoom evaluates the configured expressions on a fine grid instead
         from mmctl.core.disturbance import Disturbance
 
-        tf = np.linspace(t[0], t[0] + 2.0, 2001)
+        tf = np.linspace(span[0], span[0] + 2.0, 2001)
         phf = Disturbance(exprs, phi.shape[1])(tf)
         ins = ax.inset_axes([0.68, 0.2, 0.3, 0.72])
         for j in range(phf.shape[1]):
@@ -73,90 +204,93 @@ def fig1(trace: Trace) -> plt.Figure:
         ins.text(0.02, 0.98, "first 2 s (from the config)", transform=ins.transAxes,
                  fontsize="xx-small", va="top")
         ins.tick_params(labelsize="xx-small")
-    fig.tight_layout()
+    _layout(fig)
     return fig
 
 
 def fig2(trace: Trace) -> plt.Figure:
     """MPC input u0(t) with its box U0 (dashed red) and the sliding variable s(t)."""
-    t, u0, s = trace["t"], trace["u0"], trace["s"]
-    m = u0.shape[1]
+    m = trace.shape("u0")[1]
     lo = np.asarray(trace.mpc_attrs.get("u0_lower", np.full(m, np.nan)), dtype=float)
     hi = np.asarray(trace.mpc_attrs.get("u0_upper", np.full(m, np.nan)), dtype=float)
-    fig, axes = plt.subplots(m + 1, 1, figsize=(8, 1.8 * (m + 1) + 0.6), sharex=True)
+    _, ser = _series(trace, {"u0": lambda b: b["u0"], "s": lambda b: b["s"]}, ("u0", "s"))
+    fig, axes = plt.subplots(m + 1, 1, figsize=(WIDTH, 1.8 * (m + 1) + 0.6), sharex=True)
     for j in range(m):
         ax = axes[j]
-        ax.step(t, u0[:, j], where="post", lw=1.2)
+        _line(ax, ser["u0"], j, step=True, lw=1.2)
         for b in (lo[j], hi[j]):
             if np.isfinite(b):
                 ax.axhline(b, color="r", ls="--", lw=0.9)
         ax.set_ylabel(f"$u_{{0,{j + 1}}}$")
-    axes[0].set_title("Fig. 2: MPC input (dashed red: $U_0$) and sliding variable")
+    axes[0].set_title("Fig. 2: MPC input (dashed red: $U_0$) and sliding variable", y=1.0)
     ax = axes[-1]
-    for j in range(s.shape[1]):
-        ax.plot(t, s[:, j], lw=0.6, label=f"$s_{j + 1}$")
+    for j in range(ser["s"][1].shape[1]):
+        _line(ax, ser["s"], j, lw=0.6, label=f"$s_{j + 1}$")
     ax.set_ylabel("s")
     ax.set_xlabel("t [s]")
     ax.legend(loc="upper right", fontsize="small")
-    fig.tight_layout()
+    _layout(fig)
     return fig
 
 
 def fig3(trace: Trace) -> plt.Figure:
     """Cost J(t_k) of the applied plan (mu°-weighted) and each model's cost."""
     tk, J, Jm = trace.mpc["t"], trace.mpc["J"], trace.mpc["J_models"]
-    fig, ax = plt.subplots(figsize=(8, 3.4))
-    for a in range(Jm.shape[1]):
-        ax.step(tk, Jm[:, a], where="post", lw=0.8, alpha=0.6, label=f"$J_{a + 1}$")
-    ax.step(tk, J, where="post", color="k", lw=1.6, label=r"$J(\mu^o)$")
+    fig, ax = plt.subplots(figsize=(WIDTH, 3.4))
+    series = _rows_series(tk, Jm)
+    for a in range(series[1].shape[1]):
+        _line(ax, series, a, step=True, lw=0.8, alpha=0.6, label=f"$J_{a + 1}$")
+    _line(ax, _rows_series(tk, J), 0, step=True, color="k", lw=1.6, label=r"$J(\mu^o)$")
     if np.all(J > 0):
         ax.set_yscale("log")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("J")
-    ax.set_title("Fig. 3: min-max cost")
+    ax.set_title("Fig. 3: min-max cost", y=1.0)
     ax.legend(fontsize="small", ncol=3)
-    fig.tight_layout()
+    _layout(fig)
     return fig
 
 
 def fig4(trace: Trace) -> plt.Figure:
     """Optimal weights mu°(t_k) and the active model alpha(t)."""
     tk, mu = trace.mpc["t"], trace.mpc["mu"]
-    t, alpha = trace["t"], trace["alpha"]
     N = mu.shape[1]
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 4.6), sharex=True)
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(WIDTH, 4.6), sharex=True)
+    series = _rows_series(tk, mu)
     for a in range(N):
-        ax1.step(tk, mu[:, a], where="post", lw=1.2, label=rf"$\mu_{a + 1}$")
+        _line(ax1, series, a, step=True, lw=1.2, label=rf"$\mu_{a + 1}$")
     ax1.set_ylim(-0.05, 1.05)
     ax1.set_ylabel(r"$\mu^o$")
     ax1.legend(fontsize="small", ncol=min(N, 8))
-    ax1.set_title(r"Fig. 4: optimal parameter $\mu$ and active model $\alpha$")
-    ax2.step(t, alpha, where="post", color="k", lw=1.2)
+    ax1.set_title(r"Fig. 4: optimal parameter $\mu$ and active model $\alpha$", y=1.0)
+    _, ser = _series(trace, {"alpha": lambda b: b["alpha"]}, ("alpha",))
+    _line(ax2, ser["alpha"], 0, step=True, color="k", lw=1.2)
     ax2.set_yticks(range(1, N + 1))
     ax2.set_ylim(0.5, N + 0.5)
     ax2.set_ylabel(r"$\alpha$")
     ax2.set_xlabel("t [s]")
-    fig.tight_layout()
+    _layout(fig)
     return fig
 
 
 def fig5(trace: Trace) -> plt.Figure:
     """Nonlinear plant: levels h(t) (dotted: reference levels) and saturated pump flows q(t)
     (dashed red: the pump limits), in physical units."""
-    t, h, q = trace["t"], trace["h"], trace["q"]
     unit = trace.plant_attrs.get("flow_unit", "")
     href = trace.plant_attrs.get("h_ref")
     qmax = trace.plant_attrs.get("q_max")
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
-    for i in range(h.shape[1]):
-        (line,) = ax1.plot(t, h[:, i], lw=1.2, label=f"$h_{i + 1}$")
+    _, ser = _series(trace, {"h": lambda b: b["h"], "q": lambda b: b["q"]}, ("h", "q"))
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(WIDTH, 5.2), sharex=True)
+    for i in range(ser["h"][1].shape[1]):
+        (line,) = _line(ax1, ser["h"], i, lw=1.2, label=f"$h_{i + 1}$")
         if href is not None:
             ax1.axhline(float(np.asarray(href)[i]), color=line.get_color(), ls=":", lw=0.9)
     ax1.set_ylabel("level [m]")
     ax1.legend(fontsize="small", ncol=4)
-    ax1.set_title("Fig. 5: nonlinear plant, levels (dotted: reference) and pump flows")
-    for j in range(q.shape[1]):
-        ax2.plot(t, q[:, j], lw=0.6, label=f"$q_{'ab'[j] if q.shape[1] == 2 else j + 1}$")
+    ax1.set_title("Fig. 5: nonlinear plant, levels (dotted: reference) and pump flows", y=1.0)
+    nq = ser["q"][1].shape[1]
+    for j in range(nq):
+        _line(ax2, ser["q"], j, lw=0.6, label=f"$q_{'ab'[j] if nq == 2 else j + 1}$")
     if qmax is not None:
         for b in np.asarray(qmax, dtype=float):
             ax2.axhline(b, color="r", ls="--", lw=0.9)
@@ -164,7 +298,7 @@ def fig5(trace: Trace) -> plt.Figure:
     ax2.set_ylabel(f"flow [{unit}]")
     ax2.set_xlabel("t [s]")
     ax2.legend(fontsize="small", ncol=2)
-    fig.tight_layout()
+    _layout(fig)
     return fig
 
 
@@ -182,7 +316,7 @@ def save_figures(trace: Trace, out: str | Path, figures=FIGURES, formats=("png",
         fig = _DRAW[k](trace)
         for fmt in formats:
             p = out / f"fig{k}.{fmt}"
-            fig.savefig(p, dpi=130)
+            _savefig(fig, p, fmt)
             written.append(p)
         plt.close(fig)
     return written
@@ -308,7 +442,7 @@ def save(fig: plt.Figure, path: Path, formats=("png",)) -> list[Path]:
     for fmt in formats:
         p = Path(path)
         p = p.with_name(f"{p.name}.{fmt}")
-        fig.savefig(p, dpi=130)
+        _savefig(fig, p, fmt)
         out.append(p)
     plt.close(fig)
     return out

@@ -293,7 +293,7 @@ def _write_run(cfg: Config, exp, controller, out: Path, config_yaml: str, prov: 
             from mmctl.plots import save_figures  # matplotlib
             from mmctl.trace import read_trace
 
-            save_figures(read_trace(out / "traces.h5"), out)
+            save_figures(read_trace(out / "traces.h5", lazy=True), out)
         except Exception as exc:  # the results are safe; say why there are no figures
             summary["plot_error"] = f"{type(exc).__name__}: {exc}"
             warnings.append({"code": "no_figures", "message": f"no figures ({summary['plot_error']}"

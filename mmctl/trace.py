@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -50,6 +51,7 @@ STR = h5py.string_dtype("utf-8")
 STATE_UNIT = "state unit"  # what a plant without declared units gets
 INPUT_UNIT = "input unit"
 MPC_CHUNK = 256
+READ_ROWS = 1 << 16  # rows per block of Trace.chunks: a few MB per signal, whatever the trace
 
 # Units are templates: {x} is the state unit, {u} the input unit of the run ("1": a number
 # without unit, "": a text label). Dims name the HDF5 dimension scales.
@@ -358,6 +360,7 @@ class Trace:
     mpc_attrs: dict
     plant_attrs: dict = field(default_factory=dict)
     var_attrs: dict[str, dict] = field(default_factory=dict)
+    path: Path | None = None  # the file of a trace opened lazily (read_trace(..., lazy=True))
 
     @property
     def nonlinear(self) -> bool:
@@ -379,6 +382,53 @@ class Trace:
     def units(self, path: str) -> str:
         """The unit of a dataset, e.g. ``trace.units("mpc/U")``."""
         return self.var_attrs[path]["units"]
+
+    @property
+    def rows(self) -> int:
+        """The number of recorded fine steps (without reading them)."""
+        d = self.data
+        return d.rows("t") if isinstance(d, _LazyDatasets) else len(d.get("t", ()))
+
+    def shape(self, key: str) -> tuple[int, ...]:
+        """The shape of the fine-step signal ``key`` (without reading it)."""
+        d = self.data
+        return tuple(d.shapes[key]) if isinstance(d, _LazyDatasets) else np.shape(d[key])
+
+    def has(self, key: str) -> bool:
+        """Whether the fine-step signal ``key`` (``x``, ``h`` ...) is in the trace."""
+        return key in self.data
+
+    def time_span(self) -> tuple[float, float] | None:
+        """(first, last) recorded time, read without the whole ``t``; None when empty."""
+        n = self.rows
+        if not n:
+            return None
+        d = self.data
+        if isinstance(d, _LazyDatasets) and "t" not in d.cache:
+            with h5py.File(d.path, "r") as f:
+                return float(f["t"][0]), float(f["t"][n - 1])
+        t = d["t"]
+        return float(t[0]), float(t[-1])
+
+    def chunks(self, *keys: str, rows: int = READ_ROWS) -> Iterator[dict[str, np.ndarray]]:
+        """The fine-step signals ``keys`` in aligned blocks of at most ``rows`` rows (a dict
+        per block), in time order: from the file of a lazily opened trace (so that memory
+        stays O(rows) whatever the trace's length), else slices of the arrays in memory."""
+        d = self.data
+        n = self.rows
+        lazy = isinstance(d, _LazyDatasets)
+        missing = [k for k in keys if k not in d]
+        if missing:
+            raise KeyError(f"no fine-step signal {missing[0]!r} in the trace")
+        if lazy and not all(k in d.cache for k in keys):
+            with h5py.File(d.path, "r") as f:
+                sets = {k: f[d.where[k]] for k in keys}
+                for i in range(0, n, rows):
+                    yield {k: ds[i:min(i + rows, n)] for k, ds in sets.items()}
+            return
+        arrays = {k: d[k] for k in keys}
+        for i in range(0, n, rows):
+            yield {k: a[i:i + rows] for k, a in arrays.items()}
 
     # ------------------------------------------------------------------------------------
     @classmethod
@@ -542,30 +592,69 @@ def _nc_attr(v: object) -> object:
     return v
 
 
-def read_trace(path: str | Path) -> Trace:
-    """Read a trace file (any format version) into a :class:`Trace`."""
+class _LazyDatasets(Mapping):
+    """The fine-step signals of a trace file, each read on its first access (and kept): a
+    mapping like ``Trace.data``, for a :class:`Trace` whose figures read it in blocks
+    (:meth:`Trace.chunks`) and never hold a whole signal."""
+
+    def __init__(self, path: Path, where: dict[str, str], shapes: dict[str, tuple]) -> None:
+        self.path, self.where, self.shapes = path, where, shapes
+        self.cache: dict[str, np.ndarray] = {}
+
+    def rows(self, key: str) -> int:
+        return self.shapes[key][0]
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self.where:
+            raise KeyError(key)
+        if key not in self.cache:
+            with h5py.File(self.path, "r") as f:
+                self.cache[key] = f[self.where[key]][()]
+        return self.cache[key]
+
+    def __iter__(self):
+        return iter(self.where)
+
+    def __len__(self) -> int:
+        return len(self.where)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.where
+
+
+def _mpc_value(ds: h5py.Dataset, bools: set[str]) -> np.ndarray:
+    if h5py.check_string_dtype(ds.dtype) is not None:
+        return np.array(ds.asstr()[()].tolist(), dtype=str)
+    v = ds[()]
+    return v.astype(bool) if ds.name.rsplit("/", 1)[-1] in bools else v
+
+
+def read_trace(path: str | Path, *, lazy: bool = False) -> Trace:
+    """Read a trace file (any format version) into a :class:`Trace`.
+
+    ``lazy``: read the attributes and the mpc rows, not the fine-step signals: ``data`` then
+    reads a signal on its first access, and :meth:`Trace.chunks` reads blocks of the file
+    (the figures use it: a trace of any length plots in bounded memory)."""
     path = Path(path)
     with h5py.File(path, "r") as f:
         attrs = {k: _attr(v) for k, v in f.attrs.items()}
-        data = {k: f[k][()] for k in FINE_FIELDS if k in f}
+        where = {k: k for k in FINE_FIELDS if k in f}
         plant_attrs = {}
         plant = "plant" in f
         if plant:
-            data.update({k: f["plant"][k][()] for k in PLANT_FIELDS if k in f["plant"]})
+            where.update({k: f"plant/{k}" for k in PLANT_FIELDS if k in f["plant"]})
             plant_attrs = {k: _attr(v) for k, v in f["plant"].attrs.items()}
+        if lazy:
+            data = _LazyDatasets(path, where, {k: f[w].shape for k, w in where.items()})
+        else:
+            data = {k: f[w][()] for k, w in where.items()}
         bools = _bool_fields()
         mpc = {}
         var_attrs: dict[str, dict] = {}
         for k, ds in f["mpc"].items():
             if not isinstance(ds, h5py.Dataset):
                 continue
-            if h5py.check_string_dtype(ds.dtype) is not None:
-                v = np.array(ds.asstr()[()].tolist(), dtype=str)
-            else:
-                v = ds[()]
-                if k in bools:
-                    v = v.astype(bool)
-            mpc[k] = v
+            mpc[k] = _mpc_value(ds, bools)
             var_attrs[f"mpc/{k}"] = _ds_attrs(ds)
         for k in (*FINE_FIELDS, *COORDS):
             if k in f:
@@ -579,10 +668,16 @@ def read_trace(path: str | Path) -> Trace:
     mpc = {k: mpc[k] for k in sorted(mpc, key=lambda k: order.index(k) if k in order else 999)}
     if "format_version" not in attrs:  # version 1: units from the config, the descriptions
         attrs_v1 = {**attrs, **_units_from_config(attrs.get("config", ""))}
-        m = data["u"].shape[1] if "u" in data and data["u"].ndim == 2 else None
+        m = _width(path, "u") if "u" in where else None
         Np = mpc["U"].shape[1] // m if m and "U" in mpc and mpc["U"].ndim == 2 else None
         var_attrs = variable_attrs(attrs_v1, Np=Np, m=m, plant=plant)
-    return Trace(data, mpc, attrs, mpc_attrs, plant_attrs, var_attrs)
+    return Trace(data, mpc, attrs, mpc_attrs, plant_attrs, var_attrs, path if lazy else None)
+
+
+def _width(path: Path, key: str) -> int | None:
+    with h5py.File(path, "r") as f:
+        shape = f[key].shape
+    return shape[1] if len(shape) == 2 else None
 
 
 def open_trace(path: str | Path) -> Trace:
