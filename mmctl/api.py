@@ -161,14 +161,17 @@ def _memory_trace(cfg: Config, exp, rec, result, prov: dict) -> Trace:
 
 
 def run(config: ConfigSource, out: str | Path | None = None, plots: bool = True,
-        overwrite: bool = False) -> Result:
+        overwrite: bool = False, force: bool = False) -> Result:
     """Simulate and write a run directory exactly as ``mmctl run`` does (config.yaml,
     traces.h5, summary.json, figures); ``out`` as ``--out`` (default: a new folder under
-    runs/). Raises :class:`mmctl.RunError` when ``out`` is taken."""
+    runs/). Raises :class:`mmctl.RunError` when ``out`` is taken, a :class:`ConfigError`
+    when the estimated trace exceeds the free disk or MAX_TRACE_BYTES (``force``: run
+    anyway)."""
     from mmctl.rundir import run as write_run
 
     cfg = load_config(config)
-    outcome = write_run(cfg, None if out is None else Path(out), plots=plots, overwrite=overwrite)
+    outcome = write_run(cfg, None if out is None else Path(out), plots=plots, overwrite=overwrite,
+                        force=force)
     return Result(cfg, outcome.summary, outcome.out)
 
 

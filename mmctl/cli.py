@@ -80,6 +80,8 @@ def run(
                      "in this run directory (its resolved config.yaml).")] = None,
     profile: Annotated[bool, typer.Option("--profile", help="Print where the wall time "
                        "went.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Run even when the estimated trace "
+                     "exceeds the free disk or the 20 GB cap.")] = False,
 ) -> None:
     """Simulate the closed loop and write config.yaml, traces.h5, summary.json, fig1-4.png.
 
@@ -110,7 +112,7 @@ def run(
     from mmctl.errors import Interrupted
 
     try:
-        outcome = do_run(cfg, out, plots=not no_plots, overwrite=overwrite)
+        outcome = do_run(cfg, out, plots=not no_plots, overwrite=overwrite, force=force)
     except (KeyboardInterrupt, Interrupted) as exc:
         reason = str(exc) if isinstance(exc, Interrupted) else "SIGINT"
         typer.echo(f"mmctl: stopped by {reason}: the partial trace is kept as traces.h5.partial",

@@ -35,8 +35,13 @@ from mmctl.errors import ConfigError, ExpressionError
 
 MAX_STATES = 200
 MAX_MODELS = 256
-MAX_HORIZON = 1000
+MAX_HORIZON = 200  # mpc.Np: at 1000 a run needed 2.4 GB and 75 s per sample
 MAX_FINE_STEPS = 2_000_000_000
+# n * N * Np: the rows of the stacked predictions of all models; with m <= n the condensed
+# design holds about 8 * N * (Np n) * (Np m) bytes, which this keeps under ~1 GB
+MAX_PREDICTION_ROWS = 20_000
+MAX_TRACE_BYTES = 20 * 10**9  # refused beyond this (or the free disk) unless --force
+TRACE_KEYS = "simulation.duration, simulation.step, simulation.record_every"
 
 def _no_bool(v: Any) -> Any:
     if isinstance(v, bool):  # pydantic's lax mode would read true as 1
@@ -368,6 +373,30 @@ class Config(Dimensions):
         if steps > MAX_FINE_STEPS:
             raise ConfigError("simulation.duration", f"at most {MAX_FINE_STEPS} fine steps",
                               f"{steps:.3g} steps")
+        rows = self.n * self.N * mp.Np
+        if rows > MAX_PREDICTION_ROWS:
+            raise ConfigError("mpc.Np", f"n * N * mpc.Np <= {MAX_PREDICTION_ROWS} (the size of "
+                              f"the condensed design; n = {self.n} states, N = {self.N} models)",
+                              f"{self.n} * {self.N} * {mp.Np} = {rows}")
+
+    def trace_bytes(self) -> int:
+        """The estimated size of traces.h5: 8 bytes a value (alpha 2) of each recorded fine
+        step (t, x, u, u0, u1, s, phi, alpha, and h, q, q_out of the nonlinear plant) plus
+        the mpc rows (t, x, u0, U, mu, J_models and 14 scalar fields, text ones counted 16
+        bytes). Within a factor 1.5 of the file (tests/test_bounded.py)."""
+        sim, mp = self.cfg.simulation, self.cfg.mpc
+        n, m, N = self.n, self.m, self.N
+        steps = round(sim.duration / sim.step)
+        fine_row = 8 * (1 + n + 5 * m) + 2 + (8 * (2 * n + m) if self.tank is not None else 0)
+        mpc_row = 8 * (1 + n + m + mp.Np * m + 2 * N + 10) + 3 * 16
+        samples = steps * sim.step / mp.Ts + 1
+        rows = steps // sim.record_every
+
+        def chunked(k: float, chunk: int) -> float:  # HDF5 allocates whole chunks
+            return -(-k // chunk) * chunk
+
+        # 8192 and 256: the rows of a chunk of TraceWriter; 64 kB of attributes and scales
+        return int(fine_row * chunked(rows, 8192) + mpc_row * chunked(samples, 256) + 65536)
 
     def _ism(self) -> None:
         """An ISM controller needs an ``ism:`` section, and an enabled ISM its three numbers."""

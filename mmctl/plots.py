@@ -127,7 +127,7 @@ def _savefig(fig: plt.Figure, p: Path, fmt: str) -> None:
     fig.savefig(p, dpi=DPI, **({"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}))
 
 
-def _layout(fig: plt.Figure, left: float = 0.8, right: float = 0.2, top: float = 0.35,
+def _layout(fig: plt.Figure, left: float = 0.9, right: float = 0.2, top: float = 0.35,
             bottom: float = 0.5, gap: float = 0.25) -> None:
     """Fixed margins and gaps between stacked panels in inches (instead of tight_layout,
     which costs a draw per figure): room for tick labels of up to 6 characters, the y label,

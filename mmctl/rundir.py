@@ -202,13 +202,16 @@ def _git_commit() -> str | None:
     return res.stdout.strip() + ("-dirty" if dirty else "")
 
 
-def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: bool = False) -> RunOutcome:
+def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: bool = False,
+        force: bool = False) -> RunOutcome:
     """Simulate ``cfg`` and write the run directory.
 
     The trace is written to ``traces.h5.partial`` and renamed to ``traces.h5`` only when the
     run has ended (finished or diverged); an exception or an interrupt leaves the partial file
     marked ``complete = False`` with its status, and a summary.json that says what happened.
+    ``force``: run even when the estimated trace exceeds the free disk or MAX_TRACE_BYTES.
     """
+    check_trace_size(cfg, out, force)
     wall0 = time.perf_counter()
     import mmctl.experiment  # noqa: F401  (scipy, piqp: loaded before their threads are set)
     from mmctl.trace import TraceWriter  # noqa: F401  (h5py: counted in import_time)
@@ -216,6 +219,29 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     import_time = time.perf_counter() - wall0
     with blas_threads():
         return _run(cfg, out, plots, overwrite, wall0, import_time)
+
+
+def check_trace_size(cfg: Config, out: Path | None, force: bool = False) -> int:
+    """The estimated trace size (:meth:`Config.trace_bytes`); a :class:`ConfigError` naming
+    the keys that set it when it exceeds MAX_TRACE_BYTES or the free space of the output
+    folder's filesystem (``force`` skips both)."""
+    from mmctl.config import MAX_TRACE_BYTES, TRACE_KEYS
+    from mmctl.errors import ConfigError
+
+    size = cfg.trace_bytes()
+    if force:
+        return size
+    where = Path(out) if out is not None else Path("runs")
+    where = where.absolute()
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    free = shutil.disk_usage(where).free
+    for limit, what in ((MAX_TRACE_BYTES, f"the cap of {MAX_TRACE_BYTES / 1e9:g} GB"),
+                        (free, f"the free disk at {where} ({free / 1e9:.3g} GB)")):
+        if size > limit:
+            raise ConfigError(TRACE_KEYS, f"a trace within {what}, or --force",
+                              f"an estimated trace of {size / 1e9:.3g} GB")
+    return size
 
 
 def blas_threads():
