@@ -110,6 +110,8 @@ def run(
                      "in this run directory (its resolved config.yaml).")] = None,
     profile: Annotated[bool, typer.Option("--profile", help="Print where the wall time "
                        "went.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Run even when the estimated trace "
+                     "exceeds the free disk or the 20 GB cap.")] = False,
 ) -> None:
     """Simulate the closed loop and write config.yaml, traces.h5, summary.json, fig1-4.png.
 
@@ -140,7 +142,7 @@ def run(
     from mmctl.errors import Interrupted
 
     try:
-        outcome = do_run(cfg, out, plots=not no_plots, overwrite=overwrite)
+        outcome = do_run(cfg, out, plots=not no_plots, overwrite=overwrite, force=force)
     except (KeyboardInterrupt, Interrupted) as exc:
         reason = exc.signal if isinstance(exc, Interrupted) else "SIGINT"
         typer.echo(f"mmctl: stopped by {reason}: {_kept(exc)}", err=True)
@@ -543,7 +545,7 @@ def _open_trace(path: Path):
     from mmctl.trace import read_trace
 
     try:
-        return read_trace(p)
+        return read_trace(p, lazy=True)
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
         reason = " ".join(str(exc).split())[:160] or type(exc).__name__
         raise TraceError(f"PATH: {p} is not a readable mmctl trace ({reason})") from None
