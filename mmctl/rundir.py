@@ -398,12 +398,13 @@ def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: flo
 class _Signals:
     """SIGINT and SIGTERM during one run, outside the simulation's own polling
     (:func:`graceful_stop`): ``immediate`` raises :class:`Interrupted` at once (the figures,
-    a second signal during the simulation), ``defer`` only notes the signal (the commit: closing
+    a second signal during the simulation), ``defer`` only notes the signal (the set-up, and the
+    commit: closing
     the trace, writing summary.json and the rename are never cut in the middle). Outside the
     main thread signals cannot be caught and nothing changes."""
 
     def __init__(self) -> None:
-        self.mode = "immediate"
+        self.mode = "defer"  # while the run is set up; the figures switch to immediate
         self.caught: str | None = None
         self._previous: dict = {}
 
@@ -466,6 +467,8 @@ def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yam
             attrs={**config_attrs(cfg), "provenance": json.dumps(prov)},
             plant=config_plant_attrs(cfg),
         )
+        if signals.caught:  # a signal while the run was set up: stop before simulating
+            raise Interrupted(signals.caught)
         with graceful_stop() as stop:
             result = exp.run(writer, controller, stop=stop)
         # the commit: close the trace (complete, still .partial), write summary.json, rename

@@ -405,7 +405,7 @@ class TraceWriter:
             UNCLEAN.append(self.partial)
         finally:
             del f
-            self._fine = {k: [] for k in self._fine}
+            self._fine = {k: [] for k in getattr(self, "_fine", {})}
             gc.collect()
             if saved is not None:
                 with contextlib.suppress(OSError, ValueError):

@@ -70,9 +70,15 @@ def one_line(text: str) -> str:
 # ---------------------------------------------------------------------- 2: a full disk
 def test_full_disk_during_a_run_is_exit_3_one_line_and_a_marked_partial(tmpfs):
     out = tmpfs / "r"
-    res = subprocess.run([*MMCTL, "run", str(PAPER_CONFIG), *SHORT, "--set",
-                          "simulation.record_every=1", "--out", str(out)],
-                         capture_output=True, text=True, check=False, timeout=300)
+    cmd = [*MMCTL, "run", str(PAPER_CONFIG), *SHORT, "--set", "simulation.record_every=1",
+           "--out", str(out)]
+    # the estimated trace does not fit: refused before anything is built (exit 2, the keys)
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=300)
+    assert res.returncode == 2 and "simulation.duration" in res.stderr, res.stderr
+    assert not out.exists()
+    # forced, the disk fills while the trace is written: exit 3, one line, a marked partial
+    res = subprocess.run([*cmd, "--force"], capture_output=True, text=True, check=False,
+                         timeout=300)
     assert res.returncode == 3, res.stderr
     line = one_line(res.stderr)
     assert line.startswith("mmctl: system error:") and "No space left on device" in line
@@ -94,7 +100,8 @@ def test_overwrite_keeps_the_previous_run_when_the_new_one_fails_after_its_desig
     before = {p.name: p.read_bytes() for p in good.iterdir()}
     # the new run is designed, then the disk fills while its trace is written
     res = subprocess.run([*MMCTL, "run", str(PAPER_CONFIG), *SHORT, "--set",
-                          "simulation.record_every=1", "--out", str(good), "--overwrite"],
+                          "simulation.record_every=1", "--out", str(good), "--overwrite",
+                          "--force"],
                          capture_output=True, text=True, check=False, timeout=300)
     assert res.returncode == 3, res.stderr
     assert "the previous run in" in one_line(res.stderr)

@@ -230,7 +230,11 @@ def test_full_disk_during_a_sweep_is_one_line_per_failed_run(tmp_path, small_dis
     assert res.returncode == 1, res.stdout + res.stderr
     assert "Traceback" not in res.stderr and "Exception ignored" not in res.stderr
     failed = [r for r in rows(out) if r["status"].startswith("failed")]
-    assert failed and all("No space left" in r["status"] or "flush" in r["status"] for r in failed)
+    # a run fails on the full disk while writing, or is refused before it starts because its
+    # estimated trace no longer fits the free disk (which of the two depends on the order in
+    # which the workers fill it): both are one-line failures of that run only
+    assert failed and all("No space left" in r["status"] or "flush" in r["status"]
+                          or "free disk" in r["status"] for r in failed)
     assert len([ln for ln in res.stderr.splitlines() if "failed" in ln]) == len(failed)
     subprocess.run(["mount", "-o", "remount,size=60m", str(small_disk)], check=True)
     res = subprocess.run([*cmd, "--resume", "--retry-failed"], capture_output=True, text=True,
