@@ -1,6 +1,7 @@
-# One-shot reproduction of the paper example:
-#   docker build -t mmctl . && docker run --rm -v "$PWD/runs:/app/runs" mmctl
-# The run directory (config.yaml, traces.h5, summary.json, fig1-4.png) appears in ./runs.
+# One-shot reproduction of the paper example (the README's line; scripts/docker_e2e.sh runs it):
+#   docker build -t mmctl --build-arg GIT_COMMIT="$(git rev-parse HEAD)" . && mkdir -p runs && docker run --rm --user "$(id -u):$(id -g)" -v "$PWD/runs:/app/runs" mmctl
+# The run directory (config.yaml, traces.h5, summary.json, fig1-4.png) appears in ./runs,
+# owned by the user who ran the line.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -16,6 +17,11 @@ COPY configs ./configs
 
 # install (the same line runs in CI, in a fresh virtual environment)
 RUN python -m pip install --no-cache-dir -r requirements.lock && python -m pip install --no-cache-dir --no-deps .
+
+# the commit the image is built from (.dockerignore drops .git), read into the runs' provenance
+ARG GIT_COMMIT=
+ENV MMCTL_GIT_COMMIT=$GIT_COMMIT
+LABEL org.opencontainers.image.revision=$GIT_COMMIT
 
 RUN mkdir -p /app/runs && chown mmctl:mmctl /app/runs
 USER mmctl

@@ -162,7 +162,7 @@ def _is_run_dir(path: Path) -> bool:
 
 
 def provenance(seed: int | None) -> dict:
-    """Versions, platform, seed and (when mmctl runs from a git checkout) the commit."""
+    """Versions, platform, seed and the commit (of the git checkout, else $MMCTL_GIT_COMMIT)."""
     import platform
     from importlib import metadata
 
@@ -188,8 +188,8 @@ def _git_commit() -> str | None:
     import subprocess
 
     root = Path(__file__).resolve().parents[1]
-    if not (root / ".git").exists():
-        return None
+    if not (root / ".git").exists():  # an installed copy: the commit it was built from, if given
+        return os.environ.get("MMCTL_GIT_COMMIT") or None  # (the Docker image sets it)
     try:
         res = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                              text=True, timeout=5, check=False)
