@@ -254,31 +254,18 @@ else
   log "stand-in base imported as $base"
 fi
 
-# ---- the README's line, verbatim, from the repository root --------------------------------
-before_status="$(git status --porcelain --ignored 2>/dev/null || true)"
-ls -1 runs 2>/dev/null | sort >"$tmp/runs.before" || true
-log "running the README line: $line"
-t0=$SECONDS
-timeout 1800 bash -c "$line" </dev/null || fail "the README's docker line (exit $?)"
-log "the README line took $((SECONDS - t0)) s"
-new="$(ls -1 runs | sort | comm -13 "$tmp/runs.before" -)"
-[ -n "$new" ] && [ "$(printf '%s\n' "$new" | wc -l)" -eq 1 ] \
-  || fail "expected one new run folder in ./runs, found: ${new:-none}"
-run_dir="$new"
-log "run folder: runs/$run_dir"
-
 # ---- the run folder -------------------------------------------------------------------------
-missing=""
-for f in config.yaml traces.h5 summary.json fig1.png fig2.png fig3.png fig4.png; do
-  [ -s "runs/$run_dir/$f" ] || missing="$missing $f"
-done
-[ -z "$missing" ] || fail "runs/$run_dir lacks:$missing"
-owner="$(find "runs/$run_dir" ! -uid "$(id -u)" | head -n3)"
-[ -z "$owner" ] || fail "not owned by uid $(id -u) (the --user of the README line): $owner"
-commit="$(git rev-parse HEAD 2>/dev/null || true)"
-# read with the image's own Python (h5py is there; the host needs nothing)
-docker run --rm --user "$(id -u):$(id -g)" -v "$repo/runs/$run_dir:/run:ro" -e "COMMIT=$commit" \
-  --entrypoint python mmctl -c '
+check_run_folder() {  # dir uid gid commit: complete trace, summary ok, figures, owner, commit
+  local dir=$1 uid=$2 gid=$3 commit=$4 f missing="" owner
+  for f in config.yaml traces.h5 summary.json fig1.png fig2.png fig3.png fig4.png; do
+    [ -s "$dir/$f" ] || missing="$missing $f"
+  done
+  [ -z "$missing" ] || fail "$dir lacks:$missing"
+  owner="$(find "$dir" ! -uid "$uid" | head -n3)"
+  [ -z "$owner" ] || fail "not owned by uid $uid (the --user of the README line): $owner"
+  # read with the image's own Python (h5py is there; the host needs nothing)
+  docker run --rm --user "$uid:$gid" -v "$dir:/run:ro" -e "COMMIT=$commit" \
+    --entrypoint python mmctl -c '
 import json, os, sys
 import h5py
 with h5py.File("/run/traces.h5", "r") as f:
@@ -298,9 +285,51 @@ if trace_commit != commit:
     errors.append("the provenance of the trace and of summary.json differ")
 if errors:
     sys.exit("; ".join(errors))
-' || fail "the run folder check"
+' || fail "the run folder check of $dir"
+}
+
+# ---- the README's line, verbatim, from the repository root --------------------------------
+before_status="$(git status --porcelain --ignored 2>/dev/null || true)"
+ls -1 runs 2>/dev/null | sort >"$tmp/runs.before" || true
+log "running the README line: $line"
+t0=$SECONDS
+timeout 1800 bash -c "$line" </dev/null || fail "the README's docker line (exit $?)"
+log "the README line took $((SECONDS - t0)) s"
+new="$(ls -1 runs | sort | comm -13 "$tmp/runs.before" -)"
+[ -n "$new" ] && [ "$(printf '%s\n' "$new" | wc -l)" -eq 1 ] \
+  || fail "expected one new run folder in ./runs, found: ${new:-none}"
+run_dir="$new"
+log "run folder: runs/$run_dir"
+
+commit="$(git rev-parse HEAD 2>/dev/null || true)"
+check_run_folder "$repo/runs/$run_dir" "$(id -u)" "$(id -g)" "$commit"
 rm -rf "${repo:?}/runs/$run_dir"
 run_dir=""
 after_status="$(git status --porcelain --ignored 2>/dev/null || true)"
 [ "$before_status" = "$after_status" ] || fail "the repository changed: $after_status"
-log "OK: image built, the README line ran, the run folder is complete"
+log "OK: image built, the README line ran as uid $(id -u), the run folder is complete"
+
+# ---- the same line as another user, in a clone without ./runs ---------------------------------
+# (the line's --user and mkdir: before them a root clone, any uid but the image's 1000 or a
+# missing ./runs ended in "Permission denied"); a uid that is neither root nor the image's user
+if [ -n "$commit" ] && command -v setpriv >/dev/null; then
+  other=4321
+  chmod 711 "$tmp"
+  chown "$other:$other" "$tmp/docker.sock"
+  git clone -q "$repo" "$tmp/clone" && git -C "$tmp/clone" checkout -q "$commit" \
+    || fail "git clone of the repository"
+  rm -rf "$tmp/clone/runs"
+  mkdir -p "$tmp/home"
+  chown -R "$other:$other" "$tmp/clone" "$tmp/home"
+  log "running the README line as uid $other in a clone without ./runs"
+  t0=$SECONDS
+  (cd "$tmp/clone" && timeout 1800 setpriv --reuid "$other" --regid "$other" --clear-groups \
+    env HOME="$tmp/home" DOCKER_CONFIG="$tmp/home/.docker" bash -c "$line" </dev/null) \
+    || fail "the README's docker line as uid $other (exit $?)"
+  log "the README line took $((SECONDS - t0)) s"
+  other_run="$(ls -1 "$tmp/clone/runs")"
+  [ -n "$other_run" ] && [ "$(printf '%s\n' "$other_run" | wc -l)" -eq 1 ] \
+    || fail "expected one run folder in the clone's ./runs, found: ${other_run:-none}"
+  check_run_folder "$tmp/clone/runs/$other_run" "$other" "$other" "$commit"
+  log "OK: the README line ran as uid $other"
+fi
