@@ -27,6 +27,15 @@ SKIPPED=77
 log() { printf 'docker_e2e [%4ss] %s\n' "$SECONDS" "$*"; }
 skip() { printf 'docker_e2e: SKIPPED: %s\n' "$*" >&2; exit "$SKIPPED"; }
 fail() { printf 'docker_e2e: FAILED: %s\n' "$*" >&2; exit 1; }
+child=""
+in_bg() {  # "$@" in the background, waited for: a signal ends the wait (and the cleanup stops it)
+  local rc=0
+  "$@" </dev/null &
+  child=$!
+  wait "$child" || rc=$?
+  child=""
+  return "$rc"
+}
 
 # The README's Docker line: the one fenced line with `docker run` in the Quick start section
 # (from "## Quick start" to the next "## " heading; tests/test_docker.py reads it the same way).
@@ -69,7 +78,6 @@ done
 tmp="$(mktemp -d /tmp/mmctl-e2e.XXXXXX)"
 export DOCKER_HOST="unix://$tmp/docker.sock" DOCKER_CONFIG="$tmp/cli"
 dockerd_pid=""
-run_dir=""
 
 ipt_snapshot() {  # file: "table line" for every chain (name policy) and rule, counters dropped
   local cmd=$1
@@ -128,6 +136,12 @@ cleanup() {
   trap - EXIT INT TERM
   set +e +o pipefail  # every step of the cleanup runs, whatever fails before it
   cleanup_failed=0
+  if [ -n "$child" ] && kill -0 "$child" 2>/dev/null; then  # a build or run cut short
+    log "stopping the interrupted command (pid $child)"
+    kill -TERM -- "-$child" 2>/dev/null || kill -TERM "$child" 2>/dev/null
+    for ((i = 0; i < 100; i++)); do kill -0 "$child" 2>/dev/null || break; sleep 0.1; done
+    kill -KILL -- "-$child" 2>/dev/null || kill -KILL "$child" 2>/dev/null
+  fi
   if [ -n "$dockerd_pid" ] && kill -0 "$dockerd_pid" 2>/dev/null; then
     log "stopping dockerd (pid $dockerd_pid)"
     kill -TERM "$dockerd_pid" 2>/dev/null || true
@@ -163,7 +177,11 @@ cleanup() {
   if [ -n "$forward_before" ] && [ "$(cat /proc/sys/net/ipv4/ip_forward)" != "$forward_before" ]; then
     echo "$forward_before" >/proc/sys/net/ipv4/ip_forward 2>/dev/null || true
   fi
-  if [ -n "$run_dir" ] && [ -d "$repo/runs/$run_dir" ]; then rm -rf "${repo:?}/runs/$run_dir"; fi
+  if [ -f "$tmp/runs.before" ]; then  # the run folders the README line wrote into the repository
+    ls -1 "$repo/runs" 2>/dev/null | sort | comm -13 "$tmp/runs.before" - | while read -r d; do
+      rm -rf "${repo:?}/runs/$d"
+    done
+  fi
   log "removing $tmp"
   rm -rf --one-file-system "$tmp" || cleanup_failed=1
   if [ "$cleanup_failed" -ne 0 ]; then
@@ -195,6 +213,8 @@ until docker info >/dev/null 2>&1; do
   [ "$SECONDS" -lt "$deadline" ] || skip "dockerd did not answer within 60 s"
   sleep 0.2
 done
+pid_file="$(cat "$tmp/dockerd.pid" 2>/dev/null || true)"
+[ "$pid_file" = "$dockerd_pid" ] || fail "dockerd's pidfile says ${pid_file:-nothing}, not $dockerd_pid"
 log "dockerd $(docker version -f '{{.Server.Version}}') answers (pid $dockerd_pid)"
 
 # ---- the base image -----------------------------------------------------------------------
@@ -228,8 +248,8 @@ else
     command -v debootstrap >/dev/null || apt_install debootstrap
     rootfs="$tmp/rootfs"
     log "debootstrap --variant=minbase $codename from $mirror (+ $packages)"
-    debootstrap --variant=minbase --include="$packages" "$codename" "$rootfs" "$mirror" \
-      >"$tmp/debootstrap.log" 2>&1 || { tail -n 20 "$tmp/debootstrap.log" >&2; fail "debootstrap"; }
+    in_bg timeout 1800 debootstrap --variant=minbase --include="$packages" "$codename" "$rootfs" \
+      "$mirror" >"$tmp/debootstrap.log" 2>&1 || { tail -n 20 "$tmp/debootstrap.log" >&2; fail "debootstrap"; }
     if [ -n "$cas" ]; then  # the host's local CAs (pip inside the build reaches the index through them)
       mkdir -p "$rootfs/usr/local/share/ca-certificates"
       cp $cas "$rootfs/usr/local/share/ca-certificates/"
@@ -293,7 +313,7 @@ before_status="$(git status --porcelain --ignored 2>/dev/null || true)"
 ls -1 runs 2>/dev/null | sort >"$tmp/runs.before" || true
 log "running the README line: $line"
 t0=$SECONDS
-timeout 1800 bash -c "$line" </dev/null || fail "the README's docker line (exit $?)"
+in_bg timeout 1800 bash -c "$line" || fail "the README's docker line (exit $?)"
 log "the README line took $((SECONDS - t0)) s"
 new="$(ls -1 runs | sort | comm -13 "$tmp/runs.before" -)"
 [ -n "$new" ] && [ "$(printf '%s\n' "$new" | wc -l)" -eq 1 ] \
@@ -304,7 +324,6 @@ log "run folder: runs/$run_dir"
 commit="$(git rev-parse HEAD 2>/dev/null || true)"
 check_run_folder "$repo/runs/$run_dir" "$(id -u)" "$(id -g)" "$commit"
 rm -rf "${repo:?}/runs/$run_dir"
-run_dir=""
 after_status="$(git status --porcelain --ignored 2>/dev/null || true)"
 [ "$before_status" = "$after_status" ] || fail "the repository changed: $after_status"
 log "OK: image built, the README line ran as uid $(id -u), the run folder is complete"
@@ -323,8 +342,8 @@ if [ -n "$commit" ] && command -v setpriv >/dev/null; then
   chown -R "$other:$other" "$tmp/clone" "$tmp/home"
   log "running the README line as uid $other in a clone without ./runs"
   t0=$SECONDS
-  (cd "$tmp/clone" && timeout 1800 setpriv --reuid "$other" --regid "$other" --clear-groups \
-    env HOME="$tmp/home" DOCKER_CONFIG="$tmp/home/.docker" bash -c "$line" </dev/null) \
+  in_bg env -C "$tmp/clone" timeout 1800 setpriv --reuid "$other" --regid "$other" \
+    --clear-groups env HOME="$tmp/home" DOCKER_CONFIG="$tmp/home/.docker" bash -c "$line" \
     || fail "the README's docker line as uid $other (exit $?)"
   log "the README line took $((SECONDS - t0)) s"
   other_run="$(ls -1 "$tmp/clone/runs")"
