@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The Docker one-shot, built and run for real: starts a private Docker engine, builds the
 # image and runs the README's exact `docker build ... && docker run ...` line from the
-# repository root, checks the run folder it wrote, then stops the engine and undoes what it
-# changed on the host (daemon, mounts, iptables rules and chains, the docker0 bridge,
-# ip_forward), also on failure.
+# repository root, then again as uid 4321 in a clone of HEAD without ./runs, checks each run
+# folder (traces.h5 complete, summary.json ok with the commit, fig1..fig4, owner), removes
+# them, then stops the engine and undoes what it changed on the host (daemon, mounts,
+# iptables rules and chains, the docker0 bridge, ip_forward), also on failure or a signal.
 #
 #   bash scripts/docker_e2e.sh               # as root (dockerd needs it); used by .ci/run
 #   bash scripts/docker_e2e.sh --print-line  # the README line it runs (tests/test_docker.py)
@@ -13,7 +14,8 @@
 # cgroups, apt cannot install docker.io, dockerd does not start...).
 #
 # The engine: Debian's docker.io (installed with apt-get when dockerd is absent), its data
-# root, exec root, socket, pidfile and log in a temporary folder. The base image: the
+# root (a tmpfs where possible), exec root, socket, pidfile and log in a temporary folder;
+# DOCKER_HOST points the README's `docker` at it. The base image: the
 # Dockerfile's FROM image is pulled; when no registry is reachable, a stand-in with the same
 # tag is built from Debian packages (debootstrap --variant=minbase, the host's apt mirror,
 # python3 + venv + pip, the EXTERNALLY-MANAGED marker removed, the host's local CA
@@ -61,12 +63,13 @@ export DEBIAN_FRONTEND=noninteractive
 apt_install() {  # packages...; a failure is a skip: the engine cannot be had here
   command -v apt-get >/dev/null || skip "$* not installed and no apt-get"
   log "apt-get install $*"
+  local out
   if [ -z "${apt_updated:-}" ]; then
-    apt-get update -qq >/dev/null 2>&1 || skip "apt-get update failed"
+    out="$(apt-get update -qq 2>&1)" || skip "apt-get update failed: $(tail -n1 <<<"$out")"
     apt_updated=1
   fi
-  apt-get install -y -qq --no-install-recommends "$@" >/dev/null 2>&1 \
-    || skip "apt-get install $* failed"
+  out="$(apt-get install -y -qq --no-install-recommends "$@" 2>&1)" \
+    || skip "apt-get install $* failed: $(tail -n1 <<<"$out")"
 }
 command -v dockerd >/dev/null || apt_install docker.io
 command -v docker >/dev/null || apt_install docker.io
@@ -75,23 +78,12 @@ for tool in iptables-save ip findmnt; do
 done
 
 # ---- the temporary engine and the cleanup trap -------------------------------------------
-tmp="$(mktemp -d /tmp/mmctl-e2e.XXXXXX)"
-export DOCKER_HOST="unix://$tmp/docker.sock" DOCKER_CONFIG="$tmp/cli"
-dockerd_pid=""
-
 ipt_snapshot() {  # file: "table line" for every chain (name policy) and rule, counters dropped
   local cmd=$1
   "$cmd-save" 2>/dev/null | awk '/^\*/ {t = substr($0, 2); next}
     /^:/ {print t, $1, $2; next}
     /^-A / {print t, $0}'
 }
-for cmd in iptables ip6tables; do
-  if command -v "$cmd-save" >/dev/null; then ipt_snapshot "$cmd" >"$tmp/$cmd.before"; fi
-done
-bridge_before=0
-ip link show docker0 >/dev/null 2>&1 && bridge_before=1
-forward_before="$(cat /proc/sys/net/ipv4/ip_forward 2>/dev/null || echo '')"
-
 ipt_undo() {  # removes the rules and chains added since the snapshot, restores the policies
   # (a table that did not exist before is left with its built-in chains empty, policy ACCEPT)
   local cmd=$1 t
@@ -175,7 +167,7 @@ cleanup() {
     ip link delete docker0 || cleanup_failed=1
   fi
   if [ -n "$forward_before" ] && [ "$(cat /proc/sys/net/ipv4/ip_forward)" != "$forward_before" ]; then
-    echo "$forward_before" >/proc/sys/net/ipv4/ip_forward 2>/dev/null || true
+    echo "$forward_before" >/proc/sys/net/ipv4/ip_forward || cleanup_failed=1
   fi
   if [ -f "$tmp/runs.before" ]; then  # the run folders the README line wrote into the repository
     ls -1 "$repo/runs" 2>/dev/null | sort | comm -13 "$tmp/runs.before" - | while read -r d; do
@@ -191,9 +183,17 @@ cleanup() {
   log "cleaned up (exit $rc)"
   exit "$rc"
 }
+tmp="$(mktemp -d /tmp/mmctl-e2e.XXXXXX)"
+export DOCKER_HOST="unix://$tmp/docker.sock" DOCKER_CONFIG="$tmp/cli"
+dockerd_pid="" bridge_before=1 forward_before=""
 trap cleanup EXIT
 trap 'exit 130' INT
 trap 'exit 143' TERM
+for cmd in iptables ip6tables; do  # the host's state before the engine starts
+  if command -v "$cmd-save" >/dev/null; then ipt_snapshot "$cmd" >"$tmp/$cmd.before"; fi
+done
+ip link show docker0 >/dev/null 2>&1 || bridge_before=0
+forward_before="$(cat /proc/sys/net/ipv4/ip_forward 2>/dev/null || echo '')"
 
 # ---- start the engine ---------------------------------------------------------------------
 # the data root on a tmpfs where possible: deleting a few GB of image layers from disk takes
