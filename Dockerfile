@@ -15,7 +15,7 @@ COPY requirements.lock pyproject.toml README.md ./
 COPY mmctl ./mmctl
 COPY configs ./configs
 
-# install (the same line runs in CI, in a fresh virtual environment)
+# install (CI builds this image; where no engine can run, .ci/run runs this line in a venv)
 RUN python -m pip install --no-cache-dir -r requirements.lock && python -m pip install --no-cache-dir --no-deps .
 
 # the commit the image is built from (.dockerignore drops .git), read into the runs' provenance
@@ -26,5 +26,5 @@ LABEL org.opencontainers.image.revision=$GIT_COMMIT
 RUN mkdir -p /app/runs && chown mmctl:mmctl /app/runs
 USER mmctl
 
-# default command (the same line runs in CI after the install above)
+# default command (likewise run by .ci/run's venv stand-in after the install above)
 CMD ["mmctl", "run", "configs/four_tank.yaml"]
