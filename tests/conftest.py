@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 from pathlib import Path
 
@@ -95,3 +96,20 @@ def kernel_probe():
     from mmctl.core.plants import LinearPlant
 
     return LinearPlant(MultiModel(-np.eye(1)[None], np.eye(1)), 0.1)
+
+
+@contextlib.contextmanager
+def mounted_tmpfs(where: Path, size: str):
+    """A real tmpfs of ``size`` (e.g. "2m") mounted at ``where`` (CI runs as root); the test
+    is skipped with the reason where mounting is refused; unmounted on exit."""
+    import subprocess
+
+    where.mkdir()
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+                         capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {res.stderr.strip() or res.returncode}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", "-l", str(where)], check=False)

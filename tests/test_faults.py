@@ -16,7 +16,7 @@ from pathlib import Path
 import h5py
 import pytest
 import yaml
-from conftest import PAPER_CONFIG, short_paper
+from conftest import PAPER_CONFIG, mounted_tmpfs, short_paper
 from typer.testing import CliRunner
 
 from mmctl.cli import app
@@ -47,17 +47,9 @@ def wait_for(cond, timeout=120.0, what="condition"):
 
 @pytest.fixture
 def tmpfs(tmp_path):
-    """A real 2 MB tmpfs (CI runs as root); skipped with the reason where mounting is refused."""
-    d = tmp_path / "tmpfs"
-    d.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(d)],
-                         capture_output=True, text=True, check=False)
-    if res.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {res.stderr.strip() or res.returncode}")
-    try:
+    """A real 2 MB tmpfs (skipped with the reason where mounting is refused)."""
+    with mounted_tmpfs(tmp_path / "tmpfs", "2m") as d:
         yield d
-    finally:
-        subprocess.run(["umount", "-l", str(d)], check=False)
 
 
 def one_line(text: str) -> str:

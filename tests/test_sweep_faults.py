@@ -18,6 +18,7 @@ from pathlib import Path
 import h5py
 import pytest
 import yaml
+from conftest import mounted_tmpfs
 from test_sweep import SLOW, TINY
 
 PY = [sys.executable, "-m", "mmctl"]
@@ -210,14 +211,8 @@ def test_corrupt_summary_csv(done_sweep, content):
 # ---------------------------------------------------------------------------- item 13
 @pytest.fixture
 def small_disk(tmp_path):
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)],
-                         capture_output=True, text=True, check=False)
-    if res.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {res.stderr.strip()}")
-    yield mnt
-    subprocess.run(["umount", "-l", str(mnt)], check=False)
+    with mounted_tmpfs(tmp_path / "disk", "3m") as mnt:
+        yield mnt
 
 
 def test_full_disk_during_a_sweep_is_one_line_per_failed_run(tmp_path, small_disk):
