@@ -223,31 +223,13 @@ class MinMaxMPC:
         Gam = np.stack([c.Gam for c in d.condensed])
         self._Gam = Gam
         self._PhiX = self._Phi @ self._W0  # (N, Np*n, n): free response from x
-        self._PhiXf = self._PhiX.reshape(-1, n)
-        nu = m * Np
-        self.nu = nu
+        self.nu = m * Np
         self.mu_solver = MuSolver(self.H, tol_rel=st.mu_tol, max_iter=st.mu_max_iter)
         self.qp_settings = QPSettings(max_iter=st.qp_max_iter)
-        self.constraints = cons = SoftConstraints.build(
+        self.constraints = SoftConstraints.build(
             Gam, self._PhiX, st.x_lower, st.x_upper, st.u0_lower, st.u0_upper, Np,
             st.soft_constraints)
-        lo, hi = cons.lower, cons.upper
-        self._lo_rows, self._hi_rows = lo, hi  # local names of the hot path
-        self._u_lo, self._u_hi = cons.u_lower, cons.u_upper
-        # [U; X] = M U + [0; free]: the bounds of U0 and every model's state box in one check
-        self._M = np.vstack([np.eye(nu), Gam.reshape(-1, nu)])
-        self._all_lo = np.concatenate([self._u_lo, lo.ravel()])
-        self._all_hi = np.concatenate([self._u_hi, hi.ravel()])
-        # range of Gam_a U over the box U0, row by row: centre +- radius (inf where unbounded)
-        with np.errstate(invalid="ignore"):
-            finite = np.isfinite(self._u_lo) & np.isfinite(self._u_hi)
-            uc = np.where(finite, 0.5 * (self._u_lo + self._u_hi), 0.0)
-            ur = np.where(finite, 0.5 * (self._u_hi - self._u_lo), np.inf)
-            self._row_c = Gam @ uc
-            absG = np.abs(Gam)
-            self._row_r = np.where(absG > 0, absG * ur, 0.0).sum(axis=2)
-        self._up, self._dn = np.isfinite(hi), np.isfinite(lo)
-        self.ns = cons.ns
+        self.ns = self.constraints.ns
         self._plan_age = 0  # samples since the plan in _U_prev came from a solve
         self._mu = None
         self._U_prev: np.ndarray | None = None
@@ -272,15 +254,13 @@ class MinMaxMPC:
 
     def state_rows(self, w0: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
         """Right-hand sides of the soft state constraints (25a) at w0, divided by sigma: the
-        upper rows (hi - free) and the lower rows (lo - free) of ``constraints.G``."""
-        free = self.free_response(w0)
-        return ((self._hi_rows[self._up] - free[self._up]) / sigma,
-                (self._lo_rows[self._dn] - free[self._dn]) / sigma)
+        upper and lower rows of ``constraints.G`` (:meth:`SoftConstraints.rows`)."""
+        return self.constraints.rows(self.free_response(w0), sigma)
 
     def predict(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Predicted states x^alpha_1..x^alpha_Np of every model, shape (N, Np, n)."""
-        X = self._PhiX @ x + self._Gam @ U
-        return X.reshape(self.design.model.N, self.design.settings.Np, -1)
+        return self.constraints.predict(x, U).reshape(self.design.model.N,
+                                                      self.design.settings.Np, -1)
 
     def step(self, x: np.ndarray) -> ControllerStep:
         st = self.design.settings
@@ -304,7 +284,8 @@ class MinMaxMPC:
         t2 = time.perf_counter()
         if usable:
             # an interior point meets the box U0 only to its tolerance: project the plan onto it
-            U = np.clip(sol.x[: self.nu], self._u_lo, self._u_hi)
+            cons = self.constraints
+            U = np.clip(sol.x[: self.nu], cons.u_lower, cons.u_upper)
             eps = sol.x[self.nu :]
             slack = float(eps.max()) if eps.size else 0.0
             status = "fallback" if rung else ("softened" if slack > st.slack_tol else "solved")
@@ -330,30 +311,26 @@ class MinMaxMPC:
         """The QP (24)-(25) at mu° with only the limits that can bind (see the class doc);
         the solution is returned in the original (unscaled) variables (U, eps)."""
         st = self.design.settings
+        cons = self.constraints
         self.last_qp = None
         U0 = mu_res.U
-        nu = self.nu
-        # U0 and the predicted states X0 = free + Gam U0 of every model, in one product
-        val = self._M @ U0
-        free_flat = self._PhiXf @ x
-        val[nu:] += free_flat
-        if (val >= self._all_lo).all() and (val <= self._all_hi).all():
+        val = cons.stacked(x, U0)  # U0 and the predicted states X0 of every model
+        if cons.within(val):
             return QPSolution(np.concatenate([U0, np.zeros(self.ns)]), "unconstrained", 0, 0.0)
-        lo, hi = self._lo_rows, self._hi_rows
-        ulo, uhi = self._u_lo, self._u_hi
-        free = free_flat.reshape(lo.shape)
-        X0 = val[nu:].reshape(lo.shape)
+        lo, hi = cons.lower, cons.upper
+        ulo, uhi = cons.u_lower, cons.u_upper
+        free = cons.free(x)
+        X0 = val[self.nu :].reshape(lo.shape)
         Hinv = mu_res.Hinv
         Hm = weighted(mu, self.H)
         # an upper bound Delta on Phi(U*) - J_mu(U0) from candidate plans U_f
         delta = np.inf
         cands = [np.clip(U0, ulo, uhi)]
         if self._U_prev is not None:
-            m = self.design.model.m
-            cands.append(np.clip(np.concatenate([self._U_prev[m:], self._U_prev[-m:]]), ulo, uhi))
+            cands.append(self._shifted_plan())
         for Uf in cands:
             dU = Uf - U0
-            eps = self.constraints.least_slacks(x, Uf)
+            eps = cons.least_slacks(x, Uf, free)
             if not st.soft_constraints and eps.max(initial=0.0) > 0.0:
                 continue
             pen = st.slack_penalty * eps.sum() + 0.5 * st.slack_quadratic * (eps @ eps)
@@ -367,10 +344,10 @@ class MinMaxMPC:
         keep_ulo = np.isfinite(ulo) & (ulo >= U0 - half - tiny)
         keep_uhi = np.isfinite(uhi) & (uhi <= U0 + half + tiny)
         # state rows that can bind: the box range test, then the ellipsoid test
-        base = free + self._row_c
+        base = free + cons.row_centre
         with np.errstate(invalid="ignore"):
-            cand_up = np.isfinite(hi) & (base + self._row_r >= hi - tiny)
-            cand_dn = np.isfinite(lo) & (base - self._row_r <= lo + tiny)
+            cand_up = np.isfinite(hi) & (base + cons.row_radius >= hi - tiny)
+            cand_dn = np.isfinite(lo) & (base - cons.row_radius <= lo + tiny)
         if np.isfinite(r2) and (cand_up.any() or cand_dn.any()):
             cand = cand_up | cand_dn
             a_idx, r_idx = np.nonzero(cand)
@@ -383,15 +360,18 @@ class MinMaxMPC:
             cand_dn = np.zeros_like(cand_dn)
             cand_up[a_idx[ok_up], r_idx[ok_up]] = True
             cand_dn[a_idx[ok_dn], r_idx[ok_dn]] = True
-        qp = self._reduced_qp(mu, f, free, Hm, sigma, keep_ulo, keep_uhi, cand_up, cand_dn)
+        qp, self._last_cols = self._reduced_qp(mu, f, free, Hm, sigma, keep_ulo, keep_uhi,
+                                               cand_up, cand_dn)
         self.last_qp = qp
-        sol = solve_qp(qp, self.qp_settings)
-        return self._unscale(sol, cand_up, cand_dn, sigma)
+        return self._unscale(solve_qp(qp, self.qp_settings), sigma)
 
-    def _reduced_qp(self, mu, f, free, Hm, sigma, keep_ulo, keep_uhi, up, dn) -> QPProblem:
+    def _reduced_qp(self, mu, f, free, Hm, sigma, keep_ulo, keep_uhi, up, dn
+                    ) -> tuple[QPProblem, np.ndarray]:
         """The scaled QP in (U, eps)/sigma with the rows ``up``/``dn`` (N, Np*n) and the kept
-        bounds of U0; one slack per (stage, component) used by a kept row."""
+        bounds of U0; one slack per (stage, component) used by a kept row (their columns are
+        returned with the problem)."""
         st = self.design.settings
+        cons = self.constraints
         nu = self.nu
         au, ru = np.nonzero(up)
         ad, rd = np.nonzero(dn)
@@ -408,27 +388,27 @@ class MinMaxMPC:
             G[ku + np.arange(kd), nu + pos[1]] = 1.0
         h_l = np.full(ku + kd, -np.inf)
         h_u = np.full(ku + kd, np.inf)
-        h_u[:ku] = (self._hi_rows[au, ru] - free[au, ru]) / sigma
-        h_l[ku:] = (self._lo_rows[ad, rd] - free[ad, rd]) / sigma
+        h_u[:ku] = (cons.upper[au, ru] - free[au, ru]) / sigma
+        h_l[ku:] = (cons.lower[ad, rd] - free[ad, rd]) / sigma
         P = np.zeros((nu + ns, nu + ns))
         P[:nu, :nu] = Hm
         P[nu:, nu:] = st.slack_quadratic * np.eye(ns)
         cvec = np.concatenate([(mu @ f) / sigma, np.full(ns, st.slack_penalty / sigma)])
-        x_l = np.concatenate([np.where(keep_ulo, self._u_lo / sigma, -np.inf), np.zeros(ns)])
-        x_u = np.concatenate([np.where(keep_uhi, self._u_hi / sigma, np.inf), np.full(ns, np.inf)])
-        self._cols = cols
-        return QPProblem(P, cvec, G, h_l, h_u, x_l, x_u)
+        x_l = np.concatenate([np.where(keep_ulo, cons.u_lower / sigma, -np.inf), np.zeros(ns)])
+        x_u = np.concatenate([np.where(keep_uhi, cons.u_upper / sigma, np.inf),
+                              np.full(ns, np.inf)])
+        return QPProblem(P, cvec, G, h_l, h_u, x_l, x_u), cols
 
-    def _unscale(self, sol: QPSolution, up, dn, sigma: float) -> QPSolution:
-        """(U, eps) in the original variables, eps on all Np*n slack columns of the trace."""
-        nu = self.nu
+    def _unscale(self, sol: QPSolution, sigma: float) -> QPSolution:
+        """(U, eps) in the original variables, eps on the trace's slack columns (those some
+        finite row uses) from the columns the last reduced QP carried."""
+        nu, cols, cons = self.nu, self._last_cols, self.constraints
         x = np.zeros(nu + self.ns)
-        if sol.x.size == nu + self._cols.size:
+        if sol.x.size == nu + cols.size:
             x[:nu] = sol.x[:nu] * sigma
-            eps = np.zeros(self._lo_rows.shape[1])
-            eps[self._cols] = sol.x[nu:] * sigma
-            used = (self._up | self._dn).any(axis=0)
-            x[nu:] = eps[used]
+            eps = np.zeros(cons.lower.shape[1])
+            eps[cols] = sol.x[nu:] * sigma
+            x[nu:] = eps[cons.used]
         else:
             x[:] = np.nan
         return QPSolution(x, sol.status, sol.iterations, sol.solve_time, sol.objective)
@@ -439,23 +419,26 @@ class MinMaxMPC:
         qp = self.last_qp
         sigma = self._last_sigma
         sol = solve_qp(qp, QPSettings(1e-7, 1e-8, st.qp_retry_max_iter))
-        return self._unscale(sol, None, None, sigma)
+        return self._unscale(sol, sigma)
+
+    def _shifted_plan(self) -> np.ndarray:
+        """The previous plan shifted by one move (the last move repeated), clipped into U0."""
+        m = self.design.model.m
+        U = np.concatenate([self._U_prev[m:], self._U_prev[-m:]])
+        return np.clip(U, self.constraints.u_lower, self.constraints.u_upper)
 
     def _fallback_plan(self) -> tuple[np.ndarray, str]:
-        """Rung 2: the previous plan shifted by one move (the last move repeated), while it is
-        younger than Np samples; rung 3: hold the last applied input (zero at the first
-        sample). Both are clipped into U0."""
+        """Rung 2: the shifted previous plan, while it is younger than Np samples; rung 3: hold
+        the last applied input (zero at the first sample), clipped into U0."""
         m = self.design.model.m
-        st = self.design.settings
-        lo = np.tile(st.u0_lower, st.Np)
-        hi = np.tile(st.u0_upper, st.Np)
-        if self._U_prev is not None and self._plan_age < st.Np:
+        Np = self.design.settings.Np
+        if self._U_prev is not None and self._plan_age < Np:
             self._plan_age += 1
-            U = np.concatenate([self._U_prev[m:], self._U_prev[-m:]])
-            return np.clip(U, lo, hi), "shifted_plan"
+            return self._shifted_plan(), "shifted_plan"
         last = np.zeros(m) if self._U_prev is None else self._U_prev[:m]
-        self._plan_age = st.Np  # a held input is no plan to shift later
-        return np.clip(np.tile(last, st.Np), lo, hi), "hold"
+        self._plan_age = Np  # a held input is no plan to shift later
+        cons = self.constraints
+        return np.clip(np.tile(last, Np), cons.u_lower, cons.u_upper), "hold"
 
 
 def cost_scale(c: np.ndarray) -> float:

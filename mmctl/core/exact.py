@@ -71,7 +71,7 @@ class ExactMinMaxMPC(MinMaxMPC):
     def step(self, x: np.ndarray) -> ControllerStep:
         st = self.design.settings
         t0 = time.perf_counter()
-        f, c, w0 = self.model_data(x)
+        f, c, _ = self.model_data(x)
         N, nu, ns = self.H.shape[0], self.nu, self.ns
         # Without a limit that binds, the exact min-max is the unconstrained one: U(mu°) of
         # (27) by the minimax theorem. When that plan meets every limit it is the optimum of
@@ -94,7 +94,7 @@ class ExactMinMaxMPC(MinMaxMPC):
         sigma = cost_scale(c)
         fs, cs = f / sigma, c / sigma**2
         nv = nu + ns + 1
-        hu, hl = self.state_rows(w0, sigma)
+        hu, hl = self.constraints.full_rows(x, sigma)
         ub, lb = self.constraints.u_upper / sigma, self.constraints.u_lower / sigma
         n_up, n_dn = hu.size, hl.size
         b = self._b
