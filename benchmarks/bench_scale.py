@@ -23,15 +23,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def system(rng, n, m, N):
-    A = []
-    for _ in range(N):
-        M = rng.standard_normal((n, n))
-        A.append(M - (np.linalg.norm(M, 2) + 0.2) * np.eye(n))
-    return np.array(A), rng.standard_normal((n, m))
-
-
 def measure(n, N, Np, form, steps, seed=0):
+    from mmctl.battery import random_multimodel
     from mmctl.core.controller import MinMaxMPC, MPCSettings, design
     from mmctl.core.minmax import project_simplex
     from mmctl.core.models import MultiModel
@@ -39,7 +32,7 @@ def measure(n, N, Np, form, steps, seed=0):
 
     rng = np.random.default_rng(seed)
     m = 2
-    A, B = system(rng, n, m, N)
+    A, B = random_multimodel(rng, n, m, N)
     st = MPCSettings(Np=Np, Ts=0.2, Q=np.stack([np.eye(n)] * N), R=np.stack([0.1 * np.eye(m)] * N),
                      x_lower=np.full((N, n), -0.8), x_upper=np.full((N, n), 0.8),
                      u0_lower=np.full(m, -2.0), u0_upper=np.full(m, 2.0), formulation=form)

@@ -9,24 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mmctl.battery import random_multimodel
 from mmctl.config import load, read_yaml, validate
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = ROOT / "configs" / "four_tank.yaml"
-
-
-def random_multimodel(rng: np.random.Generator, n: int, m: int, N: int):
-    """N random n x n matrices with negative definite symmetric part and a random full-rank B.
-
-    A negative definite symmetric part makes every compression B_perp A B_perp^T Hurwitz, so
-    (Abar, B) is stabilisable and the CARE of (13) has a stabilising solution.
-    """
-    A = []
-    for _ in range(N):
-        M = rng.standard_normal((n, n))
-        A.append(M - (np.linalg.norm(M, 2) + 0.2) * np.eye(n))
-    B = rng.standard_normal((n, m))
-    return np.array(A), B
 
 
 @pytest.fixture
