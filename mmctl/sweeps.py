@@ -145,21 +145,18 @@ class Executor:
     def shutdown(self, cancel: bool) -> None: ...
 
 
-_LIMITS = None  # keeps the thread-pool limits of a worker alive
 _SIGNALLED: list[str] = []  # signals a worker received outside a run's graceful_stop
 
 
 def _worker_init(parent: int) -> None:
     """Make a pool worker die with the sweep process (so a killed sweep leaves no orphans) and
     give it one BLAS/OpenMP thread: the pool already has one process per core, and nested
-    threads only make the workers compete (measured: 1.73x -> 1.83x on 2 workers)."""
-    global _LIMITS
+    threads only make the workers compete (measured: 1.73x -> 1.83x on 2 workers). The pools
+    already loaded are limited by every run itself (rundir.blas_threads); the environment
+    covers the libraries this worker loads later."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"  # for the libraries this worker loads later (scipy, piqp, ...)
     os.environ.setdefault("MPLBACKEND", "Agg")  # figures are only saved, never shown
-    from threadpoolctl import threadpool_limits
-
-    _LIMITS = threadpool_limits(limits=1)  # for those already loaded (numpy, via fork)
     if sys.platform.startswith("linux"):
         import ctypes
         import signal
