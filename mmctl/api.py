@@ -128,7 +128,7 @@ def simulate(config: ConfigSource) -> Result:
     """
     from mmctl.core.simulate import MemoryRecorder
     from mmctl.experiment import build
-    from mmctl.rundir import blas_threads, build_summary, provenance
+    from mmctl.rundir import blas_threads, build_summary, provenance, strict
 
     cfg = load_config(config)
     t0 = time.perf_counter()
@@ -142,8 +142,6 @@ def simulate(config: ConfigSource) -> Result:
     prov = provenance(cfg.cfg.seed)
     summary = build_summary(cfg, exp, result, prov=prov, design_time=design_time)
     summary["wall_time"] = time.perf_counter() - t0
-    from mmctl.rundir import strict
-
     summary = strict(summary)
     trace = _memory_trace(cfg, exp, rec, result, prov)
     return Result(cfg, summary, None, trace)

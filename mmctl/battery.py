@@ -17,6 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mmctl.core.ism import proposition2_gain
+from mmctl.core.models import MultiModel
+
 
 @dataclass(frozen=True)
 class SystemSpec:
@@ -88,8 +91,7 @@ def random_config(spec: SystemSpec, duration_samples: int = 60, Ts: float | None
         mp["x_bounds"] = {"lower": [-100.0] * n, "upper": [100.0] * n}
         u_hi = 100.0
     if spec.ism:
-        Bplus = np.linalg.pinv(B)
-        gain = 1.2 * np.linalg.norm(Bplus, 2) * max(np.linalg.norm(Ai, 2) for Ai in A)
+        gain = 1.2 * proposition2_gain(MultiModel(A, B))
         offset = 0.12
         beta_max = float(gain * np.linalg.norm(x0) * 1.1 + offset)
         d["ism"] = {"enabled": True, "gain": float(gain), "offset": offset, "beta_max": beta_max}
