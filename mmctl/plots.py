@@ -5,10 +5,11 @@ choose a backend (a notebook keeps its own); the CLI and sweep workers use Agg."
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from mmctl.trace import Trace
 
@@ -122,12 +123,60 @@ def _line(ax, series: tuple, i: int, *args, step: bool = False, **kw):
     return lines
 
 
-def _savefig(fig: plt.Figure, p: Path, fmt: str) -> None:
+# Labels are plain Unicode (subscripts, superscripts, Greek) rather than mathtext: parsing the
+# 30 mathtext strings of a run's figures (and building the parser) cost about 0.3 s per run.
+_SUBSCRIPT = str.maketrans("0123456789aehklmnopstx", "₀₁₂₃₄₅₆₇₈₉ₐₑₕₖₗₘₙₒₚₛₜₓ")
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+def sub(base: str, index: object) -> str:
+    """``base`` with ``index`` as a subscript (digits and a few letters; ``,`` stays)."""
+    return base + str(index).translate(_SUBSCRIPT)
+
+
+def _pow10(value: float, pos: int | None = None) -> str:
+    """Tick label of a log axis: 10 with a superscript exponent at the powers of ten."""
+    if value <= 0 or not np.isfinite(value):
+        return ""
+    e = np.log10(value)
+    if abs(e - round(e)) > 1e-9:
+        return f"{value:g}"
+    return "10" + str(round(e)).translate(_SUPERSCRIPT)
+
+
+def _log_y(ax) -> None:
+    """Log scale on y with :func:`_pow10` tick labels (no mathtext)."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(FuncFormatter(_pow10))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def _subplots(*args, figsize: tuple[float, float], **kw):
+    """A Figure and its axes. Outside IPython the Figure is not registered with pyplot: no
+    pyplot import (about 0.2 s) on the way to a saved file, nothing to close. In IPython and
+    Jupyter it is pyplot's, so that a notebook shows it at the end of the cell as usual."""
+    if "IPython" in sys.modules:
+        import matplotlib.pyplot as plt
+
+        return plt.subplots(*args, figsize=figsize, **kw)
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kw)
+
+
+def _release(fig: Figure) -> None:
+    """Forget a saved figure (pyplot's, in IPython: else it would be shown and kept)."""
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close(fig)
+
+
+def _savefig(fig: Figure, p: Path, fmt: str) -> None:
     # fast zlib level for PNG: a quarter of the encoding time, files about 1.5 times larger
     fig.savefig(p, dpi=DPI, **({"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}))
 
 
-def _layout(fig: plt.Figure, left: float = 0.9, right: float = 0.2, top: float = 0.35,
+def _layout(fig: Figure, left: float = 0.9, right: float = 0.2, top: float = 0.35,
             bottom: float = 0.5, gap: float = 0.25) -> None:
     """Fixed margins and gaps between stacked panels in inches (instead of tight_layout,
     which costs a draw per figure): room for tick labels of up to 6 characters, the y label,
@@ -158,7 +207,7 @@ def _alpha_rows(block: dict) -> np.ndarray:
     return block["alpha"].astype(int) - 1
 
 
-def fig1(trace: Trace) -> plt.Figure:
+def fig1(trace: Trace) -> Figure:
     """State x(t) with the active model's state box (dashed red) and the disturbance phi(t)."""
     n = trace.shape("x")[1]
     lo, hi = _bounds(trace, "x_lower"), _bounds(trace, "x_upper")
@@ -168,25 +217,25 @@ def fig1(trace: Trace) -> plt.Figure:
         signals["lo"] = lambda b: lo[_alpha_rows(b)]
         signals["hi"] = lambda b: hi[_alpha_rows(b)]
     _, ser = _series(trace, signals, ("x", "phi", "alpha"))
-    fig, axes = plt.subplots(panels + 1, 1, figsize=(WIDTH, 1.6 * (panels + 1) + 0.6), sharex=True)
+    fig, axes = _subplots(panels + 1, 1, figsize=(WIDTH, 1.6 * (panels + 1) + 0.6), sharex=True)
     for i in range(n):
         ax = axes[i if panels > 1 else 0]
-        _line(ax, ser["x"], i, lw=1.2, label=f"$x_{i + 1}$")
+        _line(ax, ser["x"], i, lw=1.2, label=sub("x", i + 1))
         if "lo" in ser:
             for name in ("lo", "hi"):
                 tb, b, _ = ser[name]  # piecewise constant: the line through min/max pairs
                 if np.all(np.isfinite(b[:, i])):
                     ax.plot(tb, b[:, i], "r--", lw=0.9)
         if panels > 1:
-            ax.set_ylabel(f"$x_{i + 1}$")
+            ax.set_ylabel(sub("x", i + 1))
     if panels == 1:
         axes[0].legend(ncol=4, fontsize="small")
     axes[0].set_title("Fig. 1: state (dashed red: constraints of the active model)", y=1.0)
     ax = axes[-1]
     phi = ser["phi"][1]
     for j in range(phi.shape[1]):
-        _line(ax, ser["phi"], j, lw=0.6, label=rf"$\phi_{{m,{j + 1}}}$")
-    ax.set_ylabel(r"$\phi_m$")
+        _line(ax, ser["phi"], j, lw=0.6, label=sub("φ", f"m,{j + 1}"))
+    ax.set_ylabel(sub("φ", "m"))
     ax.set_xlabel("t [s]")
     ax.legend(loc="upper left", fontsize="small")
     exprs = _disturbance_exprs(trace)
@@ -208,24 +257,24 @@ def fig1(trace: Trace) -> plt.Figure:
     return fig
 
 
-def fig2(trace: Trace) -> plt.Figure:
+def fig2(trace: Trace) -> Figure:
     """MPC input u0(t) with its box U0 (dashed red) and the sliding variable s(t)."""
     m = trace.shape("u0")[1]
     lo = np.asarray(trace.mpc_attrs.get("u0_lower", np.full(m, np.nan)), dtype=float)
     hi = np.asarray(trace.mpc_attrs.get("u0_upper", np.full(m, np.nan)), dtype=float)
     _, ser = _series(trace, {"u0": lambda b: b["u0"], "s": lambda b: b["s"]}, ("u0", "s"))
-    fig, axes = plt.subplots(m + 1, 1, figsize=(WIDTH, 1.8 * (m + 1) + 0.6), sharex=True)
+    fig, axes = _subplots(m + 1, 1, figsize=(WIDTH, 1.8 * (m + 1) + 0.6), sharex=True)
     for j in range(m):
         ax = axes[j]
         _line(ax, ser["u0"], j, step=True, lw=1.2)
         for b in (lo[j], hi[j]):
             if np.isfinite(b):
                 ax.axhline(b, color="r", ls="--", lw=0.9)
-        ax.set_ylabel(f"$u_{{0,{j + 1}}}$")
-    axes[0].set_title("Fig. 2: MPC input (dashed red: $U_0$) and sliding variable", y=1.0)
+        ax.set_ylabel(sub("u", f"0,{j + 1}"))
+    axes[0].set_title("Fig. 2: MPC input (dashed red: U₀) and sliding variable", y=1.0)
     ax = axes[-1]
     for j in range(ser["s"][1].shape[1]):
-        _line(ax, ser["s"], j, lw=0.6, label=f"$s_{j + 1}$")
+        _line(ax, ser["s"], j, lw=0.6, label=sub("s", j + 1))
     ax.set_ylabel("s")
     ax.set_xlabel("t [s]")
     ax.legend(loc="upper right", fontsize="small")
@@ -233,16 +282,16 @@ def fig2(trace: Trace) -> plt.Figure:
     return fig
 
 
-def fig3(trace: Trace) -> plt.Figure:
+def fig3(trace: Trace) -> Figure:
     """Cost J(t_k) of the applied plan (mu°-weighted) and each model's cost."""
     tk, J, Jm = trace.mpc["t"], trace.mpc["J"], trace.mpc["J_models"]
-    fig, ax = plt.subplots(figsize=(WIDTH, 3.4))
+    fig, ax = _subplots(figsize=(WIDTH, 3.4))
     series = _rows_series(tk, Jm)
     for a in range(series[1].shape[1]):
-        _line(ax, series, a, step=True, lw=0.8, alpha=0.6, label=f"$J_{a + 1}$")
-    _line(ax, _rows_series(tk, J), 0, step=True, color="k", lw=1.6, label=r"$J(\mu^o)$")
+        _line(ax, series, a, step=True, lw=0.8, alpha=0.6, label=sub("J", a + 1))
+    _line(ax, _rows_series(tk, J), 0, step=True, color="k", lw=1.6, label="J(μ°)")
     if np.all(J > 0):
-        ax.set_yscale("log")
+        _log_y(ax)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("J")
     ax.set_title("Fig. 3: min-max cost", y=1.0)
@@ -251,38 +300,38 @@ def fig3(trace: Trace) -> plt.Figure:
     return fig
 
 
-def fig4(trace: Trace) -> plt.Figure:
+def fig4(trace: Trace) -> Figure:
     """Optimal weights mu°(t_k) and the active model alpha(t)."""
     tk, mu = trace.mpc["t"], trace.mpc["mu"]
     N = mu.shape[1]
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(WIDTH, 4.6), sharex=True)
+    fig, (ax1, ax2) = _subplots(2, 1, figsize=(WIDTH, 4.6), sharex=True)
     series = _rows_series(tk, mu)
     for a in range(N):
-        _line(ax1, series, a, step=True, lw=1.2, label=rf"$\mu_{a + 1}$")
+        _line(ax1, series, a, step=True, lw=1.2, label=sub("μ", a + 1))
     ax1.set_ylim(-0.05, 1.05)
-    ax1.set_ylabel(r"$\mu^o$")
+    ax1.set_ylabel("μ°")
     ax1.legend(fontsize="small", ncol=min(N, 8))
-    ax1.set_title(r"Fig. 4: optimal parameter $\mu$ and active model $\alpha$", y=1.0)
+    ax1.set_title("Fig. 4: optimal parameter μ and active model α", y=1.0)
     _, ser = _series(trace, {"alpha": lambda b: b["alpha"]}, ("alpha",))
     _line(ax2, ser["alpha"], 0, step=True, color="k", lw=1.2)
     ax2.set_yticks(range(1, N + 1))
     ax2.set_ylim(0.5, N + 0.5)
-    ax2.set_ylabel(r"$\alpha$")
+    ax2.set_ylabel("α")
     ax2.set_xlabel("t [s]")
     _layout(fig)
     return fig
 
 
-def fig5(trace: Trace) -> plt.Figure:
+def fig5(trace: Trace) -> Figure:
     """Nonlinear plant: levels h(t) (dotted: reference levels) and saturated pump flows q(t)
     (dashed red: the pump limits), in physical units."""
     unit = trace.plant_attrs.get("flow_unit", "")
     href = trace.plant_attrs.get("h_ref")
     qmax = trace.plant_attrs.get("q_max")
     _, ser = _series(trace, {"h": lambda b: b["h"], "q": lambda b: b["q"]}, ("h", "q"))
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(WIDTH, 5.2), sharex=True)
+    fig, (ax1, ax2) = _subplots(2, 1, figsize=(WIDTH, 5.2), sharex=True)
     for i in range(ser["h"][1].shape[1]):
-        (line,) = _line(ax1, ser["h"], i, lw=1.2, label=f"$h_{i + 1}$")
+        (line,) = _line(ax1, ser["h"], i, lw=1.2, label=sub("h", i + 1))
         if href is not None:
             ax1.axhline(float(np.asarray(href)[i]), color=line.get_color(), ls=":", lw=0.9)
     ax1.set_ylabel("level [m]")
@@ -290,7 +339,7 @@ def fig5(trace: Trace) -> plt.Figure:
     ax1.set_title("Fig. 5: nonlinear plant, levels (dotted: reference) and pump flows", y=1.0)
     nq = ser["q"][1].shape[1]
     for j in range(nq):
-        _line(ax2, ser["q"], j, lw=0.6, label=f"$q_{'ab'[j] if nq == 2 else j + 1}$")
+        _line(ax2, ser["q"], j, lw=0.6, label=sub("q", 'ab'[j] if nq == 2 else j + 1))
     if qmax is not None:
         for b in np.asarray(qmax, dtype=float):
             ax2.axhline(b, color="r", ls="--", lw=0.9)
@@ -318,11 +367,11 @@ def save_figures(trace: Trace, out: str | Path, figures=FIGURES, formats=("png",
             p = out / f"fig{k}.{fmt}"
             _savefig(fig, p, fmt)
             written.append(p)
-        plt.close(fig)
+        _release(fig)
     return written
 
 
-def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -> plt.Figure:
+def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -> Figure:
     """A metric of summary.csv against a swept key, one line per value of ``hue``."""
 
     def num(v: str) -> float:
@@ -335,7 +384,7 @@ def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -
     groups: dict[str, list[dict]] = {}
     for r in ok:
         groups.setdefault(r.get(hue, "") if hue else "", []).append(r)
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = _subplots(figsize=(7, 4))
     numeric_x = all(np.isfinite(num(r[x])) for r in ok)
     cats = sorted({r[x] for r in ok}, key=lambda v: (num(v), v)) if not numeric_x else None
     for label, rs in sorted(groups.items()):
@@ -346,7 +395,7 @@ def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -
         ax.set_xticks(range(len(cats)), cats)
     ys = [num(r[metric]) for r in ok]
     if ys and all(y > 0 for y in ys) and max(ys) / min(ys) > 100:
-        ax.set_yscale("log")
+        _log_y(ax)
     ax.set_xlabel(x)
     ax.set_ylabel(metric)
     failed = len(rows) - len(ok)
@@ -359,18 +408,18 @@ def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -
 
 
 _SIGNAL_LABELS = {
-    "x": ("x_{{{i}}}", "state x (deviation)"),
-    "u0": ("u_{{0,{i}}}", "MPC input u0"),
-    "u": ("u_{{{i}}}", "total input u = u0 + u1 (recorded steps)"),
-    "s": ("s_{{{i}}}", "sliding variable s"),
-    "h": ("h_{{{i}}}", "levels h [m]"),
-    "q": ("q_{{{i}}}", "pump flows q"),
+    "x": ("x", "", "state x (deviation)"),
+    "u0": ("u", "0,", "MPC input u0"),
+    "u": ("u", "", "total input u = u0 + u1 (recorded steps)"),
+    "s": ("s", "", "sliding variable s"),
+    "h": ("h", "", "levels h [m]"),
+    "q": ("q", "", "pump flows q"),
 }
 
 
 def _overlay_axes(axes, traces: list[Trace], labels: list[str], key: str) -> None:
     """Draw signal ``key`` of every trace, one component per axis."""
-    sym, _ = _SIGNAL_LABELS[key]
+    sym, prefix, _ = _SIGNAL_LABELS[key]
     for tr, label in zip(traces, labels, strict=True):
         if key not in tr.data:
             continue
@@ -381,7 +430,7 @@ def _overlay_axes(axes, traces: list[Trace], labels: list[str], key: str) -> Non
             else:
                 axes[i].plot(tr["t"], y[:, i], lw=0.6 if key in ("u", "s") else 1.1, label=label)
     for i, ax in enumerate(axes):
-        ax.set_ylabel(f"${sym.format(i=i + 1)}$")
+        ax.set_ylabel(sub(sym, f"{prefix}{i + 1}"))
 
 
 def _legend_columns(labels: list[str]) -> int:
@@ -389,17 +438,17 @@ def _legend_columns(labels: list[str]) -> int:
     return min(len(labels), 3) if max(map(len, labels)) <= 20 else 1
 
 
-def overlay_plot(traces: list[Trace], labels: list[str], key: str) -> plt.Figure:
+def overlay_plot(traces: list[Trace], labels: list[str], key: str) -> Figure:
     """One signal of several runs overlaid: x, u0, u, s, h, q (a panel per component) or J."""
     if key == "J":
-        fig, ax = plt.subplots(figsize=(8, 3.6))
+        fig, ax = _subplots(figsize=(8, 3.6))
         positive = True
         for tr, label in zip(traces, labels, strict=True):
             J = tr.mpc["J"]
             positive &= bool(np.all(J > 0))
             ax.step(tr.mpc["t"], J, where="post", lw=1.1, label=label)
         if positive:
-            ax.set_yscale("log")
+            _log_y(ax)
         ax.set_ylabel("J")
         ax.set_xlabel("t [s]")
         ax.set_title("cost J(t_k) of the applied plan")
@@ -407,7 +456,7 @@ def overlay_plot(traces: list[Trace], labels: list[str], key: str) -> plt.Figure
         fig.tight_layout()
         return fig
     k = max(tr[key].shape[1] for tr in traces if key in tr.data)
-    fig, axes = plt.subplots(k, 1, figsize=(8, 1.5 * k + 1.0), sharex=True, squeeze=False)
+    fig, axes = _subplots(k, 1, figsize=(8, 1.5 * k + 1.0), sharex=True, squeeze=False)
     axes = axes[:, 0]
     _overlay_axes(axes, traces, labels, key)
     if key == "h":
@@ -417,17 +466,17 @@ def overlay_plot(traces: list[Trace], labels: list[str], key: str) -> plt.Figure
                 for i, ax in enumerate(axes):
                     ax.axhline(float(np.asarray(ref)[i]), color="0.5", ls=":", lw=0.9)
     axes[0].legend(fontsize="small", ncol=_legend_columns(labels))
-    axes[0].set_title(_SIGNAL_LABELS[key][1])
+    axes[0].set_title(_SIGNAL_LABELS[key][2])
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig
 
 
-def compare_plot(traces: list[Trace], labels: list[str]) -> plt.Figure:
+def compare_plot(traces: list[Trace], labels: list[str]) -> Figure:
     """Overlay the states and inputs u0 of several runs."""
     n = traces[0]["x"].shape[1]
     m = traces[0]["u0"].shape[1]
-    fig, axes = plt.subplots(n + m, 1, figsize=(8, 1.5 * (n + m) + 0.8), sharex=True)
+    fig, axes = _subplots(n + m, 1, figsize=(8, 1.5 * (n + m) + 0.8), sharex=True)
     _overlay_axes(axes[:n], traces, labels, "x")
     _overlay_axes(axes[n:], traces, labels, "u0")
     axes[0].legend(fontsize="small", ncol=min(len(labels), 4))
@@ -437,12 +486,12 @@ def compare_plot(traces: list[Trace], labels: list[str]) -> plt.Figure:
     return fig
 
 
-def save(fig: plt.Figure, path: Path, formats=("png",)) -> list[Path]:
+def save(fig: Figure, path: Path, formats=("png",)) -> list[Path]:
     out = []
     for fmt in formats:
         p = Path(path)
         p = p.with_name(f"{p.name}.{fmt}")
         _savefig(fig, p, fmt)
         out.append(p)
-    plt.close(fig)
+    _release(fig)
     return out

@@ -318,15 +318,24 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     run has ended (finished or diverged); an exception or an interrupt leaves the partial file
     marked ``complete = False`` with its status, and a summary.json that says what happened.
     ``force``: run even when the estimated trace exceeds the free disk or MAX_TRACE_BYTES.
+    The figures are drawn by the helper processes that ``mmctl run`` forked as it started
+    (:func:`mmctl.figworker.prestart`), when there are, else in this process.
     """
     check_trace_size(cfg, out, force)
     wall0 = time.perf_counter()
-    import mmctl.experiment  # noqa: F401  (scipy, piqp: loaded before their threads are set)
-    from mmctl.trace import TraceWriter  # noqa: F401  (h5py: counted in import_time)
+    from mmctl import figworker
 
-    import_time = time.perf_counter() - wall0
-    with blas_threads():
-        return _run(cfg, out, plots, overwrite, wall0, import_time)
+    helper = figworker.take() if plots else None
+    try:
+        import mmctl.experiment  # noqa: F401  (scipy, piqp: loaded before their threads are set)
+        from mmctl.trace import TraceWriter  # noqa: F401  (h5py: counted in import_time)
+
+        import_time = time.perf_counter() - wall0
+        with blas_threads():
+            return _run(cfg, out, plots, overwrite, wall0, import_time, helper)
+    finally:
+        if helper is not None:
+            helper.close()
 
 
 def check_trace_size(cfg: Config, out: Path | None, force: bool = False) -> int:
@@ -367,7 +376,7 @@ def blas_threads():
 
 
 def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: float,
-         import_time: float) -> RunOutcome:
+         import_time: float, helper=None) -> RunOutcome:
     from mmctl.experiment import build
 
     # everything that can fail on the configuration happens before the folder is touched, so
@@ -381,7 +390,7 @@ def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: flo
     target = _claim(out, cfg.name, overwrite)
     try:
         return _write_run(cfg, exp, controller, target, config_yaml, prov, plots, wall0,
-                          import_time, design_time)
+                          import_time, design_time, helper)
     except BaseException as exc:
         if target.replacing:  # the new run did not end: the previous one stays as it was
             target.discard()
@@ -434,10 +443,11 @@ class _Signals:
 
 
 def _write_run(cfg: Config, exp, controller, target: _Target, config_yaml: str, prov: dict,
-               plots: bool, wall0: float, import_time: float, design_time: float) -> RunOutcome:
+               plots: bool, wall0: float, import_time: float, design_time: float,
+               helper=None) -> RunOutcome:
     with _Signals() as signals:
         return _write_run_signals(cfg, exp, controller, target, config_yaml, prov, plots, wall0,
-                                  import_time, design_time, signals)
+                                  import_time, design_time, signals, helper)
 
 
 NOT_DRAWN = ("figures not drawn: the run stopped before they were finished; redraw them with "
@@ -448,7 +458,7 @@ SYSTEM_ERRNOS = {errno.ENOSPC, errno.EIO, errno.EACCES, errno.EPERM, errno.EROFS
 
 def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yaml: str,
                        prov: dict, plots: bool, wall0: float, import_time: float,
-                       design_time: float, signals: _Signals) -> RunOutcome:
+                       design_time: float, signals: _Signals, helper=None) -> RunOutcome:
     from mmctl.trace import TraceWriter, config_attrs, config_plant_attrs
 
     out = target.write
@@ -507,10 +517,7 @@ def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yam
         signals.mode = "immediate"
         t_plot = time.perf_counter()
         try:
-            from mmctl.plots import save_figures  # matplotlib
-            from mmctl.trace import read_trace
-
-            save_figures(read_trace(out / "traces.h5", lazy=True), out)
+            summary["plot_helper"] = _draw_figures(out, helper)
         except (KeyboardInterrupt, Interrupted) as exc:  # the run itself is complete
             sig = exc.signal if isinstance(exc, Interrupted) else "SIGINT"
             summary["plot_error"] = f"interrupted by {sig} while drawing the figures"
@@ -539,6 +546,24 @@ def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yam
     summary["wall_time"] = time.perf_counter() - wall0
     write_json(out / "summary.json", summary)
     return RunOutcome(out, strict(summary))
+
+
+def _draw_figures(out: Path, helper) -> bool:
+    """The run's figures into ``out``: by the figure helper when there is one and it answers
+    (True), else in this process (False)."""
+    if helper is not None:  # (without importing matplotlib here)
+        from mmctl.figworker import HelperGoneError
+
+        try:
+            helper.draw(out / "traces.h5", out)
+            return True
+        except HelperGoneError:
+            pass  # draw them here instead
+    from mmctl.plots import save_figures  # matplotlib
+    from mmctl.trace import read_trace
+
+    save_figures(read_trace(out / "traces.h5", lazy=True), out)
+    return False
 
 
 def _as_interrupt(exc: BaseException, writer) -> BaseException:
