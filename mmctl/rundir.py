@@ -217,6 +217,7 @@ def _claim(out: Path | None, name: str, overwrite: bool = False) -> _Target:
         if old is None:
             raise RunError(f"{out} is being written by another mmctl process: --overwrite only "
                            "replaces a finished run")
+        _remove_stale_staging(out)
         staging = out.with_name(f".{out.name}.mmctl-new-{os.getpid()}")
         try:
             if staging.exists():
@@ -232,6 +233,28 @@ def _claim(out: Path | None, name: str, overwrite: bool = False) -> _Target:
     if fd is None:
         raise RunError(f"{out} was taken by another run meanwhile; choose another --out")
     return _Target(out, out, fd)
+
+
+def _remove_stale_staging(out: Path) -> None:
+    """Remove what a killed ``--overwrite`` of ``out`` left beside it: staging folders
+    (``.NAME.mmctl-new-PID``, ``.NAME.mmctl-old-PID``) that no live process holds locked
+    (a run's process holds its folder's flock until it ends, so an unlocked one is stale)."""
+    import glob
+
+    for pattern in (f".{glob.escape(out.name)}.mmctl-new-*", f".{glob.escape(out.name)}.mmctl-old-*"):
+        for p in out.parent.glob(pattern):
+            if p.is_symlink() or not p.is_dir():
+                continue
+            try:
+                fd = _lock_dir(p)
+            except OSError:
+                continue
+            if fd is None:  # a live run's
+                continue
+            try:
+                shutil.rmtree(p, ignore_errors=True)
+            finally:
+                os.close(fd)
 
 
 def prepare_out(out: Path | None, name: str, overwrite: bool = False) -> tuple[Path, int]:

@@ -120,6 +120,33 @@ def test_overwrite_replaces_the_run_once_the_new_one_ended(tmp_path, small_paper
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r", small_paper.name]
 
 
+def test_overwrite_removes_the_staging_folders_a_killed_overwrite_left(tmp_path, small_paper):
+    """kill -9 during --overwrite leaves .r.mmctl-new-PID beside r; the next --overwrite of r
+    removes it, but never the staging folder of a run still writing (it holds its flock)."""
+    import fcntl
+
+    out = tmp_path / "r"
+    assert runner.invoke(app, ["run", str(small_paper), "--out", str(out), "--no-plots"]).exit_code == 0
+    stale = [tmp_path / ".r.mmctl-new-999999", tmp_path / ".r.mmctl-old-999998"]
+    for d in stale:
+        d.mkdir()
+        (d / "traces.h5.partial").write_bytes(b"half a run")
+    live = tmp_path / ".r.mmctl-new-999997"
+    live.mkdir()
+    other = tmp_path / ".rr.mmctl-new-999996"  # another run's name: not touched
+    other.mkdir()
+    fd = os.open(live, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        res = runner.invoke(app, ["run", str(small_paper), "--out", str(out), "--no-plots",
+                                  "--overwrite"])
+    finally:
+        os.close(fd)
+    assert res.exit_code == 0, res.output
+    assert not any(d.exists() for d in stale)
+    assert live.is_dir() and other.is_dir() and run_is_complete(out)
+
+
 def test_overwrite_of_a_symlink_is_a_clean_refusal(tmp_path, small_paper):
     real = tmp_path / "real"
     assert runner.invoke(app, ["run", str(small_paper), "--out", str(real), "--no-plots"]).exit_code == 0

@@ -144,3 +144,93 @@ def test_fuzzed_configs_end_in_a_clean_error(workdir, case):
             inserted = isinstance(doc, dict) and head in doc
             assert head in TOP or inserted, (kind, line)
     assert not MARKER.exists()
+
+
+# ------------------------------------------------------------------ huge integers, sweep files
+@settings(max_examples=60, deadline=None, derandomize=True, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(path_index=st.integers(0, 10_000), digits=st.integers(4290, 6000), sign=st.booleans())
+def test_integers_beyond_pythons_digit_limit_anywhere_are_config_errors(workdir, path_index,
+                                                                         digits, sign):
+    """An integer of ``digits`` digits (Python refuses to convert more than 4300) at any key."""
+    base = copy.deepcopy(BASES[path_index % 2])
+    paths = [p for p in _paths(base) if p]
+    path = paths[path_index % len(paths)]
+    parent = base
+    for k in path[:-1]:
+        parent = parent[k]
+    marker = "HUGEINTEGERMARKER"
+    parent[path[-1]] = marker
+    text = yaml.safe_dump(base)
+    assert text.count(marker) == 1
+    text = text.replace(marker, ("-" if sign else "") + "7" * digits)
+    p = workdir / "huge.yaml"
+    p.write_text(text)
+    res = runner.invoke(app, ["validate", str(p)])
+    assert res.exit_code in (0, 2) and "Traceback" not in res.output, res.output
+    if digits > 4300:
+        assert res.exit_code == 2, res.output
+        assert all(LINE.match(ln) for ln in res.output.splitlines()
+                   if ln.strip() and not ln.startswith("warning: ")), res.output
+
+
+@pytest.fixture(scope="module")
+def finished_sweep(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fuzz-sweep")
+    cfg = d / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(TINY))
+    res = runner.invoke(app, ["sweep", str(cfg), "-p", "mpc.Np=2,3", "--out", str(d / "s"),
+                              "--no-plots"])
+    assert res.exit_code == 0, res.output
+    return cfg, d / "s"
+
+
+def _corrupt(data: bytes, how: str, at: int, junk: bytes) -> bytes:
+    at = at % (len(data) + 1)
+    if how == "truncate":
+        return data[:at]
+    if how == "flip" and data:
+        i = at % len(data)
+        return data[:i] + bytes([data[i] ^ 0xFF]) + data[i + 1:]
+    if how == "insert":
+        return data[:at] + junk + data[at:]
+    return junk  # replace
+
+
+@settings(max_examples=40, deadline=None, derandomize=True, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(which=st.sampled_from(["sweep.yaml", "summary.csv", "run/summary.json"]),
+       how=st.sampled_from(["truncate", "flip", "insert", "replace"]),
+       at=st.integers(0, 4000),
+       junk=st.sampled_from([b"- 1\n", b"[1, 2]", b"\xff\xfe\x00", b"a: [", b"{", b",,,\n",
+                             b"status: ok\n", b'{"status": "ok"}', b"\n\n", b"9" * 5000])
+       | st.binary(max_size=40))
+def test_corrupt_sweep_files_end_in_a_clean_line(finished_sweep, tmp_path_factory, which, how,
+                                                 at, junk):
+    """``summarize`` and ``sweep --resume`` on a sweep folder with one file damaged at random:
+    exit 0 or 2 with one line, never a traceback; a resume that runs leaves every run ok."""
+    import shutil
+
+    cfg, done = finished_sweep
+    out = tmp_path_factory.mktemp("case") / "s"
+    shutil.copytree(done, out)
+    if which == "run/summary.json":
+        target = next(p for p in sorted(out.iterdir()) if (p / "summary.json").is_file()) / "summary.json"
+    else:
+        target = out / which
+    target.write_bytes(_corrupt(target.read_bytes(), how, at, junk))
+    for args in (["summarize", str(out)],
+                 ["sweep", str(cfg), "-p", "mpc.Np=2,3", "--out", str(out), "--resume",
+                  "--no-plots"]):
+        res = runner.invoke(app, args)
+        assert res.exception is None or isinstance(res.exception, SystemExit), (args, res.output)
+        assert res.exit_code in (0, 2), (args, res.output)
+        assert "Traceback" not in res.output
+        if res.exit_code == 2:
+            errors = [ln for ln in res.output.splitlines() if ln.startswith("mmctl: ")]
+            assert len(errors) == 1, (args, res.output)
+        elif args[0] == "sweep":
+            import csv
+
+            with open(out / "summary.csv", newline="") as fh:
+                assert [r["status"] for r in csv.DictReader(fh)] == ["ok", "ok"], res.output

@@ -89,7 +89,11 @@ def design(model: MultiModel, settings: MPCSettings) -> MPCDesign:
     P = np.stack([care(Abar[a], model.B, Qbar[a], S[a], st.R[a]) for a in range(N)])
 
     ext = extended_model(st.formulation, Abar, model.B, Bplus)
-    Ad_ext, Bd_ext = zoh(ext.Ae, ext.Be, st.Ts)  # eq. (23) on the stacked system
+    with np.errstate(all="ignore"):
+        Ad_ext, Bd_ext = zoh(ext.Ae, ext.Be, st.Ts)  # eq. (23) on the stacked system
+    if not (np.all(np.isfinite(Ad_ext)) and np.all(np.isfinite(Bd_ext))):
+        raise DesignError(f"mpc.Ts: the zero-order hold over Ts = {st.Ts:g} s overflows "
+                          f"(max|A| Ts = {np.abs(ext.Ae).max() * st.Ts:.3g}); choose a smaller Ts")
     Ad = np.empty((N, n, n))
     Bd = np.empty((N, n, m))
     Qd = np.empty((N, n, n))
