@@ -382,3 +382,28 @@ def test_the_commit_point_is_the_rename_of_the_trace(tmp_path, small_paper):
     (out / "traces.h5.partial").rename(out / "traces.h5")
     (out / "summary.json").write_text("[1, 2]")
     assert not run_is_complete(out)
+
+
+def test_h5py_errors_while_collecting_a_full_disk_file_are_not_printed(tmp_path):
+    """The disk can fill between the writer's free-space check and an HDF5 write; h5py then
+    raises again while its objects are collected ("Exception ignored ..."): mmctl's
+    unraisable hook drops those (the failure is already one line), and nothing else."""
+    script = tmp_path / "u.py"
+    script.write_text("""
+import sys
+from mmctl.cli import _quiet_h5py_unraisable
+class FileID:
+    def __del__(self):
+        raise OSError(28, "No space left on device")
+FileID.__del__.__module__ = "h5py._objects"
+class Other:
+    def __del__(self):
+        raise ValueError("not h5py")
+sys.unraisablehook = _quiet_h5py_unraisable(sys.unraisablehook)
+FileID()
+Other()
+""")
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0
+    assert "No space left" not in res.stderr
+    assert "not h5py" in res.stderr  # other unraisable errors are still shown
