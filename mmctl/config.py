@@ -38,7 +38,7 @@ from pydantic import (
 from mmctl.core.disturbance import compile_expression
 from mmctl.core.ism import ISMLaw
 from mmctl.core.models import Dimensions, FourTankParameters, OperatingPoint
-from mmctl.core.settings import MPCSettings, SimulationSettings
+from mmctl.core.settings import CostDiscretization, MPCSettings, SimulationSettings, Terminal
 from mmctl.errors import ConfigError, ExpressionError
 
 MAX_STATES = 200
@@ -230,8 +230,8 @@ class MPCCfg(CoreSection):
     x_bounds: Any = None
     u_bounds: Any = None
     u0_bounds: Any = None
-    cost_discretization: Literal["exact", "paper"] = _MPC["cost_discretization"]
-    terminal: Literal["care", "dare"] = _MPC["terminal"]
+    cost_discretization: CostDiscretization = _MPC["cost_discretization"]
+    terminal: Terminal = _MPC["terminal"]
     formulation: Literal["reduced", "full"] = _MPC["formulation"]
     slack_penalty: Positive = _MPC["slack_penalty"]
     slack_quadratic: NonNeg = _MPC["slack_quadratic"]
@@ -260,8 +260,10 @@ class SimulationCfg(CoreSection):
 
 
 ControllerKind = Literal["ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax",
-                         "ism_nominal", "nominal"]
+                         "ism_nominal", "nominal", "multistage", "ism_multistage"]
 CONTROLLER_KINDS: tuple[str, ...] = get_args(ControllerKind)
+# the scenario (robust multi-stage) MPCs: the kinds that read controller.scenario_cost
+SCENARIO_KINDS: tuple[str, ...] = ("multistage", "ism_multistage")
 
 
 def uses_ism(kind: str) -> bool:
@@ -270,10 +272,16 @@ def uses_ism(kind: str) -> bool:
 
 
 class ControllerCfg(_Strict):
-    """Which controller runs (the paper's is ism_minmax); the others are baselines."""
+    """Which controller runs (the paper's is ism_minmax); the others are baselines.
+
+    ``nominal_model`` is read by the nominal kinds only and ``scenario_cost`` (``mean``: the
+    equal-weight sum over the scenarios / N, do-mpc's; ``max``: the worst scenario) by the
+    scenario kinds (:data:`SCENARIO_KINDS`) only; the other kinds ignore them, so that one
+    configuration serves ``mmctl compare`` over any kinds."""
 
     kind: ControllerKind = "ism_minmax"
     nominal_model: Int = Field(default=1, ge=1)
+    scenario_cost: Literal["mean", "max"] = "mean"
 
 
 class RawConfig(_Strict):

@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mmctl.config import Config, uses_ism
+from mmctl.config import SCENARIO_KINDS, Config, uses_ism
 from mmctl.core.controller import MinMaxMPC, MPCSettings, SubsetController, design
 from mmctl.core.disturbance import Disturbance
 from mmctl.core.ism import ISMLaw, left_inverse
@@ -38,7 +38,9 @@ class Experiment:
         ``controller.kind``: ism_minmax (the paper), ism_minmax_full (the same on the nN
         extended system), ism_minmax_exact (the exact constrained min-max, a Clarabel SOCP per
         sample, its multipliers as mu), minmax (min-max MPC on the plant models, no ISM), ism_nominal (ISM +
-        MPC on one nominal model), nominal (plain MPC on one model, no ISM).
+        MPC on one nominal model), nominal (plain MPC on one model, no ISM), multistage and
+        ism_multistage (scenario MPC, robust horizon 1, over the plant models A^a or the sliding
+        dynamics Abar^a; ``controller.scenario_cost`` mean or max; core/multistage.py).
         """
         kind = self.config.cfg.controller.kind
         if kind in ("ism_nominal", "nominal"):
@@ -51,6 +53,11 @@ class Experiment:
             from mmctl.core.exact import ExactMinMaxMPC
 
             return ExactMinMaxMPC(design(self.model, self.mpc))
+        if kind in SCENARIO_KINDS:  # multistage (plant models), ism_multistage (sliding)
+            from mmctl.core.multistage import MultistageMPC
+
+            return MultistageMPC(design(self.model, self.mpc),
+                                 self.config.cfg.controller.scenario_cost)
         return MinMaxMPC(design(self.model, self.mpc))
 
     def run(self, recorder: Recorder, controller: MinMaxMPC | None = None,

@@ -1,9 +1,11 @@
 """The ISM + min-max multi-model MPC of Section III-C, eqs. (13)-(29).
 
 Offline (:func:`design`): Abar^alpha (8), the weights Qbar^alpha, S^alpha of (13), the
-terminal weights P^alpha (CARE of (Abar^alpha, B, Qbar^alpha, R^alpha)), the extended system in
-reduced (17)-(22) or full (14)-(16) form, its exact ZOH discretisation (23), one discrete stage
-cost (exact Van Loan, or the paper's Ts*Gamma of (24)), and the condensed per-model costs.
+terminal weights P^alpha (CARE of (Abar^alpha, B, Qbar^alpha, R^alpha); or the DARE of the
+discrete stage cost, or that stage cost's state weight), the extended system in reduced
+(17)-(22) or full (14)-(16) form, its exact ZOH discretisation (23), one discrete stage cost
+(exact Van Loan, the paper's Ts*Gamma of (24), or the sampled x_k^T Q x_k + u_k^T R u_k of a
+discrete-time design), and the condensed per-model costs.
 
 Online (:meth:`MinMaxMPC.step`): mu° by (27) with a duality-gap certificate, then the QP
 (24)-(25) with mu° fixed and soft state constraints (exact l1 penalty), first move (29).
@@ -18,7 +20,7 @@ import numpy as np
 
 from mmctl.core.condense import Condensed, condense
 from mmctl.core.constraints import SoftConstraints
-from mmctl.core.discretize import paper_cost, zoh, zoh_cost
+from mmctl.core.discretize import paper_cost, sampled_cost, zoh, zoh_cost
 from mmctl.core.ism import left_inverse, projected_dynamics
 from mmctl.core.minmax import MuResult, MuSolver, model_costs, weighted
 from mmctl.core.models import MultiModel
@@ -107,12 +109,20 @@ def design(model: MultiModel, settings: MPCSettings) -> MPCDesign:
         Sw = ext.transform_cross(S[a], a)
         if st.cost_discretization == "exact":
             Qd[a], Md[a], Rd[a] = zoh_cost(ext.Aw[a], ext.Bw, Qw, Sw, st.R[a], st.Ts)
-        else:
+        elif st.cost_discretization == "paper":
             Qd[a], Md[a], Rd[a] = paper_cost(Ad[a], Bd[a], Qw, Sw, st.R[a], st.Ts)
+        elif st.cost_discretization == "sampled":
+            Qd[a], Md[a], Rd[a] = sampled_cost(Qw, Sw, st.R[a])
+        else:
+            raise DesignError(f"unknown mpc.cost_discretization {st.cost_discretization!r}")
         if st.terminal == "care":
             Pw[a] = ext.transform_weight(P[a], a)
-        else:
+        elif st.terminal == "dare":  # of the stage cost just chosen (sampled: no Ts factor)
             Pw[a] = dare(Ad[a], Bd[a], Qd[a], Md[a], Rd[a])
+        elif st.terminal == "stage":  # one more stage with zero input (sampled: Q^alpha)
+            Pw[a] = Qd[a].copy()
+        else:
+            raise DesignError(f"unknown mpc.terminal {st.terminal!r}")
         condensed.append(condense(Ad[a], Bd[a], Qd[a], Md[a], Rd[a], Pw[a], ext.C[a], st.Np))
     return MPCDesign(
         st, model, Bplus, Abar, Qbar, S, P, ext, Ad_ext, Bd_ext, Ad, Bd, Qd, Md, Rd, Pw,

@@ -70,3 +70,15 @@ def paper_cost(
     Md = Ts * (Ad.T @ (Q @ Bd - S))
     Rd = Ts * (Bd.T @ Q @ Bd - Bd.T @ S - S.T @ Bd + R)
     return 0.5 * (Qd + Qd.T), Md, 0.5 * (Rd + Rd.T)
+
+
+def sampled_cost(
+    Q: np.ndarray, S: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The discrete-time design's stage weights: the integrand of (13) at the sample itself.
+
+    x_k^T Q x_k - 2 x_k^T S u_k + u_k^T R u_k, with no Ts factor (``mpc.cost_discretization:
+    sampled``; a discrete-time MPC's ``lterm(x_k, u_k)``). Returned in the convention of
+    :func:`zoh_cost` (x^T Qd x + 2 x^T Md u + u^T Rd u), so Md = -S.
+    """
+    return 0.5 * (Q + Q.T), -np.array(S, dtype=float), 0.5 * (R + R.T)

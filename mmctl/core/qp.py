@@ -1,4 +1,5 @@
-"""Dense QP problem and solution objects, solved with piqp (one fresh dense solver a solve)."""
+"""Dense QP problem and solution objects, solved with piqp (one fresh solver a solve: dense,
+or sparse for structured problems)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import piqp
+import scipy.sparse as sp
 
 _STATUS = {
     piqp.PIQP_SOLVED: "solved",
@@ -44,11 +46,13 @@ class QPSolution:
     info: dict = field(default_factory=dict)
 
 
-def solve_qp(problem: QPProblem, settings) -> QPSolution:
+def solve_qp(problem: QPProblem, settings, sparse: bool = False) -> QPSolution:
     """Solve ``problem`` once with a fresh piqp dense solver (``settings``: eps_abs, eps_rel,
-    max_iter). Rows of G and bounds that are infinite on both sides are not passed."""
+    max_iter), or its sparse solver (``sparse``: for structured problems such as the scenario
+    QPs, whose rows touch one scenario each). Rows of G and bounds that are infinite on both
+    sides are not passed."""
     p = problem
-    solver = piqp.DenseSolver()
+    solver = piqp.SparseSolver() if sparse else piqp.DenseSolver()
     s = solver.settings
     s.eps_abs = settings.eps_abs
     s.eps_rel = settings.eps_rel
@@ -56,9 +60,15 @@ def solve_qp(problem: QPProblem, settings) -> QPSolution:
     s.verbose = False
     G = p.G if p.G.shape[0] else None
     t0 = time.perf_counter()
+    if sparse:
+        Pm = sp.csc_matrix(np.triu(p.P))
+        Gm = None if G is None else sp.csc_matrix(G)
+    else:
+        Pm = np.asfortranarray(p.P)
+        Gm = None if G is None else np.asfortranarray(G)
     solver.setup(
-        np.asfortranarray(p.P), p.c, None, None, None if G is None else np.asfortranarray(G),
-        None if G is None else p.h_l, None if G is None else p.h_u, p.x_l, p.x_u,
+        Pm, p.c, None, None, Gm, None if G is None else p.h_l, None if G is None else p.h_u,
+        p.x_l, p.x_u,
     )
     status = solver.solve()
     elapsed = time.perf_counter() - t0
@@ -69,4 +79,6 @@ def solve_qp(problem: QPProblem, settings) -> QPSolution:
         iterations=int(res.info.iter),
         solve_time=elapsed,
         objective=float(res.info.primal_obj),
+        # the multipliers of h_l <= G v and G v <= h_u (>= 0), for callers that need them
+        info={"z_l": np.array(res.z_l, copy=True), "z_u": np.array(res.z_u, copy=True)},
     )

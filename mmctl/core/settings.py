@@ -10,6 +10,8 @@ from typing import Literal
 import numpy as np
 
 Formulation = Literal["reduced", "full"]
+CostDiscretization = Literal["exact", "paper", "sampled"]
+Terminal = Literal["care", "dare", "stage"]
 
 
 @dataclass(frozen=True)
@@ -31,10 +33,15 @@ class MPCSettings:
     u0_lower, u0_upper
         (m,) box U0 of the MPC input (25b).
     cost_discretization
-        ``"exact"`` (Van Loan ZOH equivalent of (13)) or ``"paper"`` (Ts * Gamma of (24)).
+        ``"exact"`` (Van Loan ZOH equivalent of (13)), ``"paper"`` (Ts * Gamma of (24)) or
+        ``"sampled"`` (the discrete-time design: sum_{k=0}^{Np-1} x_k^T Q x_k + u_k^T R u_k at
+        the samples, no Ts factor, as a discrete-time MPC such as do-mpc's writes it;
+        docs/paper-notes.md, "The discrete-time design mode").
     terminal
-        ``"care"`` (the paper: continuous ARE of (Abar, B, Qbar, R)) or ``"dare"`` (discrete ARE
-        of the discretised stage cost).
+        ``"care"`` (the paper: continuous ARE of (Abar, B, Qbar, R)), ``"dare"`` (discrete ARE
+        of the discretised stage cost, whichever ``cost_discretization`` gives) or ``"stage"``
+        (P = the state block Qd of the discrete stage weight, one more stage with zero input:
+        with ``sampled`` this is Q^alpha itself, do-mpc's usual ``mterm``).
     formulation
         ``"reduced"`` ((n-m)N+m states, the paper) or ``"full"`` (nN states).
     dynamics
@@ -65,8 +72,8 @@ class MPCSettings:
     x_upper: np.ndarray
     u0_lower: np.ndarray
     u0_upper: np.ndarray
-    cost_discretization: Literal["exact", "paper"] = "exact"
-    terminal: Literal["care", "dare"] = "care"
+    cost_discretization: CostDiscretization = "exact"
+    terminal: Terminal = "care"
     formulation: Formulation = "reduced"
     dynamics: Literal["sliding", "plant"] = "sliding"
     slack_penalty: float = 1e4
