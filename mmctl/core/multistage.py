@@ -56,9 +56,9 @@ from mmctl.core.qp import QPProblem, QPSolution, solve_qp
 ScenarioCost = Literal["mean", "max"]
 
 SPARSE_ABOVE = 80  # piqp's sparse solver for QPs with more columns (dense below: faster there)
-SQP_TOL = 1e-10  # stop when the predicted decrease of the merit is below this (unit cost)
+SQP_TOL = 1e-9  # stop when the predicted decrease of the merit is below this (unit cost)
 SQP_MAX_ITER = 50
-SQP_DELTA = 1e-3  # proximal weight on the tails of inactive scenarios (keeps the QP strictly convex)
+SQP_DELTA = 1e-7  # proximal weight on the tails of inactive scenarios (keeps the QP strictly convex)
 INACTIVE = 1e-6  # an epigraph multiplier below this: the scenario's row is not active
 
 
@@ -146,6 +146,9 @@ class MultistageMPC(MinMaxMPC):
         self._Hhat = 0.5 * (Hhat + np.transpose(Hhat, (0, 2, 1)))
         st = d.settings
         self._shared_mu = MuSolver(self._Hhat, tol_rel=st.mu_tol, max_iter=st.mu_max_iter)
+        # tighter than the min-max QP's: the scenario QPs are flat along late tail moves, where
+        # piqp's tolerance (on its preconditioned problem) left 1e-7 of suboptimality
+        self.qp_settings = QPSettings(1e-10, 1e-11, st.qp_max_iter)
         # piqp's sparse solver: a scenario's rows touch the shared moves and its own tail only
         self.sparse: bool | None = None  # None: by size (SPARSE_ABOVE)
         self.last_plans: np.ndarray | None = None  # (N, nu) each scenario's plan, last sample
@@ -233,12 +236,12 @@ class MultistageMPC(MinMaxMPC):
         if usable:
             v = np.clip(v, self._v_lower, self._v_upper)
             P = self.plans(v)
-            # the least slacks of the plans applied (none without a binding limit)
-            eps = np.zeros(cons.lower.shape) if inside else self.scenario_slacks(x, P)
+            eps = np.zeros(cons.lower.shape) if inside else out.eps  # the QP's slacks
             slack = float(eps.max()) if eps.size else 0.0
             status = "fallback" if rung else ("softened" if slack > st.slack_tol else "solved")
             self._plan_age = 0
             U = mu @ P  # the plan recorded (and shifted by the fallback): mu-weighted
+            U[: self._ks] = v[: self._ks]  # exactly the shared moves
             self.last_plans, self.last_slacks = P, eps
         else:
             U, rung = self._fallback_plan()
@@ -391,6 +394,16 @@ class MultistageMPC(MinMaxMPC):
                        cols if soft else np.zeros(0, dtype=int), st.slack_penalty / sigma,
                        st.slack_quadratic)
 
+    def _unscale(self, y: np.ndarray, p: _Scaled, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+        """(v, eps (N, R)) in the original units from the QP columns (v, eps kept)/sigma."""
+        cons = self.constraints
+        N, R = cons.lower.shape
+        eps = np.zeros(N * R)
+        ns = p.slack_rows.size
+        if ns:
+            eps[p.slack_rows] = np.clip(y[self.nv : self.nv + ns], 0.0, None) * sigma
+        return y[: self.nv] * sigma, eps.reshape(N, R)
+
     def _solve(self, qp: QPProblem) -> tuple[QPSolution, str]:
         """piqp, and the retry rung (fresh solver, looser tolerances, more iterations)."""
         st = self.design.settings
@@ -405,39 +418,51 @@ class MultistageMPC(MinMaxMPC):
     # ------------------------------------------------------------------------------------
     def _solve_limited(self, x, f, c, v0, mu0, sigma) -> _Outcome:
         """The scenario problem at a sample where some limit binds. The rows and bounds that
-        cannot bind are screened out; of the others, only those the current plan violates
-        are carried (starting from those v° violates), and a row the solution violates is
-        added before solving again: a solution that meets every row left out solves the
-        problem with them (its slacks there are zero)."""
+        cannot bind are screened out; of the others, only those that v° or the starting plan
+        (v° clipped into U0) violate are carried at first. If a solution violates a row left
+        out, every row that can bind is carried from then on; a solution that meets every row
+        left out solves the problem with them (its slacks there are zero)."""
         if self.scenario_cost == "mean":
             up_c, dn_c, keep_lo, keep_hi = self._screen_mean(x, v0, sigma)
         else:
             up_c, dn_c, keep_lo, keep_hi = self._screen_max(x, f, c, v0, sigma)
+        v = np.clip(v0, self._v_lower, self._v_upper)
         vu, vd = self._violated(x, v0, sigma)
-        up_w, dn_w = up_c & vu, dn_c & vd
+        cu, cd = self._violated(x, v, sigma)
+        work = {"up": up_c & (vu | cu), "dn": dn_c & (vd | cd), "full": False}
+
+        def problem() -> _Scaled:
+            return self._scaled(x, f, c, sigma, work["up"], work["dn"], keep_lo, keep_hi)
+
+        def widen(v_new: np.ndarray) -> _Scaled | None:
+            """The problem with every row that can bind if plan v_new (scaled) violates a row
+            left out, else None."""
+            if work["full"]:
+                return None
+            vu, vd = self._violated(x, v_new * sigma, sigma)
+            if not ((up_c & vu & ~work["up"]).any() or (dn_c & vd & ~work["dn"]).any()):
+                return None
+            work.update(up=up_c.copy(), dn=dn_c.copy(), full=True)
+            return problem()
+
         out = _Outcome()
-        v, lam = np.clip(v0, self._v_lower, self._v_upper), np.asarray(mu0, dtype=float)
-        for _ in range(up_c.size * 2 + 1):
-            p = self._scaled(x, f, c, sigma, up_w, dn_w, keep_lo, keep_hi)
-            if self.scenario_cost == "mean":
+        if self.scenario_cost == "mean":
+            p = problem()
+            ok = self._mean_qp(p, out)
+            if ok and (wide := widen(out.v)) is not None:
+                p = wide
                 ok = self._mean_qp(p, out)
-            else:
-                ok = self._sqp(p, v / sigma, lam, out)
-            if not ok:
-                return out
-            v, lam = out.v * sigma, out.lam
-            vu, vd = self._violated(x, v, sigma)
-            new_u, new_d = up_c & vu & ~up_w, dn_c & vd & ~dn_w
-            if not (new_u.any() or new_d.any()):
-                break
-            up_w |= new_u
-            dn_w |= new_d
-        out.v = v
+        else:
+            p = problem()
+            ok = self._sqp(p, widen, v / sigma, np.asarray(mu0, dtype=float), out)
+            p = out.problem
+        if not ok:
+            return out
+        out.v, out.eps = self._unscale(np.concatenate([out.v, out.e]), p, sigma)
         if self.scenario_cost == "max" and self._tl:
             inactive = np.nonzero(out.lam < INACTIVE)[0]
             if inactive.size:
-                self._own_tails(x, f, sigma, inactive, up_c, dn_c, up_w, dn_w, keep_lo,
-                                keep_hi, out)
+                self._own_tails(x, f, sigma, inactive, up_c, dn_c, keep_lo, keep_hi, out)
         return out
 
     def _mean_qp(self, p: _Scaled, out: _Outcome) -> bool:
@@ -459,17 +484,32 @@ class MultistageMPC(MinMaxMPC):
         out.rung = out.rung or rung
         if not _usable(sol, qp):
             return False
-        out.v, out.lam, out.usable = sol.x[:nv], self._w.copy(), True
+        out.v, out.e, out.lam, out.usable = sol.x[:nv], sol.x[nv:], self._w.copy(), True
         return True
 
-    def _sqp(self, p: _Scaled, v: np.ndarray, lam: np.ndarray, out: _Outcome) -> bool:
+    def _sqp(self, p: _Scaled, widen, v: np.ndarray, lam: np.ndarray, out: _Outcome) -> bool:
         """The epigraph problem of ``max`` over the rows of ``p`` (scaled) by SQP from the plan
-        v (module docstring); the result (scaled) and the multipliers go to ``out``."""
+        v (module docstring); the result (scaled), the multipliers and the problem solved go
+        to ``out``. ``widen(v)`` gives a problem with more rows when a QP's solution v violates
+        a row left out (the step is then not taken, the QP is solved again with them)."""
         N, nv = self.H.shape[0], self.nv
-        ns = p.slack_rows.size
-        k = p.G.shape[0]
-        Gv, Ge = p.G[:, :nv], p.G[:, nv:]
-        slack_col = np.nonzero(Ge)[1]  # each row has exactly one slack column (soft)
+        lam = lam.copy()
+        v = np.clip(v, p.v_l, p.v_u)
+
+        def setup(p: _Scaled):
+            ns, k = p.slack_rows.size, p.G.shape[0]
+            Gv, Ge = p.G[:, :nv], p.G[:, nv:]
+            slack_col = np.nonzero(Ge)[1]  # each row has exactly one slack column (soft)
+            G = np.zeros((k + N, nv + ns + 1))
+            G[:k, : nv + ns] = p.G
+            G[k:, -1] = -1.0
+            h_l = np.concatenate([p.h_l, np.full(N, -np.inf)])
+            x_l = np.concatenate([p.v_l, np.zeros(ns), [-np.inf]])
+            x_u = np.concatenate([p.v_u, np.full(ns, np.inf), [np.inf]])
+            cvec = np.concatenate([np.zeros(nv), np.full(ns, p.rho), [1.0]])
+            Pm = np.zeros((nv + ns + 1, nv + ns + 1))
+            Pm[nv : nv + ns, nv : nv + ns] = p.rho2 * np.eye(ns)
+            return ns, k, Gv, Ge, slack_col, G, h_l, x_l, x_u, cvec, Pm
 
         def least_slacks(v: np.ndarray) -> np.ndarray:
             e = np.zeros(ns)
@@ -484,22 +524,14 @@ class MultistageMPC(MinMaxMPC):
             J = self.scenario_costs(self.plans(v), p.f, p.c)
             return float(J.max() + p.rho * e.sum() + 0.5 * p.rho2 * (e @ e)), J
 
-        v = np.clip(v, p.v_l, p.v_u)
-        e = least_slacks(v)
-        val = Gv @ v + Ge @ e
-        feasible = bool(np.all(val <= p.h_u + 1e-12) and np.all(val >= p.h_l - 1e-12))
-        lam = lam.copy()
-        F, J = merit(v, e)
-        n_col = nv + ns + 1
-        G = np.zeros((k + N, n_col))
-        G[:k, : nv + ns] = p.G
-        G[k:, -1] = -1.0
-        h_l = np.concatenate([p.h_l, np.full(N, -np.inf)])
-        x_l = np.concatenate([p.v_l, np.zeros(ns), [-np.inf]])
-        x_u = np.concatenate([p.v_u, np.full(ns, np.inf), [np.inf]])
-        cvec = np.concatenate([np.zeros(nv), np.full(ns, p.rho), [1.0]])
-        Pm = np.zeros((n_col, n_col))
-        Pm[nv : nv + ns, nv : nv + ns] = p.rho2 * np.eye(ns)
+        def start(v: np.ndarray):
+            e = least_slacks(v)
+            val = Gv @ v + Ge @ e
+            ok = bool(np.all(val <= p.h_u + 1e-12) and np.all(val >= p.h_l - 1e-12))
+            return e, ok, *merit(v, e)
+
+        ns, k, Gv, Ge, slack_col, G, h_l, x_l, x_u, cvec, Pm = setup(p)
+        e, feasible, F, J = start(v)
         epi = np.arange(k, k + N)[:, None]
         converged = False
         it = 0
@@ -529,6 +561,12 @@ class MultistageMPC(MinMaxMPC):
                 return False
             y = sol.x
             v_new, e_new, z_new = y[:nv], np.clip(y[nv : nv + ns], 0.0, None), float(y[-1])
+            if (wide := widen(v_new)) is not None:  # a row left out binds: carry them all
+                p = wide
+                ns, k, Gv, Ge, slack_col, G, h_l, x_l, x_u, cvec, Pm = setup(p)
+                epi = np.arange(k, k + N)[:, None]
+                e, feasible, F, J = start(v)
+                continue
             zu = np.asarray(sol.info.get("z_u", np.zeros(0)))
             lam_new = np.clip(zu[k:], 0.0, None) if zu.size == k + N else lam
             lam_new = lam_new / lam_new.sum() if lam_new.sum() > 0 else np.full(N, 1.0 / N)
@@ -550,19 +588,22 @@ class MultistageMPC(MinMaxMPC):
                 converged = done
                 break
         out.sqp_iterations += it
-        out.v, out.lam, out.usable = v, lam, True
+        out.v, out.e, out.lam, out.usable, out.problem = v, e, lam, True, p
         out.converged = converged
         out.gap = float(J.max() - lam @ J)  # scaled; the step scales it back
         return True
 
-    def _own_tails(self, x, f, sigma, which, up_c, dn_c, up_w, dn_w, keep_lo, keep_hi,
+    def _own_tails(self, x, f, sigma, which, up_c, dn_c, keep_lo, keep_hi,
                    out: _Outcome) -> None:
-        """Replace the tails of scenarios ``which`` in ``out.v`` by each one's own optimum
-        given the shared moves: min sum_a J_a + p(eps^a) over those tails (one QP, with the
-        same row generation as the first step)."""
-        st = self.design.settings
+        """Replace the tails of scenarios ``which`` (inactive: mu_a = 0) in ``out.v`` by each
+        one's own optimum given the shared moves, among the optimal solutions of ``max``: min
+        sum_a J_a over those tails with each row relaxed by the slack ``max`` gave it (so the
+        slacks, hence the objective of ``max``, stay; the tail of ``max`` is feasible for it
+        and has J_a <= z, so the own optimum does too). One QP, rows added as in the first
+        step."""
         cons = self.constraints
         ks, tl = self._ks, self._tl
+        m, n = self.design.model.m, self.design.model.n
         R = cons.lower.shape[1]
         v = out.v
         s = v[:ks]
@@ -576,54 +617,42 @@ class MultistageMPC(MinMaxMPC):
             Hb[sl, sl] = Ha[ks:, ks:]
             q[sl] = (Ha[ks:, :ks] @ s + f[a, ks:]) / sigma
         free = cons.free(x) + np.einsum("arj,j->ar", cons.Gam[:, :, :ks], s)  # shared fixed
-        mine = np.zeros(cons.lower.shape[0], dtype=bool)
-        mine[which] = True
-        # the rows of the first shared_moves stages depend on the shared moves alone: fixed here
-        moving = np.zeros(R, dtype=bool)
-        moving[ks // self.design.model.m * self.design.model.n :] = True
-        rows = mine[:, None] & moving[None, :]
+        # rows of the first shared_moves stages depend on the shared moves alone: fixed here
+        rows = np.zeros((cons.lower.shape[0], R), dtype=bool)
+        rows[which, ks // m * n :] = True
         up_c, dn_c = up_c & rows, dn_c & rows
-        up_w, dn_w = up_w & rows, dn_w & rows
+        eps = out.eps + 1e-9 * sigma  # the slacks of max (and the QP's tolerance)
+        vu, vd = self._violated(x, v, sigma)
+        up_w, dn_w = up_c & (vu | (out.eps > 0)), dn_c & (vd | (out.eps > 0))
         lo = np.where(keep_lo[tails], self._v_lower[tails] / sigma, -np.inf)
         hi = np.where(keep_hi[tails], self._v_upper[tails] / sigma, np.inf)
-        soft = st.soft_constraints
-        for _ in range(up_c.size * 2 + 1):
+        for _ in range(2):  # the rows v's own-tail plan violates, then every row that can bind
             au, ru = np.nonzero(up_w)
             ad, rd = np.nonzero(dn_w)
             A, Rr = np.concatenate([au, ad]), np.concatenate([ru, rd])
-            k, ku = A.size, au.size
             pos = np.searchsorted(which, A)
-            cols, inv = np.unique(A * R + Rr, return_inverse=True)
-            ns = cols.size if soft else 0
-            G = np.zeros((k, nt + ns))
-            G[np.arange(k)[:, None], pos[:, None] * tl + np.arange(tl)] = cons.Gam[A, Rr][:, ks:]
-            if soft:
-                G[np.arange(ku), nt + inv[:ku]] = -1.0
-                G[ku + np.arange(k - ku), nt + inv[ku:]] = 1.0
-            h_l = np.full(k, -np.inf)
-            h_u = np.full(k, np.inf)
-            h_u[:ku] = (cons.upper[au, ru] - free[au, ru]) / sigma
-            h_l[ku:] = (cons.lower[ad, rd] - free[ad, rd]) / sigma
-            P = np.zeros((nt + ns, nt + ns))
-            P[:nt, :nt] = Hb
-            P[nt:, nt:] = st.slack_quadratic * np.eye(ns)
-            cvec = np.concatenate([q, np.full(ns, st.slack_penalty / sigma)])
-            qp = QPProblem(P, cvec, G, h_l, h_u, np.concatenate([lo, np.zeros(ns)]),
-                           np.concatenate([hi, np.full(ns, np.inf)]))
+            G = np.zeros((A.size, nt))
+            G[np.arange(A.size)[:, None], pos[:, None] * tl + np.arange(tl)] = \
+                cons.Gam[A, Rr][:, ks:]
+            h_l = np.full(A.size, -np.inf)
+            h_u = np.full(A.size, np.inf)
+            h_u[: au.size] = (cons.upper[au, ru] + eps[au, ru] - free[au, ru]) / sigma
+            h_l[au.size :] = (cons.lower[ad, rd] - eps[ad, rd] - free[ad, rd]) / sigma
+            qp = QPProblem(Hb, q, G, h_l, h_u, lo, hi)
             sol, _ = self._solve(qp)
             out.iterations += sol.iterations
             if not _usable(sol, qp):
-                return  # keep the tails of the first step (also optimal for max)
+                return  # keep the tails of max (optimal too)
             trial = v.copy()
-            trial[tails] = sol.x[:nt] * sigma
-            vu, vd = self._violated(x, trial, sigma)
-            new_u, new_d = up_c & vu & ~up_w, dn_c & vd & ~dn_w
+            trial[tails] = sol.x * sigma
+            X = self.predict_plans(x, trial)
+            with np.errstate(invalid="ignore"):
+                new_u = up_c & ~up_w & (X > cons.upper + eps)
+                new_d = dn_c & ~dn_w & (X < cons.lower - eps)
             if not (new_u.any() or new_d.any()):
                 out.v = trial
                 return
-            up_w |= new_u
-            dn_w |= new_d
-
+            up_w, dn_w = up_c.copy(), dn_c.copy()
 
 @dataclass
 class _Outcome:
@@ -635,6 +664,9 @@ class _Outcome:
     iterations: int = 0
     status: str = "unsolved"
     lam: np.ndarray | None = None
+    e: np.ndarray | None = None  # the slack columns of the problem solved (scaled)
+    eps: np.ndarray | None = None  # (N, R) the slacks, unscaled
+    problem: _Scaled | None = None
     sqp_iterations: int = 0
     converged: bool = True
     gap: float = 0.0
