@@ -86,3 +86,32 @@ def test_compare_into_an_existing_file_exits_2(tmp_path):
     res = CliRunner().invoke(app, ["compare", str(PAPER_CONFIG), "-c", "ism_minmax", "-o", str(f)])
     assert res.exit_code == 2, res.output
     assert "not a folder" in res.output and f.read_text() == "mine"
+
+
+@pytest.mark.parametrize("config", ["four_tank.yaml", "four_tank_nonlinear.yaml"])
+def test_every_controller_kind_runs_through_the_real_compare_cli(config, tmp_path):
+    """``mmctl compare -c <every kind>`` as a subprocess, on the linear multi-model and on the
+    physical (nonlinear) plant, short runs: every kind completes with an ordinary run folder."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    from mmctl.config import CONTROLLER_KINDS
+
+    out = tmp_path / "cmp"
+    res = subprocess.run([sys.executable, "-m", "mmctl", "compare", str(ROOT / "configs" / config),
+                          "-c", ",".join(CONTROLLER_KINDS), "-o", str(out), "-w", "2",
+                          "--set", "simulation.duration=45", "--set", "simulation.step=0.005"],
+                         capture_output=True, text=True, timeout=600, check=False)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    with (out / "compare.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["controller"] for r in rows] == list(CONTROLLER_KINDS)
+    for r in rows:
+        assert r["status"] == "ok", r
+        solved, softened, fallback, failed = map(int, r["samples"].split("/"))
+        assert solved + softened == 3 and fallback == failed == 0, r  # t = 0, 15, 30 s
+        assert float(r["time_per_sample_ms"]) > 0
+        s = json.loads((out / r["dir"] / "summary.json").read_text())
+        assert s["controller"] == r["controller"]

@@ -268,3 +268,46 @@ def test_mu_stays_on_the_simplex_along_the_paper_run(paper_raw, kind, cost):
             top = s.J_models.max()
             assert np.all(s.J_models[s.mu > 1e-3] >= top * (1 - 1e-6))
         assert np.array_equal(s.U[:2], s.u0)  # the shared first move
+
+
+@pytest.mark.parametrize("cost", ["mean", "max"])
+def test_the_fallback_ladder_of_the_scenario_mpc(paper_raw, monkeypatch, cost):
+    """A failed piqp solve: retried (rung retry, status fallback); if the retry fails too, the
+    shifted previous plan while it is younger than Np samples, then the held input (failed)."""
+    import mmctl.core.multistage as ms
+    from mmctl.core.qp import QPSolution
+
+    ctrl = from_config(paper_raw, "ism_multistage", cost)
+    x0 = np.array(paper_raw["x0"])  # U0 binds at x0 (the QP path)
+    first = ctrl.step(x0)
+    assert first.status == "softened" and first.rung == ""
+    real = ms.solve_qp
+    calls = []
+
+    def fail_first(qp, settings, sparse=False):
+        calls.append(settings.eps_abs)
+        if settings.eps_abs < 1e-8:  # the first solve; the retry has looser tolerances
+            return QPSolution(np.full(qp.c.size, np.nan), "numerics", 7, 0.0)
+        return real(qp, settings, sparse)
+
+    monkeypatch.setattr(ms, "solve_qp", fail_first)
+    s = ctrl.step(x0)
+    assert s.status == "fallback" and s.rung == "retry" and calls
+    assert np.allclose(s.u0, first.u0, atol=1e-6)
+
+    def fail(qp, settings, sparse=False):
+        return QPSolution(np.full(qp.c.size, np.nan), "numerics", 7, 0.0)
+
+    monkeypatch.setattr(ms, "solve_qp", fail)
+    Np = ctrl.design.settings.Np
+    prev = s.U
+    for k in range(Np):
+        s = ctrl.step(x0)
+        assert s.status == "fallback" and s.rung == "shifted_plan", k
+        m = ctrl.design.model.m
+        assert np.array_equal(s.u0, np.clip(prev[m : 2 * m], ctrl.constraints.u_lower[:m],
+                                            ctrl.constraints.u_upper[:m]))
+        prev = s.U
+    s = ctrl.step(x0)
+    assert s.status == "failed" and s.rung == "hold" and np.isnan(s.slack)
+    assert s.mu.min() >= 0 and abs(s.mu.sum() - 1) < 1e-12
