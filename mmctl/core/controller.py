@@ -194,6 +194,7 @@ class QPSettings:
     eps_abs: float = 1e-9
     eps_rel: float = 1e-10
     max_iter: int = MPCSettings.qp_max_iter  # one default: mpc.qp_max_iter
+    eps_gap: float | None = None  # piqp's duality-gap tolerances (abs and rel); None: piqp's
 
 
 class MinMaxMPC:

@@ -115,6 +115,8 @@ class MultistageMPC(MinMaxMPC):
         self._v_lower = np.concatenate([cons.u_lower[:ks], np.tile(cons.u_lower[ks:], N)])
         self._v_upper = np.concatenate([cons.u_upper[:ks], np.tile(cons.u_upper[ks:], N)])
         self._w = np.full(N, 1.0 / N)
+        # whether any state row is finite (without, only U0 can bind: no row machinery)
+        self._rows = bool(np.isfinite(cons.upper).any() or np.isfinite(cons.lower).any())
         # mean: the Hessian sum_a w_a S_a^T H_a S_a is constant; v° = K x without limits
         self._Hmean = self.hessian(self._w)
         L = np.linalg.cholesky(self._Hmean)
@@ -124,6 +126,8 @@ class MultistageMPC(MinMaxMPC):
         for a in range(N):
             Fv[self._idx[a]] += self._w[a] * self._Fx[a]
         self._Kmean = -self._Hmean_inv @ Fv
+        self._Sflat = np.zeros((N * nu, self.nv))  # (V_1; ...; V_N) = S v, stacked
+        self._Sflat[np.arange(N * nu), self._idx.ravel()] = 1.0
         self._Hinv_a = np.stack([self._Hmean_inv[np.ix_(i, i)] for i in self._idx])
         # x -> every scenario's predicted states under v° = K x, in one product
         self._Xmean = self._PhiX + np.einsum("arj,ajk->ark", cons.Gam,
@@ -146,9 +150,9 @@ class MultistageMPC(MinMaxMPC):
         self._Hhat = 0.5 * (Hhat + np.transpose(Hhat, (0, 2, 1)))
         st = d.settings
         self._shared_mu = MuSolver(self._Hhat, tol_rel=st.mu_tol, max_iter=st.mu_max_iter)
-        # tighter than the min-max QP's: the scenario QPs are flat along late tail moves, where
-        # piqp's tolerance (on its preconditioned problem) left 1e-7 of suboptimality
-        self.qp_settings = QPSettings(1e-10, 1e-11, st.qp_max_iter)
+        # tighter than the min-max QP's, the duality gap too: with piqp's default gap tolerance
+        # (1e-8) the first move at a sample where U0 binds was 2e-6 off the optimum
+        self.qp_settings = QPSettings(1e-10, 1e-11, st.qp_max_iter, eps_gap=1e-12)
         # piqp's sparse solver: a scenario's rows touch the shared moves and its own tail only
         self.sparse: bool | None = None  # None: by size (SPARSE_ABOVE)
         self.last_plans: np.ndarray | None = None  # (N, nu) each scenario's plan, last sample
@@ -216,10 +220,11 @@ class MultistageMPC(MinMaxMPC):
             v0 = self.lift(r.U, x)
             mu, value, gap, mu_it, mu_ok = r.mu, r.value, r.gap, r.iterations, r.converged
         t1 = time.perf_counter()
-        X0 = (self._Xmean @ x if self.scenario_cost == "mean" else self.predict_plans(x, v0))
         cons = self.constraints
-        inside = bool(np.all(v0 >= self._v_lower) and np.all(v0 <= self._v_upper)
-                      and np.all(X0 <= cons.upper) and np.all(X0 >= cons.lower))
+        inside = bool(np.all(v0 >= self._v_lower) and np.all(v0 <= self._v_upper))
+        if inside and self._rows:
+            X0 = self._Xmean @ x if self.scenario_cost == "mean" else self.predict_plans(x, v0)
+            inside = bool(np.all(X0 <= cons.upper) and np.all(X0 >= cons.lower))
         self.last_qp = None
         self.last_sqp_iterations = 0
         rung, iters, qp_status, usable, v = "", 0, "unconstrained", True, v0
@@ -274,6 +279,8 @@ class MultistageMPC(MinMaxMPC):
     def _box_rows(self, x: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
         """State rows that can bind for some plan in U0 (the range of Gam_a V over the box)."""
         cons = self.constraints
+        if not self._rows:
+            return np.zeros(cons.lower.shape, dtype=bool), np.zeros(cons.lower.shape, dtype=bool)
         base = cons.free(x) + cons.row_centre
         tiny = 1e-9 * sigma
         with np.errstate(invalid="ignore"):
@@ -286,6 +293,8 @@ class MultistageMPC(MinMaxMPC):
         """(N, R) masks of the upper and lower state rows the plans of v violate (beyond
         1e-9 sigma, the QP's tolerance)."""
         cons = self.constraints
+        if not self._rows:
+            return np.zeros(cons.lower.shape, dtype=bool), np.zeros(cons.lower.shape, dtype=bool)
         X = cons.free(x) + np.einsum("arj,aj->ar", cons.Gam, self.plans(v))
         tol = 1e-9 * sigma
         with np.errstate(invalid="ignore"):
@@ -300,7 +309,7 @@ class MultistageMPC(MinMaxMPC):
         Hm, Hinv = self._Hmean, self._Hmean_inv
         delta = np.inf
         for vf in self._candidates(x, v0):
-            eps = self.scenario_slacks(x, self.plans(vf))
+            eps = self.scenario_slacks(x, self.plans(vf)) if self._rows else np.zeros(0)
             if not st.soft_constraints and eps.max(initial=0.0) > 0.0:
                 continue
             dv = vf - v0
@@ -332,7 +341,7 @@ class MultistageMPC(MinMaxMPC):
         F_f = np.inf
         for vf in self._candidates(x, v0):
             P = self.plans(vf)
-            eps = self.scenario_slacks(x, P)
+            eps = self.scenario_slacks(x, P) if self._rows else np.zeros(0)
             if not st.soft_constraints and eps.max(initial=0.0) > 0.0:
                 continue
             F_f = min(F_f, float(self.scenario_costs(P, f, c).max()) + self._penalty(eps))
@@ -370,6 +379,12 @@ class MultistageMPC(MinMaxMPC):
         cons = self.constraints
         R = cons.lower.shape[1]
         nv = self.nv
+        v_l = np.where(keep_lo, self._v_lower / sigma, -np.inf)
+        v_u = np.where(keep_hi, self._v_upper / sigma, np.inf)
+        if not (up.any() or dn.any()):  # U0 alone
+            return _Scaled(f / sigma, c / sigma**2, np.zeros((0, nv)), np.zeros(0), np.zeros(0),
+                           v_l, v_u, np.zeros(0, dtype=int), st.slack_penalty / sigma,
+                           st.slack_quadratic)
         free = cons.free(x) / sigma
         au, ru = np.nonzero(up)
         ad, rd = np.nonzero(dn)
@@ -388,8 +403,6 @@ class MultistageMPC(MinMaxMPC):
         h_u = np.full(k, np.inf)
         h_u[:ku] = cons.upper[au, ru] / sigma - free[au, ru]
         h_l[ku:] = cons.lower[ad, rd] / sigma - free[ad, rd]
-        v_l = np.where(keep_lo, self._v_lower / sigma, -np.inf)
-        v_u = np.where(keep_hi, self._v_upper / sigma, np.inf)
         return _Scaled(f / sigma, c / sigma**2, G, h_l, h_u, v_l, v_u,
                        cols if soft else np.zeros(0, dtype=int), st.slack_penalty / sigma,
                        st.slack_quadratic)
@@ -411,7 +424,7 @@ class MultistageMPC(MinMaxMPC):
         sol = solve_qp(qp, self.qp_settings, sparse)
         if _usable(sol, qp) or not st.qp_retry:
             return sol, ""
-        retry = solve_qp(qp, QPSettings(1e-7, 1e-8, st.qp_retry_max_iter), sparse)
+        retry = solve_qp(qp, QPSettings(1e-7, 1e-8, st.qp_retry_max_iter, 1e-9), sparse)
         retry.iterations += sol.iterations
         return (retry, "retry") if _usable(retry, qp) else (sol, "")
 
@@ -469,14 +482,16 @@ class MultistageMPC(MinMaxMPC):
         """min 1/2 v^T H_w v + f_w^T v + p(eps) over the rows of ``p`` (scaled)."""
         ns = p.slack_rows.size
         nv = self.nv
-        Pm = np.zeros((nv + ns, nv + ns))
-        Pm[:nv, :nv] = self._Hmean
-        Pm[nv:, nv:] = p.rho2 * np.eye(ns)
-        fm = np.zeros(nv)
-        np.add.at(fm, self._idx, self._w[:, None] * p.f)
-        qp = QPProblem(Pm, np.concatenate([fm, np.full(ns, p.rho)]), p.G, p.h_l, p.h_u,
-                       np.concatenate([p.v_l, np.zeros(ns)]),
-                       np.concatenate([p.v_u, np.full(ns, np.inf)]))
+        fm = (self._w[:, None] * p.f).ravel() @ self._Sflat  # sum_a w_a S_a^T f_a
+        if ns:
+            Pm = np.zeros((nv + ns, nv + ns))
+            Pm[:nv, :nv] = self._Hmean
+            Pm[nv:, nv:] = p.rho2 * np.eye(ns)
+            qp = QPProblem(Pm, np.concatenate([fm, np.full(ns, p.rho)]), p.G, p.h_l, p.h_u,
+                           np.concatenate([p.v_l, np.zeros(ns)]),
+                           np.concatenate([p.v_u, np.full(ns, np.inf)]))
+        else:
+            qp = QPProblem(self._Hmean, fm, p.G, p.h_l, p.h_u, p.v_l, p.v_u)
         self.last_qp = qp
         sol, rung = self._solve(qp)
         out.iterations += sol.iterations

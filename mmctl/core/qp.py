@@ -48,15 +48,18 @@ class QPSolution:
 
 def solve_qp(problem: QPProblem, settings, sparse: bool = False) -> QPSolution:
     """Solve ``problem`` once with a fresh piqp dense solver (``settings``: eps_abs, eps_rel,
-    max_iter), or its sparse solver (``sparse``: for structured problems such as the scenario
-    QPs, whose rows touch one scenario each). Rows of G and bounds that are infinite on both
-    sides are not passed."""
+    max_iter and, if it has one that is not None, eps_gap for the duality gap), or its sparse
+    solver (``sparse``: for structured problems such as the scenario QPs, whose rows touch one
+    scenario each). Rows of G and bounds that are infinite on both sides are not passed."""
     p = problem
     solver = piqp.SparseSolver() if sparse else piqp.DenseSolver()
     s = solver.settings
     s.eps_abs = settings.eps_abs
     s.eps_rel = settings.eps_rel
     s.max_iter = settings.max_iter
+    gap = getattr(settings, "eps_gap", None)
+    if gap is not None:
+        s.eps_duality_gap_abs = s.eps_duality_gap_rel = gap
     s.verbose = False
     G = p.G if p.G.shape[0] else None
     t0 = time.perf_counter()
