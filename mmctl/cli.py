@@ -438,7 +438,8 @@ def compare(
     config: ConfigArg,
     controllers: Annotated[str, typer.Option("--controllers", "-c", help="Comma-separated "
                            "controller kinds: ism_minmax, ism_minmax_full, ism_minmax_exact, "
-                           "minmax, ism_nominal, nominal.")] = "ism_minmax,minmax,ism_nominal,nominal",
+                           "minmax, ism_nominal, nominal, multistage, "
+                           "ism_multistage.")] = "ism_minmax,minmax,ism_nominal,nominal",
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Comparison folder (default: "
                    "a new folder under runs/).")] = None,
     set_: SetOpt = None,

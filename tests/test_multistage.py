@@ -311,3 +311,21 @@ def test_the_fallback_ladder_of_the_scenario_mpc(paper_raw, monkeypatch, cost):
     s = ctrl.step(x0)
     assert s.status == "failed" and s.rung == "hold" and np.isnan(s.slack)
     assert s.mu.min() >= 0 and abs(s.mu.sum() - 1) < 1e-12
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_own_tails_never_raise_the_worst_case_above_the_minmax(seed):
+    """Where the max sits: the paper's min-max takes one plan for every model (min_U max_a
+    J_a(U)); the scenario MPC lets each scenario its own tail, so its worst-case value is at
+    most the min-max value (each scenario's tail may copy the shared plan), and the mean is at
+    most the max."""
+    d, rng = _binding_design(seed)
+    ms_max, ms_mean, exact = MultistageMPC(d, "max"), MultistageMPC(d, "mean"), ExactMinMaxMPC(d)
+    for x in _states(rng, d.model.n, 5):
+        for c in (ms_max, ms_mean, exact):
+            c.reset()
+        a, b, e = ms_max.step(x), ms_mean.step(x), exact.step(x)
+        if "softened" in (a.status, b.status, e.status):
+            continue
+        assert a.J <= e.J_models.max() * (1 + 1e-7)
+        assert b.J <= a.J * (1 + 1e-7)  # the mean of the mean-optimal plans <= max-optimal max
