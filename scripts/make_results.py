@@ -4,9 +4,10 @@
 
 Nothing in docs/results.md is written by hand: every number and figure comes from the runs
 this script makes (about two minutes on two cores; --quick shortens every run for tests).
-Sections: all controller kinds on the paper's example; the exact constrained min-max against
-the paper's two-stage method along one trajectory; the linear against the nonlinear plant;
-the payoff of the reduction (17)-(22) for N = 2..32 models.
+Sections: the paper's controller and its baselines on the paper's example; the exact
+constrained min-max against the paper's two-stage method along one trajectory; the linear
+against the nonlinear plant; the payoff of the reduction (17)-(22) for N = 2..32 models; the
+paper's controller against scenario MPC with and without ISM (and do-mpc on the same problem).
 """
 
 from __future__ import annotations
@@ -29,12 +30,16 @@ sys.path.insert(0, str(ROOT))
 
 from mmctl import __version__  # noqa: E402
 from mmctl.comparison import markdown_table, run_compare  # noqa: E402
-from mmctl.config import CONTROLLER_KINDS, read_yaml, uses_ism, validate  # noqa: E402
+from mmctl.config import read_yaml, uses_ism, validate  # noqa: E402
 from mmctl.rundir import _git_commit  # noqa: E402
 
 PAPER = ROOT / "configs" / "four_tank.yaml"
 NONLINEAR = ROOT / "configs" / "four_tank_nonlinear.yaml"
 COMMAND = "python scripts/make_results.py"
+# section 1: the paper's controller and its min-max/nominal baselines (scenario MPC: section 5)
+PAPER_KINDS = ("ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax", "ism_nominal",
+               "nominal")
+SCENARIO_KINDS = ("ism_minmax", "multistage", "ism_multistage", "minmax")
 
 
 def fmt(v: float, spec: str = ".3g") -> str:
@@ -55,7 +60,7 @@ def section_controllers(work: Path, img: Path, workers: int, quick: bool) -> tup
     from mmctl.trace import read_trace
 
     out = work / "compare_paper"
-    res = run_compare(shorten(read_yaml(PAPER), quick), list(CONTROLLER_KINDS), out, str(PAPER),
+    res = run_compare(shorten(read_yaml(PAPER), quick), list(PAPER_KINDS), out, str(PAPER),
                       workers=workers, stream=open(os.devnull, "w"))
     for sig in ("x", "u0", "s", "J"):
         shutil.copy(out / f"compare_{sig}.png", img / f"paper_compare_{sig}.png")
@@ -79,9 +84,9 @@ def section_controllers(work: Path, img: Path, workers: int, quick: bool) -> tup
     fin_ex = fmt(float(rows["ism_minmax_exact"]["final_norm_x"]))
     fin_paper = fmt(float(rows["ism_minmax"]["final_norm_x"]))
 
-    text = f"""## 1. Every controller on the paper's example
+    text = f"""## 1. The paper's controller and its baselines on the paper's example
 
-`mmctl compare configs/four_tank.yaml --controllers {",".join(CONTROLLER_KINDS)}`: the same
+`mmctl compare configs/four_tank.yaml --controllers {",".join(PAPER_KINDS)}`: the same
 plant (the switched linear multi-model, alpha = 1, 3, 2, 4, 1), disturbance, x0, weights and
 boxes for all. Without an ISM (`minmax`, `nominal`) the MPC predicts with the plant models
 A^alpha and meets the matched disturbance unaided; `ism_nominal` and `nominal` use model
@@ -468,6 +473,151 @@ controller steps through {steps} states x0 0.85^k (median times).
 """
 
 
+# ------------------------------------------------------------------------ 5. scenario MPC
+def section_scenario(work: Path, img: Path, workers: int, quick: bool) -> str:
+    from mmctl.comparison import COLUMNS
+
+    base = shorten(read_yaml(PAPER), quick)
+    out = work / "compare_scenario"
+    res = run_compare(base, list(SCENARIO_KINDS), out, str(PAPER), workers=workers,
+                      stream=open(os.devnull, "w"))
+    for sig in ("x", "u0", "J"):
+        shutil.copy(out / f"compare_{sig}.png", img / f"scenario_compare_{sig}.png")
+    worst = copy.deepcopy(base)
+    worst["controller"] = {"scenario_cost": "max"}
+    out_max = work / "compare_scenario_max"
+    res_max = run_compare(worst, ["multistage", "ism_multistage"], out_max, str(PAPER),
+                          workers=workers, stream=open(os.devnull, "w"))
+    rows = {r["controller"]: r for r in res.rows}
+    for r in res_max.rows:
+        rows[f"{r['controller']} (max)"] = {**r, "controller": f"{r['controller']} (max)"}
+    order = ["ism_minmax", "ism_multistage", "ism_multistage (max)", "minmax", "multistage",
+             "multistage (max)"]
+    table = markdown_table([rows[k] for k in order])
+    assert [c[0] for c in COLUMNS][:2] == ["controller", "status"]
+
+    def val(k: str, key: str = "ise") -> float:
+        return float(rows[k][key])
+
+    def ratio(a: str, b: str) -> str:
+        return fmt(val(a) / val(b), ".4g")
+
+    def ms(k: str) -> str:
+        return fmt(val(k, "time_per_sample_ms"), ".2f")
+
+    from mmctl.trace import read_trace
+
+    mu_p = read_trace(out / rows["ism_minmax"]["dir"] / "traces.h5").mpc["mu"]
+    mu_s = read_trace(out_max / rows["ism_multistage (max)"]["dir"] / "traces.h5").mpc["mu"]
+    same_worst = int((mu_p.argmax(axis=1) == mu_s.argmax(axis=1)).sum())
+    n_samples = len(mu_p)
+    worst_models = sorted({int(i) + 1 for i in mu_p.argmax(axis=1)})
+
+    def qp_samples(k: str) -> int:
+        folder = out_max if k.endswith("(max)") else out
+        st = read_trace(folder / rows[k]["dir"] / "traces.h5").mpc["qp_status"]
+        return int(sum(str(q) != "unconstrained" for q in st))
+
+    binding = ", ".join(f"`{k}` {qp_samples(k)}" for k in order) + f" of {n_samples}"
+    close = max(abs(val("ism_multistage") / val("ism_minmax") - 1),
+                abs(val("multistage") / val("minmax") - 1),
+                abs(val("ism_multistage (max)") / val("ism_minmax") - 1),
+                abs(val("multistage (max)") / val("minmax") - 1))
+    verdict = ("regulates as" if close < 0.01 else "comes within 5 % of" if close < 0.05
+               else "differs by more than 5 % in ISE from")
+
+    peer = _peer_line(quick)
+    cfg = validate(base)
+    m, N, Np = cfg.m, cfg.N, cfg.cfg.mpc.Np
+    return f"""## 5. The paper's controller against scenario MPC
+
+`mmctl compare configs/four_tank.yaml --controllers {",".join(SCENARIO_KINDS)}`, and the
+two scenario kinds again with `--set controller.scenario_cost=max`: the same plant, disturbance,
+schedule, x0, weights and boxes (the paper's exact cost and CARE terminal for all). The scenario
+MPC is do-mpc's robust multi-stage MPC with robust horizon 1 (the first move shared by the four
+scenarios, each scenario its own moves after it; docs/paper-notes.md, "Scenario MPC"):
+`mean` weighs the scenarios equally (do-mpc's), `max` takes the worst one. Without ISM
+(`minmax`, `multistage`) the MPC predicts with the plant models A^alpha and meets the matched
+disturbance unaided; with ISM it predicts with the sliding dynamics Abar^alpha.
+
+{table}
+Columns as in section 1 (ISE = int ||x||^2 dt and the efforts over every fine step, the
+violations of the active model's box and of every model's box, time per sample = mean
+controller wall time per MPC sample).
+
+Read from the table:
+- with the ISM: ISE of `ism_multistage` / `ism_minmax` = {ratio("ism_multistage", "ism_minmax")}
+  (mean) and {ratio("ism_multistage (max)", "ism_minmax")} (max); without it, `multistage` /
+  `minmax` = {ratio("multistage", "minmax")} (mean) and {ratio("multistage (max)", "minmax")}
+  (max). On this example the scenario MPC {verdict} the paper's min-max. The worst scenario of
+  `max` is the paper's worst model at {same_worst} of {n_samples} samples (mu one-hot on model
+  {", ".join(map(str, worst_models))} in both): letting each scenario its own tail after the
+  first move then changes the first move little;
+- the ISM pays as much for the scenario MPC as for the min-max: ISE without / with ISM is
+  {ratio("multistage", "ism_multistage")} for the scenario MPC (mean), {ratio("minmax", "ism_minmax")}
+  for the min-max; neither MPC models the matched disturbance, whose mean is not zero (final
+  norm(x) {fmt(val("multistage", "final_norm_x"))} without ISM,
+  {fmt(val("ism_multistage", "final_norm_x"))} with);
+- time per sample: the scenario QP has the shared move and every scenario's tail as variables
+  ({m + N * m * (Np - 1)} instead of {m * Np} on the example), and `max` is an epigraph problem
+  solved by SQP (a few QPs where a limit binds). `ism_multistage`: {ms("ism_multistage")} ms (max:
+  {ms("ism_multistage (max)")} ms), the paper's controller {ms("ism_minmax")} ms; without ISM
+  `multistage` {ms("multistage")} ms (max: {ms("multistage (max)")} ms), `minmax` {ms("minmax")}
+  ms. Samples at which a limit binds (a QP is solved; the others take the unconstrained
+  solution): {binding}.
+{peer}
+
+A Monte Carlo study over seeded disturbances and switching signals is being built (the
+uncertainty and ensemble work); when it exists this section can be extended with the spread of
+these metrics over the ensemble instead of the one run of the example.
+
+![states](img/results/scenario_compare_x.png)
+![MPC input](img/results/scenario_compare_u0.png)
+![cost](img/results/scenario_compare_J.png)
+"""
+
+
+def _peer_line(quick: bool) -> str:
+    """do-mpc on the scenario problem (mmctl/peers.py), when it is installed."""
+    try:
+        import warnings
+
+        warnings.filterwarnings("ignore")
+        from mmctl.experiment import build
+        from mmctl.peers import (
+            comparable_controller,
+            dompc_controller,
+            dompc_first_move,
+            peer_config,
+            run_states,
+        )
+    except ImportError:
+        return "- do-mpc is not installed: its comparison is not part of this document."
+    raw = peer_config(samples=20)
+    exp = build(validate(raw))
+    states = run_states(raw)
+    ours, theirs = comparable_controller(exp), dompc_controller(exp)
+    err, t_ours, t_theirs = [], [], []
+    us = []
+    for x in states:
+        t0 = time.perf_counter()
+        us.append(ours.step(x).u0)
+        t_ours.append(time.perf_counter() - t0)
+    for x, u in zip(states, us, strict=True):
+        t0 = time.perf_counter()
+        ut = dompc_first_move(theirs, x)
+        t_theirs.append(time.perf_counter() - t0)
+        err.append(float(np.linalg.norm(u - ut) / np.linalg.norm(ut)))
+    import do_mpc
+
+    return f"""- checked against do-mpc {do_mpc.__version__} on the discrete-time form of the same
+  problem (`multistage` with `mpc.cost_discretization: sampled`, `mpc.terminal: stage`, no state
+  bounds; tests/test_peers.py): at the 20 sampled states of that run the first moves agree to
+  {max(err):.1e} (relative), and a sample takes {1e3 * statistics.median(t_ours):.3f} ms in mmctl
+  against {1e3 * statistics.median(t_theirs):.2f} ms in do-mpc's `make_step` (IPOPT), medians
+  (`python benchmarks/bench_peers.py` times it properly, with the states where U0 binds)."""
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "docs", help="where results.md and img/results go")
@@ -491,6 +641,7 @@ def main() -> None:
         s2 = section_exact(paper_trace, img, args.quick)
         s3 = section_nonlinear(work, img, args.quick)
         s4 = section_reduction(img, args.quick)
+        s5 = section_scenario(work, img, args.workers, args.quick)
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -504,7 +655,7 @@ wall-clock on that machine and move by 10-30 % between runs; every other number 
 reproducible to the digits shown (the chattering ISM moves the last digits of final norm(x)).
 
 """
-    (args.out / "results.md").write_text(head + "\n".join([s1, s2, s3, s4]), encoding="utf-8")
+    (args.out / "results.md").write_text(head + "\n".join([s1, s2, s3, s4, s5]), encoding="utf-8")
     print(f"wrote {args.out / 'results.md'} and {img} in {took:.0f} s")
 
 

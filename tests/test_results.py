@@ -8,8 +8,9 @@ import sys
 
 from conftest import ROOT
 
-SECTIONS = ("## 1. Every controller", "## 2. The exact constrained min-max",
-            "## 3. The linear multi-model against the nonlinear plant", "## 4. The payoff of the reduction")
+SECTIONS = ("## 1. The paper's controller and its baselines", "## 2. The exact constrained min-max",
+            "## 3. The linear multi-model against the nonlinear plant", "## 4. The payoff of the reduction",
+            "## 5. The paper's controller against scenario MPC")
 
 
 def check_document(path) -> None:
