@@ -58,7 +58,8 @@ ScenarioCost = Literal["mean", "max"]
 SPARSE_ABOVE = 80  # piqp's sparse solver for QPs with more columns (dense below: faster there)
 SQP_TOL = 1e-9  # stop when the predicted decrease of the merit is below this (unit cost)
 SQP_MAX_ITER = 50
-SQP_DELTA = 1e-7  # proximal weight on the tails of inactive scenarios (keeps the QP strictly convex)
+SQP_DELTA = 1e-3  # a multiplier below this: the scenario's tail follows the shared moves
+SQP_FOLLOW = 1e-6  # weight of that follow term (small: the tails stay free for their slacks)
 INACTIVE = 1e-6  # an epigraph multiplier below this: the scenario's row is not active
 
 
@@ -148,6 +149,9 @@ class MultistageMPC(MinMaxMPC):
             self._tail_s = np.zeros((N, 0, ks))
             self._tail_x = np.zeros((N, 0, self._Fx.shape[2]))
         self._Hhat = 0.5 * (Hhat + np.transpose(Hhat, (0, 2, 1)))
+        # M_b of _tail_follow, in the coordinates of V_b
+        self._follow = np.stack([H[b][ks:, :].T @ np.linalg.solve(H[b][ks:, ks:], H[b][ks:, :])
+                                 for b in range(N)]) if tl else np.zeros((N, nu, nu))
         st = d.settings
         self._shared_mu = MuSolver(self._Hhat, tol_rel=st.mu_tol, max_iter=st.mu_max_iter)
         # tighter than the min-max QP's, the duality gap too: with piqp's default gap tolerance
@@ -554,12 +558,8 @@ class MultistageMPC(MinMaxMPC):
             P = self.plans(v)
             grad = np.einsum("aij,aj->ai", self.H, P) + p.f  # (N, nu): dJ_a/dV_a
             W = self.hessian(lam)
-            if self._tl:  # the tails of inactive scenarios: a small proximal weight
-                reg = np.clip(SQP_DELTA - lam, 0.0, None)
-                ks = self._ks
-                for a in np.nonzero(reg)[0]:
-                    t = self._idx[a][ks:]
-                    W[np.ix_(t, t)] += reg[a] * self.H[a][ks:, ks:]
+            if self._tl:  # the tails of (nearly) inactive scenarios follow the shared moves
+                W += self._tail_follow(lam)
             Pm[:nv, :nv] = W
             cvec[:nv] = -W @ v
             G[k:, :nv] = 0.0
@@ -607,6 +607,23 @@ class MultistageMPC(MinMaxMPC):
         out.converged = converged
         out.gap = float(J.max() - lam @ J)  # scaled; the step scales it back
         return True
+
+    def _tail_follow(self, lam: np.ndarray) -> np.ndarray:
+        """The curvature the SQP gives the tails of scenarios with a small multiplier lambda_b
+        (< SQP_DELTA), whose exact Lagrangian curvature lambda_b H_b vanishes: SQP_FOLLOW times
+        M_b = [H_0t; H_tt] H_tt^-1 [H_t0, H_tt] of J_b's Hessian. Its quadratic form
+        (H_t0 ds + H_tt dt)^T H_tt^-1 (H_t0 ds + H_tt dt) vanishes when the tail makes the
+        scenario's own optimal response dt = -H_tt^-1 H_t0 ds to a change ds of the shared moves:
+        such a tail follows the shared moves (its scenario does not become the worst one by being
+        left behind), the QP stays strictly convex, the Hessian of the shared moves after the
+        tails are minimised out stays the exact one (sum_a lambda_a H_a), and with the small
+        weight the tail is otherwise free to lower its slacks in one step (a weight of one made
+        it creep there over tens of iterations on the battery)."""
+        M = np.zeros((self.nv, self.nv))
+        for b in np.nonzero(lam < SQP_DELTA)[0]:
+            i = self._idx[b]
+            M[np.ix_(i, i)] += SQP_FOLLOW * (1.0 - lam[b] / SQP_DELTA) * self._follow[b]
+        return M
 
     def _own_tails(self, x, f, sigma, which, up_c, dn_c, keep_lo, keep_hi,
                    out: _Outcome) -> None:
