@@ -48,6 +48,8 @@ MAX_FINE_STEPS = 2_000_000_000
 # n * N * Np: the rows of the stacked predictions of all models; with m <= n the condensed
 # design holds about 8 * N * (Np n) * (Np m) bytes, which this keeps under ~1 GB
 MAX_PREDICTION_ROWS = 20_000
+# the scenario kinds' decision variables m + N m (Np - 1): dense matrices of them (~72 MB each)
+MAX_SCENARIO_VARIABLES = 3_000
 MAX_TRACE_BYTES = 20 * 10**9  # refused beyond this (or the free disk) unless --force
 TRACE_KEYS = "simulation.duration, simulation.step, simulation.record_every"
 
@@ -414,6 +416,14 @@ class Config(Dimensions):
             raise ConfigError("mpc.Np", f"n * N * mpc.Np <= {MAX_PREDICTION_ROWS} (the size of "
                               f"the condensed design; n = {self.n} states, N = {self.N} models)",
                               f"{self.n} * {self.N} * {mp.Np} = {rows}")
+        if c.controller.kind in SCENARIO_KINDS:
+            nv = self.m + self.N * self.m * (mp.Np - 1)
+            if nv > MAX_SCENARIO_VARIABLES:
+                raise ConfigError("mpc.Np", f"m + N m (mpc.Np - 1) <= {MAX_SCENARIO_VARIABLES} "
+                                  f"for controller.kind {c.controller.kind} (the scenario QP's "
+                                  "moves: the shared first move and every scenario's own; its "
+                                  f"dense Hessian; m = {self.m}, N = {self.N})",
+                                  f"{self.m} + {self.N} * {self.m} * {mp.Np - 1} = {nv}")
 
     def trace_bytes(self) -> int:
         """The estimated size of traces.h5: 8 bytes a value (alpha 2) of each recorded fine

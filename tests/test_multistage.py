@@ -329,3 +329,22 @@ def test_own_tails_never_raise_the_worst_case_above_the_minmax(seed):
             continue
         assert a.J <= e.J_models.max() * (1 + 1e-7)
         assert b.J <= a.J * (1 + 1e-7)  # the mean of the mean-optimal plans <= max-optimal max
+
+
+def test_a_scenario_problem_too_large_is_a_config_error_naming_mpc_np(paper_raw):
+    from mmctl.config import MAX_SCENARIO_VARIABLES
+    from mmctl.errors import ConfigError
+
+    raw = copy.deepcopy(paper_raw)
+    raw["controller"] = {"kind": "multistage"}
+    raw["mpc"]["Np"] = 200  # 2 + 4 * 2 * 199 moves
+    assert 2 + 8 * 199 <= MAX_SCENARIO_VARIABLES  # this one is allowed
+    validate(raw)
+    raw["plant"]["operating_points"] = raw["plant"]["operating_points"] * 4  # N = 16
+    raw["mpc"]["x_bounds"] = raw["mpc"]["x_bounds"] * 4
+    raw["mpc"]["u0_bounds"] = raw["mpc"]["u0_bounds"] * 4
+    raw["mpc"]["Np"] = 120
+    with pytest.raises(ConfigError, match=r"mpc\.Np"):
+        validate(raw)
+    raw["controller"] = {"kind": "ism_minmax"}  # the min-max QP has m Np moves: fine
+    validate(raw)
