@@ -22,12 +22,18 @@ The ``max`` problem has quadratic epigraph rows, so it is a convex QCQP, not a Q
 solved by sequential quadratic programming: each iterate is a real QP in (v, eps, z) with the
 epigraph rows linearised at the current plan, J_a(v_k) + g_a^T (v - v_k) <= z, and the
 Lagrangian Hessian sum_a lambda_a H_a (the multipliers lambda of the previous QP) as its
-Hessian; a backtracking line search on the convex merit max_a J_a + p keeps every iterate
-feasible and descending, and near the solution the full Newton steps converge fast. The
+Hessian, the tails of scenarios with lambda_a ~ 0 following the shared moves
+(:meth:`MultistageMPC._tail_follow`); a backtracking line search on the convex merit
+max_a J_a + p keeps every iterate feasible and descending, and near the solution the full
+Newton steps converge fast (two QPs a constrained sample on the paper example). The
 epigraph multipliers sum to one (stationarity in z) and are recorded as mu. Without an active
 limit the unconstrained ``max`` is a min-max over u_0 alone (each tail is optimal for its own
 scenario): the projected-Newton solver of (27) (:class:`~mmctl.core.minmax.MuSolver`) on the
 Schur complements of the tails gives u_0 and mu with its duality-gap certificate.
+
+At a sample where some limit binds, the rows and bounds that cannot bind are screened out and
+the rest carried as a solution needs them (:meth:`MultistageMPC._solve_limited`); piqp solves
+every QP (dense up to SPARSE_ABOVE columns, sparse above).
 
 The tails of scenarios whose epigraph row is not active (mu_a = 0) are not determined by the
 ``max`` problem (any tail with J_a <= z is optimal); mmctl reports the canonical one, each such
@@ -44,6 +50,7 @@ from the paper's min-max (where the max sits) and what mu means here.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -54,6 +61,8 @@ from mmctl.core.minmax import MuSolver
 from mmctl.core.qp import QPProblem, QPSolution, solve_qp
 
 ScenarioCost = Literal["mean", "max"]
+# (up, dn, keep_lo, keep_hi): the state rows (N, R) and the bounds of U0 on v that can bind
+_Screen = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 SPARSE_ABOVE = 80  # piqp's sparse solver for QPs with more columns (dense below: faster there)
 SQP_TOL = 1e-9  # stop when the predicted decrease of the merit is below this (unit cost)
@@ -304,7 +313,7 @@ class MultistageMPC(MinMaxMPC):
         with np.errstate(invalid="ignore"):
             return X > cons.upper + tol, X < cons.lower - tol
 
-    def _screen_mean(self, x, v0, sigma):
+    def _screen_mean(self, x: np.ndarray, v0: np.ndarray, sigma: float) -> _Screen:
         """Rows and bounds that can bind at the optimum of ``mean``: the ellipsoid test of
         :class:`MinMaxMPC` with the constant Hessian H_w = sum_a w_a S_a^T H_a S_a (the mean
         objective is J_w(v°) + 1/2 (v - v°)^T H_w (v - v°) plus the slack terms)."""
@@ -332,7 +341,8 @@ class MultistageMPC(MinMaxMPC):
             up, dn = _within_reach(up, dn, a_i, r_i, X0[a_i, r_i], w, cons, tiny)
         return up, dn, keep_lo, keep_hi
 
-    def _screen_max(self, x, f, c, v0, sigma):
+    def _screen_max(self, x: np.ndarray, f: np.ndarray, c: np.ndarray, v0: np.ndarray,
+                    sigma: float) -> _Screen:
         """Rows and bounds that can bind at the optimum of ``max``. Every scenario's cost at the
         optimum is at most the objective F_f of a candidate plan (with its least slacks), so
         V_a* lies in the ellipsoid J_a(V) <= F_f around the scenario's own unconstrained
@@ -433,7 +443,8 @@ class MultistageMPC(MinMaxMPC):
         return (retry, "retry") if _usable(retry, qp) else (sol, "")
 
     # ------------------------------------------------------------------------------------
-    def _solve_limited(self, x, f, c, v0, mu0, sigma) -> _Outcome:
+    def _solve_limited(self, x: np.ndarray, f: np.ndarray, c: np.ndarray, v0: np.ndarray,
+                       mu0: np.ndarray, sigma: float) -> _Outcome:
         """The scenario problem at a sample where some limit binds. The rows and bounds that
         cannot bind are screened out; of the others, only those that v° or the starting plan
         (v° clipped into U0) violate are carried at first. If a solution violates a row left
@@ -506,7 +517,8 @@ class MultistageMPC(MinMaxMPC):
         out.v, out.e, out.lam, out.usable = sol.x[:nv], sol.x[nv:], self._w.copy(), True
         return True
 
-    def _sqp(self, p: _Scaled, widen, v: np.ndarray, lam: np.ndarray, out: _Outcome) -> bool:
+    def _sqp(self, p: _Scaled, widen: Callable[[np.ndarray], _Scaled | None], v: np.ndarray,
+             lam: np.ndarray, out: _Outcome) -> bool:
         """The epigraph problem of ``max`` over the rows of ``p`` (scaled) by SQP from the plan
         v (module docstring); the result (scaled), the multipliers and the problem solved go
         to ``out``. ``widen(v)`` gives a problem with more rows when a QP's solution v violates
@@ -625,8 +637,9 @@ class MultistageMPC(MinMaxMPC):
             M[np.ix_(i, i)] += SQP_FOLLOW * (1.0 - lam[b] / SQP_DELTA) * self._follow[b]
         return M
 
-    def _own_tails(self, x, f, sigma, which, up_c, dn_c, keep_lo, keep_hi,
-                   out: _Outcome) -> None:
+    def _own_tails(self, x: np.ndarray, f: np.ndarray, sigma: float, which: np.ndarray,
+                   up_c: np.ndarray, dn_c: np.ndarray, keep_lo: np.ndarray,
+                   keep_hi: np.ndarray, out: _Outcome) -> None:
         """Replace the tails of scenarios ``which`` (inactive: mu_a = 0) in ``out.v`` by each
         one's own optimum given the shared moves, among the optimal solutions of ``max``: min
         sum_a J_a over those tails with each row relaxed by the slack ``max`` gave it (so the
@@ -704,7 +717,9 @@ class _Outcome:
     gap: float = 0.0
 
 
-def _within_reach(up, dn, a_i, r_i, centre, width, cons, tiny):
+def _within_reach(up: np.ndarray, dn: np.ndarray, a_i: np.ndarray, r_i: np.ndarray,
+                  centre: np.ndarray, width: np.ndarray, cons, tiny: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Keep the candidate rows (a_i, r_i) whose range centre +- width reaches their limit."""
     ok_up = up[a_i, r_i] & (centre + width >= cons.upper[a_i, r_i] - tiny)
     ok_dn = dn[a_i, r_i] & (centre - width <= cons.lower[a_i, r_i] + tiny)
