@@ -38,7 +38,7 @@ from pydantic import (
 from mmctl.core.disturbance import compile_expression
 from mmctl.core.ism import ISMLaw
 from mmctl.core.models import Dimensions, FourTankParameters, OperatingPoint
-from mmctl.core.settings import MPCSettings, SimulationSettings
+from mmctl.core.settings import CostDiscretization, MPCSettings, SimulationSettings, Terminal
 from mmctl.errors import ConfigError, ExpressionError
 
 MAX_STATES = 200
@@ -48,6 +48,8 @@ MAX_FINE_STEPS = 2_000_000_000
 # n * N * Np: the rows of the stacked predictions of all models; with m <= n the condensed
 # design holds about 8 * N * (Np n) * (Np m) bytes, which this keeps under ~1 GB
 MAX_PREDICTION_ROWS = 20_000
+# the scenario kinds' decision variables m + N m (Np - 1): dense matrices of them (~72 MB each)
+MAX_SCENARIO_VARIABLES = 3_000
 MAX_TRACE_BYTES = 20 * 10**9  # refused beyond this (or the free disk) unless --force
 TRACE_KEYS = "simulation.duration, simulation.step, simulation.record_every"
 
@@ -230,8 +232,8 @@ class MPCCfg(CoreSection):
     x_bounds: Any = None
     u_bounds: Any = None
     u0_bounds: Any = None
-    cost_discretization: Literal["exact", "paper"] = _MPC["cost_discretization"]
-    terminal: Literal["care", "dare"] = _MPC["terminal"]
+    cost_discretization: CostDiscretization = _MPC["cost_discretization"]
+    terminal: Terminal = _MPC["terminal"]
     formulation: Literal["reduced", "full"] = _MPC["formulation"]
     slack_penalty: Positive = _MPC["slack_penalty"]
     slack_quadratic: NonNeg = _MPC["slack_quadratic"]
@@ -260,8 +262,10 @@ class SimulationCfg(CoreSection):
 
 
 ControllerKind = Literal["ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax",
-                         "ism_nominal", "nominal"]
+                         "ism_nominal", "nominal", "multistage", "ism_multistage"]
 CONTROLLER_KINDS: tuple[str, ...] = get_args(ControllerKind)
+# the scenario (robust multi-stage) MPCs: the kinds that read controller.scenario_cost
+SCENARIO_KINDS: tuple[str, ...] = ("multistage", "ism_multistage")
 
 
 def uses_ism(kind: str) -> bool:
@@ -270,10 +274,16 @@ def uses_ism(kind: str) -> bool:
 
 
 class ControllerCfg(_Strict):
-    """Which controller runs (the paper's is ism_minmax); the others are baselines."""
+    """Which controller runs (the paper's is ism_minmax); the others are baselines.
+
+    ``nominal_model`` is read by the nominal kinds only and ``scenario_cost`` (``mean``: the
+    equal-weight sum over the scenarios / N, do-mpc's; ``max``: the worst scenario) by the
+    scenario kinds (:data:`SCENARIO_KINDS`) only; the other kinds ignore them, so that one
+    configuration serves ``mmctl compare`` over any kinds."""
 
     kind: ControllerKind = "ism_minmax"
     nominal_model: Int = Field(default=1, ge=1)
+    scenario_cost: Literal["mean", "max"] = "mean"
 
 
 class RawConfig(_Strict):
@@ -406,6 +416,14 @@ class Config(Dimensions):
             raise ConfigError("mpc.Np", f"n * N * mpc.Np <= {MAX_PREDICTION_ROWS} (the size of "
                               f"the condensed design; n = {self.n} states, N = {self.N} models)",
                               f"{self.n} * {self.N} * {mp.Np} = {rows}")
+        if c.controller.kind in SCENARIO_KINDS:
+            nv = self.m + self.N * self.m * (mp.Np - 1)
+            if nv > MAX_SCENARIO_VARIABLES:
+                raise ConfigError("mpc.Np", f"m + N m (mpc.Np - 1) <= {MAX_SCENARIO_VARIABLES} "
+                                  f"for controller.kind {c.controller.kind} (the scenario QP's "
+                                  "moves: the shared first move and every scenario's own; its "
+                                  f"dense Hessian; m = {self.m}, N = {self.N})",
+                                  f"{self.m} + {self.N} * {self.m} * {mp.Np - 1} = {nv}")
 
     def trace_bytes(self) -> int:
         """The estimated size of traces.h5: 8 bytes a value (alpha 2) of each recorded fine
