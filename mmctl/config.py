@@ -35,10 +35,21 @@ from pydantic import (
     model_validator,
 )
 
-from mmctl.core.disturbance import compile_expression
+from mmctl.core.disturbance import parse_expression
 from mmctl.core.ism import ISMLaw
 from mmctl.core.models import Dimensions, FourTankParameters, OperatingPoint
 from mmctl.core.settings import MPCSettings, SimulationSettings
+from mmctl.core.uncertainty import (
+    MAX_SWITCHES,
+    Mismatch,
+    NoiseKind,
+    NoiseSpec,
+    RandomSwitching,
+    perturbed_models,
+    random_schedule,
+    relative_norms,
+    stream,
+)
 from mmctl.errors import ConfigError, ExpressionError
 
 MAX_STATES = 200
@@ -133,6 +144,14 @@ class OperatingPointCfg(CoreSection):
     q_s: list[Finite] = Field(min_length=2, max_length=2)
 
 
+class MismatchCfg(CoreSection):
+    """plant.mismatch: the simulated A^a are perturbed by a seeded E^a, ||E^a|| = relative ||A^a||."""
+
+    core: ClassVar[type] = Mismatch
+
+    relative: NonNeg
+
+
 class PlantCfg(CoreSection):
     """The plant; for four_tank its physical parameters are a :class:`FourTankParameters`."""
 
@@ -147,6 +166,8 @@ class PlantCfg(CoreSection):
         "operating_points": "four_tank: OperatingPointCfg, then Config.A, Config.B",
         "simulate": "Config.tank", "reference": "Config.tank and the schedule",
         "reference_levels": "Config.tank", "q_max": "Config.tank",
+        "mismatch": "Config.A_true (the simulated models; core.uncertainty.perturbed_models)",
+        "true_A": "Config.A_true (the simulated models, given)",
     }
 
     kind: Literal["linear", "four_tank"]
@@ -167,17 +188,53 @@ class PlantCfg(CoreSection):
     reference: Int | None = Field(default=None, ge=1)  # nonlinear: x = h - h_ref, u = q - q_s
     reference_levels: Literal["table", "equilibrium"] | None = None  # nonlinear; None = table
     q_max: list[Positive] | None = Field(default=None, min_length=2, max_length=2)
+    # the simulated models differ from the controller's: a seeded perturbation, or given
+    mismatch: MismatchCfg | None = None
+    true_A: Any = None
+
+
+_NOISE = core_defaults(NoiseSpec)
+
+
+class NoiseCfg(CoreSection):
+    """disturbance.noise: a :class:`NoiseSpec` (std and amplitude: one number for every
+    component or a list of m; which keys a kind takes is checked in :class:`Config`)."""
+
+    core: ClassVar[type] = NoiseSpec
+
+    kind: NoiseKind
+    std: Positive | list[Positive] | None = _NOISE["std"]
+    amplitude: Positive | list[Positive] | None = _NOISE["amplitude"]
+    bandwidth: Positive | None = _NOISE["bandwidth"]
+    dwell: Positive | None = _NOISE["dwell"]
+    clip_to_delta: bool = _NOISE["clip_to_delta"]
 
 
 class DisturbanceCfg(_Strict):
     expr: list[str] = Field(default_factory=list)
     gamma: NonNeg = 0.0
     delta: NonNeg = 0.0
+    unmatched: list[str] = Field(default_factory=list)
+    noise: NoiseCfg | None = None
+
+
+_RANDOM_SWITCHING = core_defaults(RandomSwitching)
+
+
+class RandomSwitchingCfg(CoreSection):
+    """switching.random: a :class:`RandomSwitching`, drawn when the configuration is built."""
+
+    core: ClassVar[type] = RandomSwitching
+
+    dwell: list[Positive] = Field(min_length=2, max_length=2)
+    models: list[Int] | None = Field(default=_RANDOM_SWITCHING["models"], min_length=2)
+    first: Int | None = _RANDOM_SWITCHING["first"]
 
 
 class SwitchingCfg(_Strict):
-    times: list[NonNeg] = Field(min_length=1)
-    models: list[Int] = Field(min_length=1)
+    times: list[NonNeg] | None = Field(default=None, min_length=1)
+    models: list[Int] | None = Field(default=None, min_length=1)
+    random: RandomSwitchingCfg | None = None
 
 
 class ISMCfg(CoreSection):
@@ -307,7 +364,18 @@ class Config(Dimensions):
     u_lower, u_upper, u0_lower, u0_upper
         (m,) boxes of u and of u0.
     switch_times, switch_models
-        Schedule of alpha(t), models 0-based.
+        Schedule of alpha(t), models 0-based (drawn from the seed with switching.random).
+    switching_random
+        Whether that schedule was drawn (switching.random).
+    A_true
+        (N, n, n) the simulated models when they differ from A (plant.mismatch, plant.true_A),
+        else None; ``mismatch_relative`` (N,) their ||A_true^a - A^a||_2 / ||A^a||_2.
+    noise
+        The :class:`~mmctl.core.uncertainty.NoiseSpec` of disturbance.noise (std and
+        amplitude as m-tuples), or None.
+    expr, unmatched
+        The matched (m) and unmatched (n or none) disturbance expressions;
+        ``state_dependent``: whether any of them uses the state.
     """
 
     def __init__(self, cfg: RawConfig) -> None:
@@ -333,18 +401,9 @@ class Config(Dimensions):
         if self.tank is not None and np.any(self.tank.h_ref + self.x0 < 0):
             raise ConfigError("x0", "initial levels h_ref + x0 >= 0 (plant.simulate: nonlinear, "
                               f"h_ref = {np.round(self.tank.h_ref, 4).tolist()} m)", c.x0)
-        d = c.disturbance
-        if d is not None and d.expr:
-            if len(d.expr) != m:
-                raise ConfigError("disturbance.expr", f"a list of m = {m} expressions",
-                                  f"{len(d.expr)} expressions")
-            for i, e in enumerate(d.expr):
-                try:
-                    compile_expression(e)
-                except ExpressionError as exc:
-                    raise ConfigError(f"disturbance.expr[{i}]", f"a safe expression in t ({exc})",
-                                      e) from None
+        self._disturbance()
         self._switching(N)
+        self._mismatch()
         if c.controller.nominal_model > N:
             raise ConfigError("controller.nominal_model", f"a model index in 1..{N}",
                               c.controller.nominal_model)
@@ -409,13 +468,15 @@ class Config(Dimensions):
 
     def trace_bytes(self) -> int:
         """The estimated size of traces.h5: 8 bytes a value (alpha 2) of each recorded fine
-        step (t, x, u, u0, u1, s, phi, alpha, and h, q, q_out of the nonlinear plant) plus
+        step (t, x, u, u0, u1, s, phi, alpha, d of an unmatched disturbance, and h, q, q_out
+        of the nonlinear plant) plus
         the mpc rows (t, x, u0, U, mu, J_models and 14 scalar fields, text ones counted 16
         bytes). Within a factor 1.5 of the file (tests/test_bounded.py)."""
         sim, mp = self.cfg.simulation, self.cfg.mpc
         n, m, N = self.n, self.m, self.N
         steps = round(sim.duration / sim.step)
         fine_row = 8 * (1 + n + 5 * m) + 2 + (8 * (2 * n + m) if self.tank is not None else 0)
+        fine_row += 8 * n if self.unmatched else 0  # d
         mpc_row = 8 * (1 + n + m + mp.Np * m + 2 * N + 10) + 3 * 16
         samples = steps * sim.step / mp.Ts + 1
         rows = steps // sim.record_every
@@ -425,6 +486,108 @@ class Config(Dimensions):
 
         # 8192 and 256: the rows of a chunk of TraceWriter; 64 kB of attributes and scales
         return int(fine_row * chunked(rows, 8192) + mpc_row * chunked(samples, 256) + 65536)
+
+    # ---- uncertainty ---------------------------------------------------------------------
+    RANDOM_KEYS = ("disturbance.noise", "switching.random", "plant.mismatch")
+
+    def random_elements(self) -> list[str]:
+        """The keys of the random elements of this configuration (each drawn from ``seed``)."""
+        c = self.cfg
+        out = []
+        if c.disturbance is not None and c.disturbance.noise is not None:
+            out.append("disturbance.noise")
+        if c.switching is not None and c.switching.random is not None:
+            out.append("switching.random")
+        if c.plant.mismatch is not None:
+            out.append("plant.mismatch")
+        return out
+
+    def _seed(self) -> int:
+        """The seed the random elements are drawn from: ``seed``, required with any of them."""
+        seed = self.cfg.seed
+        if seed is None:
+            raise ConfigError("seed", "an integer seed (0..2**64 - 1): "
+                              f"{', '.join(self.random_elements())} draw from it, and a run must "
+                              "be reproducible", None)
+        return seed
+
+    def _disturbance(self) -> None:
+        """The expressions of phi (m, in t and x1..xn) and d (n), and the noise."""
+        d = self.cfg.disturbance
+        n, m = self.n, self.m
+        self.expr = list(d.expr) if d is not None else []
+        self.unmatched = list(d.unmatched) if d is not None else []
+        self.noise = None
+        state = []
+        for key, exprs, size, what in (("disturbance.expr", self.expr, m, "m"),
+                                       ("disturbance.unmatched", self.unmatched, n, "n")):
+            if exprs and len(exprs) != size:
+                raise ConfigError(key, f"a list of {what} = {size} expressions",
+                                  f"{len(exprs)} expressions")
+            for i, e in enumerate(exprs):
+                try:
+                    state.append(parse_expression(e, n).uses_state)
+                except ExpressionError as exc:
+                    raise ConfigError(f"{key}[{i}]", f"a safe expression in t and the state "
+                                      f"x1..x{n} ({exc})", e) from None
+        self.state_dependent = any(state)
+        if d is not None and d.noise is not None:
+            self.noise = self._noise(d.noise)
+
+    def _noise(self, nz: NoiseCfg) -> NoiseSpec:
+        m = self.m
+        key = "disturbance.noise"
+        takes = {"white": ("std",), "band_limited": ("std", "bandwidth"),
+                 "random_steps": ("amplitude", "dwell")}[nz.kind]
+        for k in ("std", "amplitude", "bandwidth", "dwell"):
+            given = getattr(nz, k) is not None
+            if k in takes and not given:
+                raise ConfigError(f"{key}.{k}", f"a value (required by kind {nz.kind}: it takes "
+                                  f"{' and '.join(takes)})", None)
+            if k not in takes and given:
+                raise ConfigError(f"{key}.{k}", f"no {k} with kind {nz.kind} (it takes "
+                                  f"{' and '.join(takes)})", getattr(nz, k))
+        step = self.cfg.simulation.step
+        if nz.dwell is not None and nz.dwell < step:
+            raise ConfigError(f"{key}.dwell", f"a hold of at least one fine step "
+                              f"(simulation.step = {step:g} s)", nz.dwell)
+        values = {}
+        for k in ("std", "amplitude"):
+            v = getattr(nz, k)
+            if v is None:
+                continue
+            if isinstance(v, list) and len(v) != m:
+                raise ConfigError(f"{key}.{k}", f"one number, or a list of m = {m} numbers (one "
+                                  "per input)", f"a list of {len(v)}")
+            values[k] = tuple(float(a) for a in np.broadcast_to(np.asarray(v, dtype=float), (m,)))
+        self._seed()
+        return nz.to_core(**values)
+
+    def _mismatch(self) -> None:
+        """plant.mismatch or plant.true_A: the simulated models A_true (the controller keeps A)."""
+        p = self.cfg.plant
+        self.A_true = None
+        self.mismatch_relative = None
+        if p.mismatch is not None and p.true_A is not None:
+            raise ConfigError("plant.true_A", "either plant.mismatch or plant.true_A, not both",
+                              "both")
+        key = "plant.mismatch" if p.mismatch is not None else "plant.true_A"
+        if (p.mismatch is not None or p.true_A is not None) and self.tank is not None:
+            raise ConfigError(key, "no model mismatch with plant.simulate: nonlinear (the "
+                              "physical plant is simulated, not the models: its mismatch is its "
+                              "nonlinearity); use plant.simulate: linear", "a mismatch")
+        if p.mismatch is not None:
+            rng = stream(self._seed(), "mismatch")
+            self.A_true, self.mismatch_relative = perturbed_models(self.A, p.mismatch.relative, rng)
+        elif p.true_A is not None:
+            A = _array(p.true_A, "plant.true_A")
+            if A.ndim == 2 and self.N == 1:
+                A = A[None]
+            if A.shape != self.A.shape:
+                raise ConfigError("plant.true_A", f"a list of N = {self.N} matrices of "
+                                  f"{self.n} x {self.n} (the simulated models)", f"shape {A.shape}")
+            self.A_true = A
+            self.mismatch_relative = relative_norms(A, self.A)
 
     def _ism(self) -> None:
         """An ISM controller needs an ``ism:`` section, and an enabled ISM its three numbers."""
@@ -547,10 +710,22 @@ class Config(Dimensions):
 
     def _switching(self, N: int) -> None:
         sw = self.cfg.switching
+        self.switching_random = False
         if sw is None:
             self.switch_times = np.array([0.0])
             self.switch_models = np.array([0])
             return
+        if sw.random is not None:
+            for k in ("times", "models"):
+                if getattr(sw, k) is not None:
+                    raise ConfigError(f"switching.{k}", "no switching.times/models with "
+                                      "switching.random (one or the other)", getattr(sw, k))
+            self._random_switching(sw.random, N)
+            return
+        for k in ("times", "models"):
+            if getattr(sw, k) is None:
+                raise ConfigError(f"switching.{k}", "a value (switching takes times and models, "
+                                  "or random)", None)
         if len(sw.times) != len(sw.models):
             raise ConfigError("switching.models", f"as many entries as switching.times "
                               f"({len(sw.times)})", f"{len(sw.models)} entries")
@@ -567,6 +742,31 @@ class Config(Dimensions):
                                   "(1-based, as in the paper)", a)
         self.switch_times = np.array(sw.times, dtype=float)
         self.switch_models = np.array(sw.models, dtype=int) - 1
+
+    def _random_switching(self, rs: RandomSwitchingCfg, N: int) -> None:
+        key = "switching.random"
+        lo, hi = rs.dwell
+        if lo > hi:
+            raise ConfigError(f"{key}.dwell", "[min, max] with 0 < min <= max (s)", rs.dwell)
+        duration = self.cfg.simulation.duration
+        if duration / lo > MAX_SWITCHES:
+            raise ConfigError(f"{key}.dwell", f"a min dwell of at least duration / "
+                              f"{MAX_SWITCHES} = {duration / MAX_SWITCHES:g} s (at most "
+                              f"{MAX_SWITCHES} switches)", rs.dwell)
+        models = rs.models if rs.models is not None else list(range(1, N + 1))
+        for i, a in enumerate(models):
+            if not 1 <= a <= N:
+                raise ConfigError(f"{key}.models[{i}]", f"a model index in 1..{N} (1-based)", a)
+        if len(set(models)) != len(models):
+            raise ConfigError(f"{key}.models", "distinct model indices", rs.models)
+        if len(models) < 2:
+            raise ConfigError(f"{key}.models", "at least two models to switch among", models)
+        if rs.first is not None and not 1 <= rs.first <= N:
+            raise ConfigError(f"{key}.first", f"a model index in 1..{N} (1-based)", rs.first)
+        spec = rs.to_core()
+        rng = stream(self._seed(), "switching")
+        self.switch_times, self.switch_models = random_schedule(spec, duration, N, rng)
+        self.switching_random = True
 
 
 # -------------------------------------------------------------------------------------------

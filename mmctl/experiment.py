@@ -18,6 +18,7 @@ from mmctl.core.simulate import (
     SimulationSettings,
     simulate,
 )
+from mmctl.core.uncertainty import NoiseGenerator, NoiseSpec, stream
 
 
 @dataclass
@@ -31,6 +32,17 @@ class Experiment:
     schedule: Schedule
     disturbance: Disturbance
     sim: SimulationSettings
+    unmatched: Disturbance | None = None  # d(t, x), n expressions
+    noise: NoiseSpec | None = None
+    plant_model: MultiModel | None = None  # the simulated models when they differ from model
+    bound: tuple[float, float] = (0.0, 0.0)  # (gamma, delta) of Assumption A2
+
+    def noise_generator(self) -> NoiseGenerator | None:
+        """A fresh generator of the run's noise (every run draws the same noise)."""
+        if self.noise is None:
+            return None
+        rng = stream(self.config.cfg.seed, "noise")
+        return NoiseGenerator(self.noise, self.model.m, self.sim.step, rng)
 
     def controller(self) -> MinMaxMPC | SubsetController:
         """Design the controller (CARE, discretisation, condensing) and return it.
@@ -56,10 +68,14 @@ class Experiment:
     def run(self, recorder: Recorder, controller: MinMaxMPC | None = None,
             stop=None) -> SimulationResult:
         ctrl = controller or self.controller()
+        plant = self.config.tank if self.config.tank is not None else self.plant_model
+        noise = self.noise
         return simulate(
             self.model, self.ism, ctrl, self.config.x0, self.schedule, self.disturbance,
             self.sim, recorder, self.config.x_lower, self.config.x_upper, stop=stop,
-            plant=self.config.tank, u_lower=self.config.u_lower, u_upper=self.config.u_upper,
+            plant=plant, u_lower=self.config.u_lower, u_upper=self.config.u_upper,
+            unmatched=self.unmatched, noise=self.noise_generator(), bound=self.bound,
+            clip=bool(noise is not None and noise.clip_to_delta),
         )
 
 
@@ -82,20 +98,31 @@ def build(cfg: Config) -> Experiment:
         dynamics="sliding" if with_ism else "plant", formulation=formulation,
     )
     sim = c.simulation.to_core(Ts=c.mpc.Ts)
-    exprs = c.disturbance.expr if c.disturbance is not None else []
     if cfg.tank is not None:  # one physical plant: alpha only labels the reference point
         schedule = Schedule(np.array([0.0]), np.array([c.plant.reference - 1]))
     else:
         schedule = Schedule(cfg.switch_times, cfg.switch_models)
+    d = c.disturbance
     return Experiment(
         cfg, model, ism, settings, schedule,
-        Disturbance(exprs, cfg.m), sim,
+        Disturbance(cfg.expr, cfg.m, cfg.n), sim,
+        unmatched=Disturbance(cfg.unmatched, cfg.n, cfg.n) if cfg.unmatched else None,
+        noise=cfg.noise,
+        plant_model=MultiModel(cfg.A_true, cfg.B) if cfg.A_true is not None else None,
+        bound=(d.gamma, d.delta) if d is not None else (0.0, 0.0),
     )
 
 
-def sup_disturbance_norm(exp: Experiment, horizon: float | None = None, points: int = 200_001) -> float:
-    """max ||phi(t)||_2 sampled on [0, horizon] (default: the simulated duration, capped)."""
+def sup_disturbance_norm(exp: Experiment, horizon: float | None = None, points: int = 200_001,
+                         x: np.ndarray | None = None) -> float:
+    """max ||phi(t)||_2 sampled on [0, horizon] (default: the simulated duration, capped);
+    an expression in the state is taken at the state ``x`` (default x0). The noise is not
+    included (the run records the sup of the phi it applied, summary.json max_norm_phi)."""
     T = horizon if horizon is not None else min(exp.sim.duration, 100.0)
     t = np.linspace(0.0, T, points)
-    phi = exp.disturbance(t)
+    X = None
+    if exp.disturbance.uses_state:
+        X = np.broadcast_to(np.asarray(exp.config.x0 if x is None else x, dtype=float),
+                            (points, exp.model.n))
+    phi = exp.disturbance(t, X)
     return float(np.sqrt((phi * phi).sum(axis=1)).max()) if phi.size else 0.0

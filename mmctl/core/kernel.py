@@ -7,8 +7,11 @@ u0 + u1 + phi: a :class:`~mmctl.core.plants.Plant` (the linear multi-model with 
 matrices of the active model alpha, or the nonlinear tank cascade), whose ``step`` the kernel
 is bound to. The arguments come in a few namedtuples (numba compiles them as structs): the
 plant's data, :class:`ISMArgs`, :class:`Limits`, :class:`Buffers`.
-The disturbance samples ``phi`` and the model indices ``alpha`` are computed beforehand
-(vectorised), so any expression stays allowed. The numba-compiled kernel is the default;
+The model indices ``alpha``, the disturbance expressions in t alone and the noise are
+computed beforehand for each chunk (vectorised); expressions that use the state (x1..xn,
+norm(x)) are evaluated at every fine step by the stack machine of :mod:`mmctl.core.program`
+(:class:`DisturbanceArgs`), from the state at the start of the step. The numba-compiled kernel
+is the default;
 ``MMCTL_JIT=0`` runs the same function interpreted (slow; the reference the tests compare
 the compiled one with).
 """
@@ -23,8 +26,9 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from mmctl.core import ism
+from mmctl.core import ism, program
 from mmctl.core.ism import ism_u1_into, sliding_variable_into
+from mmctl.core.program import run_program
 
 if TYPE_CHECKING:
     from mmctl.core.plants import Plant
@@ -56,37 +60,88 @@ class Limits(NamedTuple):
     bound: float  # divergence bound on |x_k|
 
 
+class DisturbanceArgs(NamedTuple):
+    """The disturbances of one run as the kernel applies them.
+
+    phi_i (matched, input unit) is the expression i: precomputed when ``phi_prog[i]`` is an
+    empty range, else ``run_program`` of ``ops[phi_prog[i, 0]:phi_prog[i, 1]]`` at (t, x);
+    plus the noise of the step when there is noise. With ``clip``, phi is then scaled
+    radially onto the ball ||phi|| <= gamma ||x|| + delta (Assumption A2). d_k (unmatched,
+    state unit per second) likewise from ``d_prog`` (nd = n rows, or 0: no unmatched term).
+    """
+
+    ops: np.ndarray  # (L, 2) int64 stack-machine code (mmctl.core.program)
+    consts: np.ndarray  # (C,) its constants
+    phi_prog: np.ndarray  # (m, 2) int64 [start, stop) of each phi_i
+    d_prog: np.ndarray  # (nd, 2) int64 [start, stop) of each d_k
+    stack: np.ndarray  # (depth,) scratch of the stack machine
+    gamma: float  # the bound gamma ||x|| + delta of Assumption A2
+    delta: float
+    clip: bool
+
+
+def no_disturbance_args(m: int, gamma: float = 0.0, delta: float = 0.0,
+                        clip: bool = False) -> DisturbanceArgs:
+    """Every phi_i precomputed, no unmatched term."""
+    return DisturbanceArgs(np.zeros((0, 2), dtype=np.int64), np.zeros(0),
+                           np.zeros((m, 2), dtype=np.int64), np.zeros((0, 2), dtype=np.int64),
+                           np.zeros(1), float(gamma), float(delta), bool(clip))
+
+
 class Buffers(NamedTuple):
-    """Recorded rows: state, sliding variable, u1 (at the start of the step) and the plant's
-    extras (its ``extras`` side by side)."""
+    """Recorded rows: state, sliding variable, u1, the applied phi and d (at the start of the
+    step) and the plant's extras (its ``extras`` side by side)."""
 
     X: np.ndarray  # (K, n)
     S: np.ndarray  # (K, m)
     U1: np.ndarray  # (K, m)
     E: np.ndarray  # (K, width of the extras)
+    PHI: np.ndarray  # (K, m)
+    D: np.ndarray  # (K, nd)
+
+
+def empty_buffers(rows: int, n: int, m: int, ne: int, nd: int) -> Buffers:
+    """Uninitialised buffers for ``rows`` recorded steps."""
+    return Buffers(np.empty((rows, n)), np.empty((rows, m)), np.empty((rows, m)),
+                   np.empty((rows, ne)), np.empty((rows, m)), np.empty((rows, nd)))
 
 
 # the entries of the metric accumulator ``acc`` (float64 array of length N_ACC)
-ACC_ISE, ACC_MAX_S, ACC_VIOL, ACC_VIOL_ALL, ACC_EFFORT, ACC_EFFORT_U0, ACC_UVIOL, ACC_LOST = range(8)
-N_ACC = 8
+(ACC_ISE, ACC_MAX_S, ACC_VIOL, ACC_VIOL_ALL, ACC_EFFORT, ACC_EFFORT_U0, ACC_UVIOL, ACC_LOST,
+ ACC_PHI_SUP, ACC_A2, ACC_CLIPPED) = range(11)
+N_ACC = 11
 
 
-def fine_steps(plant, ism, lim, buf, acc, x, int_u0, u0, tau, alpha, phi, j0, rec) -> int:
+def new_accumulator() -> np.ndarray:
+    """``acc`` before the first step: zeros, no step lost (-1), A2 margin -inf."""
+    acc = np.zeros(N_ACC)
+    acc[ACC_LOST] = -1.0
+    acc[ACC_A2] = -np.inf
+    return acc
+
+
+def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, phi, noise, dpre,
+               j0, rec) -> int:
     """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps.
 
     ``plant`` is the data of a :class:`~mmctl.core.plants.Plant` (the compiled kernel is bound
     to its ``step`` as ``plant_step``), ``ism`` an :class:`ISMArgs`, ``lim`` :class:`Limits`,
-    ``buf`` :class:`Buffers`. Steps j = j0, j0 + rec, ... are written to the rows of the buffers
-    (state, sliding variable, u1 and the plant's extras at the start of the step). ``acc``
-    accumulates the run metrics over every step: acc[ACC_ISE] += ||x||^2 tau,
-    acc[ACC_MAX_S] = max |s_i|, acc[ACC_VIOL] = max violation of the active model's box
-    (lo[alpha], hi[alpha]), acc[ACC_VIOL_ALL] = max violation of the box (lo_all, hi_all),
-    acc[ACC_EFFORT] += ||u0 + u1||^2 tau (input effort; that of u0 alone,
-    acc[ACC_EFFORT_U0], is ||u0||^2 tau per step, added by the caller), acc[ACC_UVIOL] = max
-    violation of the input box (ulo, uhi) by u = u0 + u1, acc[ACC_LOST] = the index j (in this
-    call) of the first step at which max |s_i| over the run exceeds ``slim`` (sliding mode
-    lost; checked only when the maximum grows), left as it is when it was set before this call
-    (>= 0) or no step exceeds it (-1).
+    ``dist`` :class:`DisturbanceArgs`, ``buf`` :class:`Buffers`. Per step j of the chunk:
+    ``t[j]`` its time, ``alpha[j]`` the active model, ``phi[j]`` the precomputed phi (the
+    expressions in t alone), ``noise[j]`` the noise added to phi (``noise`` has 0 rows: no
+    noise), ``dpre[j]`` the precomputed unmatched d. Steps j = j0, j0 + rec, ... are written
+    to the rows of the buffers (state, sliding variable, u1, applied phi and d, and the
+    plant's extras at the start of the step). ``acc`` accumulates the run metrics over every
+    step: acc[ACC_ISE] += ||x||^2 tau, acc[ACC_MAX_S] = max |s_i|, acc[ACC_VIOL] = max
+    violation of the active model's box (lo[alpha], hi[alpha]), acc[ACC_VIOL_ALL] = max
+    violation of the box (lo_all, hi_all), acc[ACC_EFFORT] += ||u0 + u1||^2 tau (input effort;
+    that of u0 alone, acc[ACC_EFFORT_U0], is ||u0||^2 tau per step, added by the caller),
+    acc[ACC_UVIOL] = max violation of the input box (ulo, uhi) by u = u0 + u1, acc[ACC_LOST] =
+    the index j (in this call) of the first step at which max |s_i| over the run exceeds
+    ``slim`` (sliding mode lost; checked only when the maximum grows), left as it is when it
+    was set before this call (>= 0) or no step exceeds it (-1); acc[ACC_PHI_SUP] = max ||phi||
+    of the applied phi, acc[ACC_A2] = max of ||phi|| - (gamma ||x|| + delta) (Assumption A2
+    holds at every step iff it is <= 0), acc[ACC_CLIPPED] += 1 per step whose phi was clipped.
 
     Returns -1, or the index of the first step whose state is not finite or exceeds
     ``lim.bound`` in absolute value (the loop stops there, before recording that step).
@@ -97,10 +152,13 @@ def fine_steps(plant, ism, lim, buf, acc, x, int_u0, u0, tau, alpha, phi, j0, re
     n = x.shape[0]
     m = u0.shape[0]
     ne = buf.E.shape[1]
+    nd = dist.d_prog.shape[0]
     X = buf.X
     S = buf.S
     U1 = buf.U1
     E = buf.E
+    PHI = buf.PHI
+    D = buf.D
     Bp = ism.Bp
     x0 = ism.x0
     lo = lim.lo
@@ -111,9 +169,20 @@ def fine_steps(plant, ism, lim, buf, acc, x, int_u0, u0, tau, alpha, phi, j0, re
     uhi = lim.uhi
     slim = lim.slim
     bound = lim.bound
+    ops = dist.ops
+    consts = dist.consts
+    phi_prog = dist.phi_prog
+    d_prog = dist.d_prog
+    stack = dist.stack
+    gamma = dist.gamma
+    delta = dist.delta
+    clip = dist.clip
+    has_noise = noise.shape[0] > 0
     s = np.empty(m)
     u1v = np.empty(m)
     v = np.empty(m)
+    ph = np.empty(m)
+    dv = np.empty(nd)
     xn = np.empty(n)
     e = np.zeros(ne)
     ise = acc[ACC_ISE]
@@ -123,6 +192,9 @@ def fine_steps(plant, ism, lim, buf, acc, x, int_u0, u0, tau, alpha, phi, j0, re
     vmax_all = acc[ACC_VIOL_ALL]
     umax = acc[ACC_UVIOL]
     lost = acc[ACC_LOST]
+    phisup = acc[ACC_PHI_SUP]
+    a2max = acc[ACC_A2]
+    clipped = acc[ACC_CLIPPED]
     r = 0
     countdown = j0  # steps until the next recorded one
     stop = -1
@@ -150,6 +222,45 @@ def fine_steps(plant, ism, lim, buf, acc, x, int_u0, u0, tau, alpha, phi, j0, re
             if viol > vmax_all:
                 vmax_all = viol
         ise += xx * tau
+        # the matched disturbance of the step: expression (precomputed or run here) + noise,
+        # clipped onto ||phi|| <= gamma ||x|| + delta when asked (Assumption A2)
+        pp = 0.0
+        for i in range(m):
+            if phi_prog[i, 0] < phi_prog[i, 1]:
+                p = run_program(ops, consts, phi_prog[i, 0], phi_prog[i, 1], t[j], x, stack)
+            else:
+                p = phi[j, i]
+            if has_noise:
+                p = p + noise[j, i]
+            ph[i] = p
+            pp += p * p
+        a2 = gamma * np.sqrt(xx) + delta
+        nphi = np.sqrt(pp)
+        if clip and nphi > a2:
+            c = a2 / nphi
+            for _ in range(8):  # the scaled norm may exceed a2 by a few ulps: shrink
+                pp = 0.0
+                for i in range(m):
+                    q = ph[i] * c
+                    pp += q * q
+                if np.sqrt(pp) <= a2:
+                    break
+                c = c * (1.0 - 2.2e-16)
+            pp = 0.0
+            for i in range(m):
+                ph[i] = ph[i] * c
+                pp += ph[i] * ph[i]
+            nphi = np.sqrt(pp)
+            clipped += 1.0
+        if nphi > phisup:
+            phisup = nphi
+        if nphi - a2 > a2max:
+            a2max = nphi - a2
+        for k in range(nd):
+            if d_prog[k, 0] < d_prog[k, 1]:
+                dv[k] = run_program(ops, consts, d_prog[k, 0], d_prog[k, 1], t[j], x, stack)
+            else:
+                dv[k] = dpre[j, k]
         ism_u1_into(xx, s, ss, ism.gain, ism.offset, ism.beta_max, ism.enabled, u1v)
         record = countdown == 0
         uu = 0.0
@@ -160,17 +271,20 @@ def fine_steps(plant, ism, lim, buf, acc, x, int_u0, u0, tau, alpha, phi, j0, re
             viol = max(ui - uhi[i], ulo[i] - ui)
             if viol > umax:
                 umax = viol
-            v[i] = ui + phi[j, i]
+            v[i] = ui + ph[i]
             if record:
                 S[r, i] = s[i]
                 U1[r, i] = u1
+                PHI[r, i] = ph[i]
         effort += uu * tau
-        plant_step(plant, x, v, a, tau, xn, e)
+        plant_step(plant, x, v, dv, a, tau, xn, e)
         if record:
             for k in range(n):
                 X[r, k] = x[k]
             for k in range(ne):
                 E[r, k] = e[k]
+            for k in range(nd):
+                D[r, k] = dv[k]
             r += 1
             countdown = rec
         countdown -= 1
@@ -185,12 +299,35 @@ def fine_steps(plant, ism, lim, buf, acc, x, int_u0, u0, tau, alpha, phi, j0, re
     acc[ACC_EFFORT] = effort
     acc[ACC_UVIOL] = umax
     acc[ACC_LOST] = lost
+    acc[ACC_PHI_SUP] = phisup
+    acc[ACC_A2] = a2max
+    acc[ACC_CLIPPED] = clipped
     return stop
 
 
-def plant_step(p, x, v, a, tau, xn, e) -> None:
+def plant_step(p, x, v, d, a, tau, xn, e) -> None:
     """Placeholder: every kernel :func:`get_kernel` returns binds this to a plant's step."""
     raise NotImplementedError("fine_steps runs bound to a plant: use get_kernel(plant)")
+
+
+def step_without_d(p, x, v, d, a, tau, xn, e) -> None:
+    """The step of a plant of the earlier protocol (no d): ``old_step`` is bound to it."""
+    old_step(p, x, v, a, tau, xn, e)
+
+
+def old_step(p, x, v, a, tau, xn, e) -> None:
+    """Placeholder of :func:`step_without_d`."""
+    raise NotImplementedError("bound to a plant's step")
+
+
+def _plant_step(plant: Plant, njit=None):
+    """The plant's step with the kernel's arguments (the earlier 7-argument protocol wrapped)."""
+    from mmctl.core.plants import takes_unmatched
+
+    step = plant.step if njit is None else _bind(plant.step, njit=njit)
+    if takes_unmatched(plant):
+        return step
+    return _bind(step_without_d, f"step_without_d_{plant.name}", njit, old_step=step)
 
 
 _COMPILED: dict[str, Kernel] = {}
@@ -217,7 +354,8 @@ def _source_stamp(*modules) -> tuple:
 
 
 def compile_kernel(plant: Plant) -> Kernel:
-    """:func:`fine_steps` compiled by numba for ``plant`` (with the ISM helpers it calls).
+    """:func:`fine_steps` compiled by numba for ``plant`` (with the ISM helpers and the stack
+    machine it calls).
 
     numba's cache only checks the source file of the function it compiles, not those of the
     functions it calls (numba documents this limitation); so the kernel's cache entry is stamped
@@ -232,11 +370,14 @@ def compile_kernel(plant: Plant) -> Kernel:
         fine_steps, f"fine_steps_{plant.name}", njit,
         sliding_variable_into=_bind(ism.sliding_variable_into, njit=njit),
         ism_u1_into=_bind(ism.ism_u1_into, njit=njit, ism_beta=beta),
-        plant_step=_bind(plant.step, njit=njit),
+        plant_step=_plant_step(plant, njit),
+        run_program=_bind(program.run_program, njit=njit, unary=njit(program.unary),
+                          power=njit(program.power), divide=njit(program.divide)),
     )
     cache_file = getattr(getattr(kernel, "_cache", None), "_cache_file", None)
     if cache_file is not None and hasattr(cache_file, "_source_stamp"):
-        cache_file._source_stamp = (cache_file._source_stamp, _source_stamp(ism, step_module))
+        cache_file._source_stamp = (cache_file._source_stamp,
+                                    _source_stamp(ism, program, step_module))
     return kernel
 
 
@@ -253,4 +394,5 @@ def get_kernel(plant: Plant, jit: bool | None = None) -> tuple[Kernel, str]:
                 jit = False
         if jit:
             return _COMPILED[plant.name], "numba"
-    return _bind(fine_steps, plant_step=plant.step), "python"
+    return _bind(fine_steps, plant_step=_plant_step(plant),
+                 run_program=program._interpreted), "python"

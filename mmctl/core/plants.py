@@ -6,13 +6,17 @@ and the names and widths of the extra per-step quantities it records (``extras``
 kernel (:mod:`mmctl.core.kernel`) is compiled once per plant kind, with ``plant_step`` bound
 to that plant's ``step``; adding a plant touches this module only.
 
-``step(p, x, v, a, tau, xn, e)``: from the state ``x`` (deviation variables) and the input
-``v = u0 + u1 + phi`` held over the step, with ``a`` the 0-based index of the active model,
-write the next state into ``xn`` and the extras of the step (at its start) into ``e``.
+``step(p, x, v, d, a, tau, xn, e)``: from the state ``x`` (deviation variables), the input
+``v = u0 + u1 + phi`` and the unmatched disturbance ``d`` (n values in state unit per second,
+or an empty array: none) held over the step, with ``a`` the 0-based index of the active
+model, write the next state into ``xn`` and the extras of the step (at its start) into ``e``.
+A plant written for the earlier protocol, ``step(p, x, v, a, tau, xn, e)`` (no d), still
+plugs in (:func:`takes_unmatched` is False for it): it cannot take an unmatched disturbance.
 """
 
 from __future__ import annotations
 
+import inspect
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -29,39 +33,58 @@ class Plant(Protocol):
     def data(self) -> tuple: ...
 
     @staticmethod
-    def step(p, x, v, a, tau, xn, e) -> None: ...
+    def step(p, x, v, d, a, tau, xn, e) -> None: ...
+
+
+def takes_unmatched(plant: Plant) -> bool:
+    """Whether the plant's ``step`` takes the unmatched disturbance d (8 arguments, not 7)."""
+    return len(inspect.signature(plant.step).parameters) == 8
 
 
 class LinearData(NamedTuple):
     Ad: np.ndarray  # (N, n, n) exact ZOH matrices of every model over one fine step
     Bd: np.ndarray  # (N, n, m)
+    Ed: np.ndarray  # (N, n, n): int_0^tau e^{A s} ds of every model (N, n, 0: no d)
 
 
-def linear_step(p, x, v, a, tau, xn, e) -> None:
-    """x+ = Ad[a] x + Bd[a] v (exact under a zero-order hold of v over the step)."""
+def linear_step(p, x, v, d, a, tau, xn, e) -> None:
+    """x+ = Ad[a] x + Bd[a] v + Ed[a] d: exact for x' = A x + B v + d under a zero-order hold
+    of v and d over the step (Ed = int_0^tau e^{A s} ds); without d (an empty array) the
+    loop over it is empty and the step is x+ = Ad[a] x + Bd[a] v, as it always was."""
     Ad = p.Ad
     Bd = p.Bd
+    Ed = p.Ed
     n = x.shape[0]
     m = v.shape[0]
+    nd = d.shape[0]
     for q in range(n):
         xq = 0.0
         for k in range(n):
             xq += Ad[a, q, k] * x[k]
         for i in range(m):
             xq += Bd[a, q, i] * v[i]
+        for k in range(nd):
+            xq += Ed[a, q, k] * d[k]
         xn[q] = xq
 
 
 class LinearPlant:
-    """The switched linear multi-model (3), discretised exactly over the fine step tau."""
+    """The switched linear multi-model (3), discretised exactly over the fine step tau;
+    ``unmatched``: with the ZOH matrix Ed = int_0^tau e^{A s} ds of an unmatched input d."""
 
     name = "linear"
     extras: tuple[tuple[str, int], ...] = ()
     step = staticmethod(linear_step)
 
-    def __init__(self, model: MultiModel, tau: float) -> None:
+    def __init__(self, model: MultiModel, tau: float, unmatched: bool = False) -> None:
         disc = [zoh(model.A[a], model.B, tau) for a in range(model.N)]
-        self.data = LinearData(np.stack([d[0] for d in disc]), np.stack([d[1] for d in disc]))
+        n = model.n
+        if unmatched:
+            Ed = np.stack([zoh(model.A[a], np.eye(n), tau)[1] for a in range(model.N)])
+        else:
+            Ed = np.zeros((model.N, n, 0))
+        self.data = LinearData(np.stack([d[0] for d in disc]), np.stack([d[1] for d in disc]),
+                               np.ascontiguousarray(Ed))
 
 
 class TankData(NamedTuple):
@@ -78,7 +101,7 @@ class TankData(NamedTuple):
     qv: np.ndarray  # (m,) scratch: pump flows of the step
 
 
-def tank_step(p, x, v, a, tau, xn, e) -> None:
+def tank_step(p, x, v, d, a, tau, xn, e) -> None:
     """The nonlinear tank cascade, explicit Euler on the levels h = href + x.
 
     The pump flows q = clip(qref + v, qlo, qhi) (input unit) enter tank k at the rate (G q)_k
@@ -87,9 +110,15 @@ def tank_step(p, x, v, a, tau, xn, e) -> None:
     h_k += tau (inflow_k - outflow_k) / area_k, so the volume of every tank changes by exactly
     tau times its net flow (mass balance). Extras: levels h (m), pump flows q and outflows
     (input unit), at the start of the step.
+
+    An unmatched disturbance d (n values, m/s: a rate of the level deviation x_k, i.e. an
+    extra inflow area_k d_k in m^3/s, which may be negative) is added to each tank's inflow
+    when given (d non-empty); the outflow cap then counts it, and a negative d empties a tank
+    at most (its level is kept at 0).
     """
     n = x.shape[0]
     m = v.shape[0]
+    nd = d.shape[0]
     qv = p.qv
     fin = p.fin
     for i in range(m):
@@ -104,6 +133,8 @@ def tank_step(p, x, v, a, tau, xn, e) -> None:
         for i in range(m):
             f += p.G[k, i] * qv[i]
         fin[k] = f
+    for k in range(nd):
+        fin[k] += p.area[k] * d[k]
     for kk in range(n):
         k = n - 1 - kk
         hk = p.href[k] + x[k]
@@ -112,12 +143,12 @@ def tank_step(p, x, v, a, tau, xn, e) -> None:
             out = p.aout[k] * np.sqrt(hk)
             cap = p.area[k] * hk / tau + fin[k]
             if out > cap:
-                out = cap
+                out = cap if cap > 0.0 else 0.0  # cap <= 0 only with a draining d
         e[n + m + k] = out / p.fscale
         if p.drain[k] >= 0:
             fin[p.drain[k]] += out
         xk = x[k] + tau * (fin[k] - out) / p.area[k]
-        if p.href[k] + xk < 0.0:  # only by rounding: the outflow is capped
+        if p.href[k] + xk < 0.0:  # by rounding (the outflow is capped), or a draining d
             xk = -p.href[k]
         xn[k] = xk
         e[k] = hk
@@ -150,10 +181,15 @@ class FourTankPlant:
         )
 
 
-def as_plant(model: MultiModel, tau: float, plant: NonlinearFourTank | Plant | None) -> Plant:
-    """The kernel's plant: the linear ``model`` by default, else ``plant``."""
+def as_plant(model: MultiModel, tau: float, plant: NonlinearFourTank | MultiModel | Plant | None,
+             unmatched: bool = False) -> Plant:
+    """The kernel's plant: the linear ``model`` by default, else ``plant`` (a
+    :class:`MultiModel` with other matrices: the simulated models of a mismatch study).
+    ``unmatched``: the linear plant takes an unmatched input d (its Ed matrices)."""
     if plant is None:
-        return LinearPlant(model, tau)
+        return LinearPlant(model, tau, unmatched)
+    if isinstance(plant, MultiModel):  # a linear plant other than the controller's models
+        return LinearPlant(plant, tau, unmatched)
     if isinstance(plant, NonlinearFourTank):
         return FourTankPlant(plant)
     return plant

@@ -10,6 +10,12 @@ switching term and the disturbance for tau_i, which is the ISM's own sampling.
 With a :class:`~mmctl.core.models.NonlinearFourTank` the plant is the physical tank cascade
 instead (explicit Euler on the levels, flows saturated, levels kept >= 0); the controller and
 the ISM are unchanged and see x = h - h_ref.
+
+Uncertainty (not in the paper): phi may depend on the state, phi(t, x) (evaluated at every
+fine step from the state at its start, and held over the step as before), seeded noise may be
+added to it and the sum clipped to the bound of Assumption A2, and an unmatched term d(t, x)
+(n components) may enter the plant, x' = A x + B (u + phi) + d, integrated exactly (linear
+plant) under the same hold.
 """
 
 from __future__ import annotations
@@ -22,26 +28,33 @@ from typing import Protocol
 import numpy as np
 
 from mmctl.core.controller import STATUSES, ControllerStep
+from mmctl.core.disturbance import Disturbance, compile_program
 from mmctl.core.ism import ISMLaw
 from mmctl.core.kernel import (
+    ACC_A2,
+    ACC_CLIPPED,
     ACC_EFFORT,
     ACC_EFFORT_U0,
     ACC_ISE,
     ACC_LOST,
     ACC_MAX_S,
+    ACC_PHI_SUP,
     ACC_UVIOL,
     ACC_VIOL,
     ACC_VIOL_ALL,
     N_ACC,
-    Buffers,
+    DisturbanceArgs,
     ISMArgs,
     Limits,
+    empty_buffers,
     get_kernel,
+    new_accumulator,
 )
 from mmctl.core.models import MultiModel, NonlinearFourTank
-from mmctl.core.plants import Plant, as_plant
+from mmctl.core.plants import Plant, as_plant, takes_unmatched
 from mmctl.core.settings import SimulationSettings
-from mmctl.errors import Interrupted
+from mmctl.core.uncertainty import NoiseGenerator
+from mmctl.errors import DesignError, Interrupted
 
 
 class Controller(Protocol):
@@ -62,8 +75,10 @@ class Recorder(Protocol):
     """Receives the trace as it is produced (the core keeps no files)."""
 
     def fine(self, block: dict[str, np.ndarray]) -> None:
-        """Recorded fine steps: t (K,), x (K,n), u, u0, u1 (K,m), s (K,m), phi (K,m), alpha (K,);
-        with the nonlinear plant also h (K,n) levels, q (K,m) pump flows, q_out (K,n) outflows."""
+        """Recorded fine steps: t (K,), x (K,n), u, u0, u1 (K,m), s (K,m), phi (K,m) (the
+        applied matched disturbance), alpha (K,); with an unmatched disturbance also d (K,n);
+        with the nonlinear plant also h (K,n) levels, q (K,m) pump flows, q_out (K,n)
+        outflows."""
 
     def sample(self, t: float, x: np.ndarray, step: ControllerStep) -> None:
         """One controller sample."""
@@ -101,6 +116,9 @@ class SimulationResult:
     diverged_at: float | None = None
     max_input_violation: float = 0.0
     sliding_lost_at: float | None = None
+    max_norm_phi: float = 0.0  # max ||phi|| of the applied phi over every fine step
+    a2_margin: float = -np.inf  # max of ||phi|| - (gamma ||x|| + delta) over every fine step
+    clipped_steps: int = 0  # fine steps whose phi was clipped to the A2 bound
     extra: dict = field(default_factory=dict)
 
 
@@ -116,9 +134,14 @@ def simulate(
     x_lower: np.ndarray,
     x_upper: np.ndarray,
     stop: Callable[[], str | None] | None = None,
-    plant: NonlinearFourTank | Plant | None = None,
+    plant: NonlinearFourTank | MultiModel | Plant | None = None,
     u_lower: np.ndarray | None = None,
     u_upper: np.ndarray | None = None,
+    *,
+    unmatched: Disturbance | None = None,
+    noise: NoiseGenerator | None = None,
+    bound: tuple[float, float] = (0.0, 0.0),
+    clip: bool = False,
 ) -> SimulationResult:
     """Run the closed loop and stream the trace to ``recorder``.
 
@@ -132,14 +155,28 @@ def simulate(
     ``u_lower``/``u_upper`` (m,): the box U of the applied input u = u0 + u1, only used for
     ``max_input_violation`` (default: no box). ``sliding_lost_at`` is the time of the first
     fine step at which max |s_i| exceeds :func:`sliding_loss_threshold`.
+
+    ``disturbance``: a :class:`~mmctl.core.disturbance.Disturbance` (its expressions in the
+    state run in the kernel) or any function of the times returning (K, m). ``unmatched``:
+    the n expressions of d (plant: a :class:`MultiModel` then simulates those matrices
+    instead of ``model``'s). ``noise``: a fresh :class:`NoiseGenerator`, added to phi.
+    ``bound`` = (gamma, delta) of Assumption A2: ``max_norm_phi`` and ``a2_margin`` (max over
+    every fine step of ||phi|| - (gamma ||x|| + delta)) are measured against it, and with
+    ``clip`` the applied phi is scaled onto it at every step where it exceeds it.
     """
     n, m = model.n, model.m
     tau = settings.step
     K = settings.steps_per_sample
     total = settings.total_steps
     rec = max(1, int(settings.record_every))
-    kplant = as_plant(model, tau, plant)
+    nd = n if unmatched is not None and unmatched.exprs else 0
+    kplant = as_plant(model, tau, plant, unmatched=nd > 0)
+    if nd and not takes_unmatched(kplant):
+        raise DesignError(f"the plant {kplant.name} takes no unmatched disturbance (its step "
+                          "has no argument d)")
     pdata = kplant.data
+    dist = _disturbance_args(disturbance, unmatched if nd else None, m, bound, clip)
+    no_noise = np.zeros((0, m))
     extras = kplant.extras
     ne = sum(w for _, w in extras)
     x0 = np.asarray(x0, dtype=float)
@@ -158,18 +195,16 @@ def simulate(
     )
     iargs = ISMArgs(np.ascontiguousarray(ism.Bplus, dtype=float), x0, float(ism.gain),
                     float(ism.offset), float(ism.beta_max), bool(ism.enabled))
-    acc = np.zeros(N_ACC)
-    acc[ACC_LOST] = -1.0  # chunk-local index of the step where the sliding mode was lost
+    acc = new_accumulator()  # acc[ACC_LOST]: chunk-local index of the step the mode was lost
     lost_at = None
     counts = dict.fromkeys(STATUSES, 0)
     ctrl_time = 0.0
     fine_time = 0.0
     kernel, kernel_name = get_kernel(kplant)
     j0 = time.perf_counter()  # compile (or load from numba's cache) outside the timed loop
-    kernel(pdata, iargs, lim._replace(bound=1.0),
-           Buffers(np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), np.zeros((0, ne))),
-           np.zeros(N_ACC), x.copy(), int_u0.copy(), np.zeros(m), tau,
-           np.zeros(0, dtype=np.int64), np.zeros((0, m)), 0, rec)
+    kernel(pdata, iargs, lim._replace(bound=1.0), dist, empty_buffers(0, n, m, ne, nd),
+           np.zeros(N_ACC), x.copy(), int_u0.copy(), np.zeros(m), tau, np.zeros(0),
+           np.zeros(0, dtype=np.int64), np.zeros((0, m)), no_noise, np.zeros((0, nd)), 0, rec)
     status = "complete"
     diverged_at = None
     jit_time = time.perf_counter() - j0
@@ -197,18 +232,22 @@ def simulate(
                 raise Interrupted(reason)
             nk = min(CHUNK, end - i0)
             t = np.arange(i0, i0 + nk) * tau
-            phi = np.ascontiguousarray(disturbance(t), dtype=float)
+            if isinstance(disturbance, Disturbance):
+                phi = disturbance.precompute(t)  # the expressions in t alone
+            else:
+                phi = np.ascontiguousarray(disturbance(t), dtype=float)
             alpha = np.ascontiguousarray(schedule.at(t), dtype=np.int64)
+            nz = no_noise if noise is None else np.ascontiguousarray(noise.block(t))
+            dpre = unmatched.precompute(t) if nd else np.zeros((nk, 0))
             first = (-i0) % rec  # index in this chunk of its first recorded step
             nrec = len(range(first, nk, rec))
-            buf = Buffers(np.empty((nrec, n)), np.empty((nrec, m)), np.empty((nrec, m)),
-                          np.empty((nrec, ne)))
+            buf = empty_buffers(nrec, n, m, ne, nd)
             f0 = time.perf_counter()
             if not u0_ok:
                 bad = 0
             else:
-                bad = kernel(pdata, iargs, lim, buf, acc, x, int_u0, u0, tau, alpha, phi,
-                             first, rec)
+                bad = kernel(pdata, iargs, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha,
+                             phi, nz, dpre, first, rec)
             fine_time += time.perf_counter() - f0
             if lost_at is None and acc[ACC_LOST] >= 0:  # set in this chunk (the kernel sets it once)
                 lost_at = float(t[int(acc[ACC_LOST])])
@@ -218,7 +257,7 @@ def simulate(
             if bad >= 0:  # keep what was recorded before the state left the bound
                 status, diverged_at = "diverged", float(t[bad])
                 nrec = len(range(first, bad, rec))
-                buf = Buffers(*(b[:nrec] for b in buf))
+                buf = type(buf)(*(b[:nrec] for b in buf))
             if nrec:
                 sel = slice(first, first + rec * (nrec - 1) + 1, rec)
                 U0 = np.broadcast_to(u0, (nrec, m))
@@ -229,9 +268,11 @@ def simulate(
                     "u0": np.array(U0),
                     "u1": buf.U1,
                     "s": buf.S,
-                    "phi": phi[sel],
+                    "phi": buf.PHI,
                     "alpha": alpha[sel] + 1,
                 }
+                if nd:
+                    block["d"] = buf.D
                 c = 0
                 for name, w in extras:
                     block[name] = buf.E[:, c : c + w]
@@ -250,7 +291,27 @@ def simulate(
         fine_steps=total if diverged_at is None else round(diverged_at / tau),
         controller_time=ctrl_time, fine_time=fine_time, status=status, diverged_at=diverged_at,
         max_input_violation=float(acc[ACC_UVIOL]), sliding_lost_at=lost_at,
+        max_norm_phi=float(acc[ACC_PHI_SUP]), a2_margin=float(acc[ACC_A2]),
+        clipped_steps=int(acc[ACC_CLIPPED]),
         extra={"kernel": kernel_name, "jit_time": jit_time},
+    )
+
+
+def _disturbance_args(matched, unmatched: Disturbance | None, m: int,
+                      bound: tuple[float, float], clip: bool) -> DisturbanceArgs:
+    """The kernel's :class:`DisturbanceArgs`: one stack program for the state-dependent
+    expressions of phi (``matched``, if a Disturbance) and of d (``unmatched``)."""
+    trees = [None] * m  # none: every phi_i precomputed
+    if isinstance(matched, Disturbance) and matched.exprs:
+        trees = matched.program_trees()
+    dtrees = unmatched.program_trees() if unmatched is not None else []
+    prog = compile_program(trees + dtrees)
+    return DisturbanceArgs(
+        ops=prog.ops, consts=prog.consts,
+        phi_prog=np.ascontiguousarray(prog.ranges[:m]),
+        d_prog=np.ascontiguousarray(prog.ranges[m:]).reshape(-1, 2),
+        stack=np.zeros(prog.depth), gamma=float(bound[0]), delta=float(bound[1]),
+        clip=bool(clip),
     )
 
 
