@@ -306,6 +306,7 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
         cap = "below" if d.sup_phi < d.beta_max else "NOT below"
         out(f"disturbance: sampled max ||phi(t)||_2 on [0, {d.phi_horizon:g}] s = {d.sup_phi:.4f}, "
             f"{flag} disturbance.delta = {d.delta:g}, {cap} ism.beta_max = {d.beta_max:g}")
+    _print_uncertainty(d.uncertainty, out)
     out(f"ISM: enabled = {d.ism_enabled} (in use by {d.controller_kind}: {d.ism_active}), "
         f"beta(x) = min({d.gain:g} |x| + {d.offset:g}, {d.beta_max:g})")
     out(f"U  (mpc.u_bounds): lower {d.u_lower}, upper {d.u_upper}")
@@ -335,6 +336,41 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
     _print_findings(d)
     if d.errors:
         raise typer.Exit(2)
+
+
+def _print_uncertainty(u, out) -> None:
+    """The lines of ``info`` about what the configuration adds to the paper (issue 13)."""
+    if u is None:
+        return
+    if u.state_dependent:
+        out(f"disturbance: phi depends on the state (evaluated at every fine step); sampled "
+            f"state gain max (||phi|| - delta)/||x|| = {u.phi_state_gain:.4g}")
+    if u.unmatched:
+        kind = "in t and x" if u.unmatched_state_dependent else "in t"
+        out(f"unmatched disturbance d ({kind}, state unit per s): x' = A x + B (u + phi) + d; "
+            "the ISM rejects only its part B B+ d (if beta covers it), (I - B B+) d acts on "
+            "the sliding dynamics")
+    nz = u.noise
+    if nz is not None:
+        if nz.kind == "white":
+            what = "white at the fine step"
+        elif nz.kind == "band_limited":
+            what = f"band-limited, first-order low-pass at {nz.bandwidth:g} Hz"
+        else:
+            what = f"random steps held {nz.dwell:g} s"
+        out(f"noise on phi: {what}, std {list(map(float, u.noise_std))}; clip_to_delta: "
+            f"{'yes (phi clipped to gamma |x| + delta)' if nz.clip_to_delta else 'no'}")
+    if u.switch_times is not None:
+        pairs = ", ".join(f"{m} at {t:.4g} s" for t, m in zip(u.switch_times[:12],
+                                                              u.switch_models[:12], strict=True))
+        more = f", ... ({len(u.switch_times)} in all)" if len(u.switch_times) > 12 else ""
+        out(f"switching.random (drawn from the seed): {pairs}{more}")
+    if u.mismatch_relative is not None:
+        out(f"model mismatch ({u.mismatch_source}): ||A_true^a - A^a|| / ||A^a|| = "
+            f"{[round(float(v), 6) for v in u.mismatch_relative]}; Proposition 2 gain of the "
+            f"simulated models {u.prop2_gain_true:.4f}")
+    if u.random_elements:
+        out(f"seed: {u.seed} ({', '.join(u.random_elements)} drawn from it, one stream each)")
 
 
 def _csv_list(text: str | None, key: str, allowed: set[str] | None = None) -> list[str]:

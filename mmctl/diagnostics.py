@@ -50,6 +50,14 @@ CODES: dict[str, str] = {
     "ism-beta-max-phi": "warning: beta_max does not exceed the disturbance (sampled sup||phi||, "
                         "or delta): the sliding mode cannot be enforced",
     "disturbance-delta": "warning: the sampled sup||phi(t)|| exceeds disturbance.delta",
+    "disturbance-gamma": "warning: a state-dependent phi(t, x) exceeds gamma ||x|| + delta at "
+                         "sampled states (its state gain exceeds disturbance.gamma)",
+    "ism-gain-phi-state": "warning: ism.gain is below ||B+|| max||A^a|| + the state gain that "
+                          "phi(t, x) shows at sampled states",
+    "ism-gain-mismatch": "warning: ism.gain is below ||B+|| max||A_true^a|| + gamma of the "
+                         "simulated (mismatched) models",
+    "noise-unbounded": "warning: Gaussian noise (white, band_limited) without clip_to_delta: "
+                       "Assumption A2 cannot hold at every step",
     "u0-degenerate": "warning: U0 has zero width in an input (lower == upper)",
     "u0-outside-u": "warning: U0 widened by beta_max is not inside U (u = u0 + u1 can leave U)",
     "same-dynamics": "warning: all prediction models have the same dynamics (the min-max is "
@@ -81,6 +89,31 @@ class TankInfo:
     q_max: np.ndarray
     drift_matched: np.ndarray
     drift_unmatched_norm: float
+
+
+@dataclass
+class UncertaintyInfo:
+    """What the configuration adds to the paper's setting (docs/paper-notes.md, Uncertainty).
+
+    ``phi_state_gain``: max over sampled (t, x) of (||phi(t, x)|| - delta) / ||x|| (None when
+    phi does not use the state); ``prop2_gain_true``: ||B+|| max||A_true^a|| + gamma of the
+    simulated models (None without mismatch); ``switch_times``/``switch_models`` (1-based)
+    the schedule drawn from the seed (None without switching.random).
+    """
+
+    seed: int | None
+    random_elements: list[str]
+    state_dependent: bool
+    phi_state_gain: float | None
+    unmatched: list[str]
+    unmatched_state_dependent: bool
+    noise: object | None  # core.uncertainty.NoiseSpec
+    noise_std: np.ndarray | None  # stationary std of each component
+    switch_times: np.ndarray | None
+    switch_models: np.ndarray | None
+    mismatch_source: str | None
+    mismatch_relative: np.ndarray | None
+    prop2_gain_true: float | None
 
 
 @dataclass
@@ -136,6 +169,7 @@ class Diagnostics:
     same_dynamics: bool
     design_ok: bool
     findings: list[Finding] = field(default_factory=list)
+    uncertainty: UncertaintyInfo | None = None
 
     @property
     def errors(self) -> list[Finding]:
@@ -364,10 +398,18 @@ def diagnose(cfg: Config) -> Diagnostics:
                 f"{bmax:g} does not exceed {what}: beta(x) <= beta_max cannot dominate the "
                 "disturbance at any state, the sliding mode cannot be enforced", "warning"))
     if sup is not None and sup > delta:
+        at = " at x = x0" if exp.disturbance.uses_state else ""
+        clip = cfg.noise is not None and cfg.noise.clip_to_delta
+        tail = ("; disturbance.noise.clip_to_delta clips the applied phi (expression and noise) "
+                "to the bound, so the run meets it" if clip else "")
         findings.append(Finding(
             "disturbance-delta", "disturbance.delta",
-            f"{delta:g} is below the sampled sup||phi(t)||_2 = {sup:.4g} on [0, {horizon:g}] s: "
-            "the bound ||phi|| <= gamma|x| + delta of Assumption A2 does not hold", "warning"))
+            f"{delta:g} is below the sampled sup||phi(t)||_2{at} = {sup:.4g} on [0, {horizon:g}] "
+            f"s: the bound ||phi|| <= gamma|x| + delta of Assumption A2 does not hold{tail}",
+            "warning"))
+    unc = _uncertainty(cfg, exp, findings, ism_active=ism_active, gamma=gamma, delta=delta,
+                       bplus_norm=bplus_norm, max_a=max_a,
+                       horizon=horizon if horizon is not None else min(exp.sim.duration, 100.0))
 
     # ---- input boxes -----------------------------------------------------------------------
     u0_key = "mpc.u0_bounds" if c.mpc.u0_bounds is not None else "mpc.u_bounds"
@@ -453,7 +495,84 @@ def diagnose(cfg: Config) -> Diagnostics:
         x0_outside=outside, time_constants=tcs, eigenvalues=eigs, tank=tank,
         Ts=exp.sim.Ts, step=exp.sim.step, steps_per_sample=K, total_steps=exp.sim.total_steps,
         samples=-(-exp.sim.total_steps // K), same_dynamics=bool(same), design_ok=design_ok,
-        findings=findings,
+        findings=findings, uncertainty=unc,
+    )
+
+
+STATE_GAIN_SAMPLES = 4000
+
+
+def phi_state_gain(exp, delta: float, horizon: float, samples: int = STATE_GAIN_SAMPLES) -> float | None:
+    """max over sampled (t, x) of (||phi(t, x)|| - delta) / ||x||: the state gain gamma that a
+    state-dependent phi shows (a lower bound of the gamma Assumption A2 needs); None when phi
+    uses t alone. States: random directions at log-uniform radii in [0.01, 10] max(|x0|, 1e-3),
+    times uniform in [0, horizon]; a fixed generator, so the linter is deterministic."""
+    dist = exp.disturbance
+    if not dist.uses_state:
+        return None
+    rng = np.random.default_rng(0)
+    n = exp.model.n
+    scale = max(float(np.linalg.norm(exp.config.x0)), 1e-3)
+    radii = scale * 10.0 ** rng.uniform(-2.0, 1.0, samples)
+    V = rng.standard_normal((samples, n))
+    X = V / np.linalg.norm(V, axis=1, keepdims=True) * radii[:, None]
+    t = rng.uniform(0.0, horizon, samples)
+    with np.errstate(all="ignore"):
+        phi = dist(t, X)
+        ratio = (np.linalg.norm(phi, axis=1) - delta) / np.linalg.norm(X, axis=1)
+    ratio = ratio[np.isfinite(ratio)]
+    return float(max(ratio.max(), 0.0)) if ratio.size else None
+
+
+def _uncertainty(cfg: Config, exp, findings: list[Finding], *, ism_active: bool, gamma: float,
+                 delta: float, bplus_norm: float, max_a: float, horizon: float) -> UncertaintyInfo:
+    """The uncertainty of the configuration and its findings (disturbance-gamma,
+    ism-gain-phi-state, ism-gain-mismatch, noise-unbounded)."""
+    c = cfg.cfg
+    g = c.ism.gain
+    state_gain = phi_state_gain(exp, delta, horizon)
+    if state_gain is not None:
+        if state_gain > gamma * (1 + 1e-9) + 1e-12:
+            findings.append(Finding(
+                "disturbance-gamma", "disturbance.gamma",
+                f"{gamma:g} is below the state gain of phi(t, x) at sampled states, "
+                f"max (||phi|| - delta)/||x|| = {state_gain:.4g}: the bound ||phi|| <= "
+                "gamma|x| + delta of Assumption A2 does not hold there", "warning"))
+        need = bplus_norm * max_a + state_gain
+        if ism_active and g < need:
+            findings.append(Finding(
+                "ism-gain-phi-state", "ism.gain",
+                f"{g:g} is below ||B+|| max||A^a|| + {state_gain:.4g} (the sampled state gain of "
+                f"phi) = {need:.6g}: Proposition 2 fails where beta(x) is not capped, and the "
+                "sliding mode can be lost", "warning"))
+    prop2_true = None
+    if cfg.A_true is not None:
+        a_true = float(max(np.linalg.norm(Ai, 2) for Ai in cfg.A_true))
+        prop2_true = bplus_norm * a_true + gamma
+        if ism_active and g < prop2_true:
+            findings.append(Finding(
+                "ism-gain-mismatch", "ism.gain",
+                f"{g:g} is below the Proposition 2 gain of the simulated models, ||B+|| "
+                f"max||A_true^a|| + gamma = {prop2_true:.6g} (max||A_true^a|| = {a_true:.4g}; "
+                f"the controller's models give {bplus_norm * max_a + gamma:.6g})", "warning"))
+    nz = cfg.noise
+    if nz is not None and nz.kind in ("white", "band_limited") and not nz.clip_to_delta:
+        findings.append(Finding(
+            "noise-unbounded", "disturbance.noise.clip_to_delta",
+            f"{nz.kind} noise is Gaussian (unbounded): ||phi|| <= gamma|x| + delta (A2) fails at "
+            "some fine steps of a long run; clip_to_delta: true clips phi to the bound "
+            "(summary.json a2_margin says how far it went)", "warning"))
+    unmatched_state = bool(cfg.unmatched) and exp.unmatched is not None and exp.unmatched.uses_state
+    return UncertaintyInfo(
+        seed=c.seed, random_elements=cfg.random_elements(),
+        state_dependent=bool(exp.disturbance.uses_state), phi_state_gain=state_gain,
+        unmatched=list(cfg.unmatched), unmatched_state_dependent=unmatched_state,
+        noise=nz, noise_std=None if nz is None else nz.stationary_std(),
+        switch_times=cfg.switch_times if cfg.switching_random else None,
+        switch_models=cfg.switch_models + 1 if cfg.switching_random else None,
+        mismatch_source=None if cfg.A_true is None else (
+            "plant.mismatch" if c.plant.mismatch is not None else "plant.true_A"),
+        mismatch_relative=cfg.mismatch_relative, prop2_gain_true=prop2_true,
     )
 
 

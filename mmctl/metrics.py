@@ -57,6 +57,10 @@ RUN_METRICS: tuple[Metric, ...] = (
            "final |x|", ".3e"),
     Metric("sliding_mode_lost_at", "time (s) the sliding mode was lost (None: never)",
            lambda r: r.sliding_lost_at),
+    Metric("max_norm_phi", "max ||phi||_2 of the applied matched disturbance over every fine "
+           "step (input unit)", lambda r: r.max_norm_phi),
+    Metric("a2_margin", "max over every fine step of ||phi|| - (gamma ||x|| + delta): "
+           "Assumption A2 held iff <= 0", lambda r: r.a2_margin),
 )
 
 

@@ -145,12 +145,22 @@ def _bounds(trace: Trace, key: str) -> np.ndarray | None:
 
 
 def _disturbance_exprs(trace: Trace) -> list[str]:
+    """The configured phi(t) expressions, for the zoom of fig1; none when phi is not a function
+    of t alone (it uses the state, or noise is added: only the recorded phi says what ran)."""
     import yaml
+
+    from mmctl.core.disturbance import parse_expression
+    from mmctl.errors import ExpressionError
 
     try:
         cfg = yaml.safe_load(trace.attrs.get("config", "")) or {}
-        return list((cfg.get("disturbance") or {}).get("expr") or [])
-    except yaml.YAMLError:
+        dist = cfg.get("disturbance") or {}
+        exprs = list(dist.get("expr") or [])
+        if dist.get("noise") or any(parse_expression(e, trace.shape("x")[1]).uses_state
+                                    for e in exprs):
+            return []
+        return exprs
+    except (yaml.YAMLError, ExpressionError, AttributeError, IndexError):
         return []
 
 

@@ -449,7 +449,7 @@ SYSTEM_ERRNOS = {errno.ENOSPC, errno.EIO, errno.EACCES, errno.EPERM, errno.EROFS
 def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yaml: str,
                        prov: dict, plots: bool, wall0: float, import_time: float,
                        design_time: float, signals: _Signals) -> RunOutcome:
-    from mmctl.trace import TraceWriter, config_attrs, config_plant_attrs
+    from mmctl.trace import TraceWriter, config_attrs, config_plant_attrs, config_signals
 
     out = target.write
     writer = None
@@ -465,7 +465,7 @@ def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yam
         writer = TraceWriter(
             out / "traces.h5", n=cfg.n, m=cfg.m, N=cfg.N, Np=exp.mpc.Np, config_yaml=config_yaml,
             attrs={**config_attrs(cfg), "provenance": json.dumps(prov)},
-            plant=config_plant_attrs(cfg),
+            plant=config_plant_attrs(cfg), signals=config_signals(cfg),
         )
         if signals.caught:  # a signal while the run was set up: stop before simulating
             raise Interrupted(signals.caught)
@@ -602,8 +602,43 @@ def build_summary(cfg: Config, exp, result, *, prov: dict, import_time: float = 
         "write_time": write_time,
         "kernel": result.extra.get("kernel"),
         "jit_time": result.extra.get("jit_time"),
+        "uncertainty": uncertainty_summary(cfg, result),
         "provenance": prov,
     }
+
+
+def uncertainty_summary(cfg: Config, result) -> dict:
+    """summary.json's ``uncertainty``: the seed the random elements were drawn from, the
+    bound of Assumption A2 and how the applied phi met it (over every fine step), and what
+    was realised of each element (the switching signal, the mismatch norms)."""
+    c = cfg.cfg
+    d = c.disturbance
+    out: dict = {
+        "seed": c.seed,
+        "random_elements": cfg.random_elements(),
+        "gamma": d.gamma if d is not None else 0.0,
+        "delta": d.delta if d is not None else 0.0,
+        "max_norm_phi": result.max_norm_phi,
+        "a2_margin": result.a2_margin,
+        "a2_holds": bool(result.a2_margin <= 0.0),
+        "state_dependent": cfg.state_dependent,
+        "unmatched": bool(cfg.unmatched),
+    }
+    if cfg.noise is not None:
+        nz = cfg.noise
+        out["noise"] = {"kind": nz.kind, "std": nz.std, "amplitude": nz.amplitude,
+                        "bandwidth": nz.bandwidth, "dwell": nz.dwell,
+                        "clip_to_delta": nz.clip_to_delta,
+                        "clipped_steps": result.clipped_steps}
+    if cfg.switching_random:
+        out["switching"] = {"times": cfg.switch_times.tolist(),
+                            "models": (cfg.switch_models + 1).tolist()}
+    if cfg.A_true is not None:
+        out["mismatch"] = {"source": "plant.mismatch" if c.plant.mismatch is not None
+                           else "plant.true_A",
+                           "relative": c.plant.mismatch.relative if c.plant.mismatch else None,
+                           "realised_relative": cfg.mismatch_relative.tolist()}
+    return out
 
 
 @contextlib.contextmanager

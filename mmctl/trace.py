@@ -3,7 +3,8 @@
 Layout (a contract other tools rely on; every dataset, unit and attribute is listed in
 docs/trace-format.md):
 
-* root datasets ``t, x, u, u0, u1, s, phi, alpha`` - the recorded fine steps;
+* root datasets ``t, x, u, u0, u1, s, phi, alpha`` - the recorded fine steps; ``d`` (the
+  unmatched disturbance) only with ``disturbance.unmatched`` (:data:`OPTIONAL_SIGNALS`);
 * group ``mpc`` - one row per sample: ``t, x`` and one dataset per field of
   :class:`~mmctl.core.controller.ControllerStep` (``u0, U, mu, J, J_models, V, gap, ...``);
   attributes ``u0_lower, u0_upper``;
@@ -47,6 +48,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 FORMAT_VERSION = 2
 FINE_FIELDS = ("t", "x", "u", "u0", "u1", "s", "phi", "alpha")
+OPTIONAL_FIELDS = ("d",)  # root signals of some runs only (see OPTIONAL_SIGNALS)
 PLANT_FIELDS = ("h", "q", "q_out")
 STR = h5py.string_dtype("utf-8")
 STATE_UNIT = "state unit"  # what a plant without declared units gets
@@ -64,9 +66,15 @@ FINE_SIGNALS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "u0": (("t", "input"), "{u}", "MPC input u0 (the first move, held over each sample)"),
     "u1": (("t", "input"), "{u}", "ISM input u1 = -beta(x) s/||s|| (6)"),
     "s": (("t", "input"), "({u}) s", "sliding variable s = B+(x - x0) - int u0 dt (5)"),
-    "phi": (("t", "input"), "{u}", "matched disturbance phi(t)"),
+    "phi": (("t", "input"), "{u}", "matched disturbance phi(t, x) as applied (expression plus "
+            "noise, clipped to gamma ||x|| + delta with disturbance.noise.clip_to_delta)"),
     "alpha": (("t",), "1", "active model alpha(t), 1-based (1..N): model alpha is row "
               "alpha - 1 of the per-model arrays (x_lower, mu, J_models, ...)"),
+}
+# root signals written only by the runs that have them (a reader must not expect them)
+OPTIONAL_SIGNALS: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "d": (("t", "state"), "{x}/s", "unmatched disturbance d(t, x) as applied: x' = A x + "
+          "B (u + phi) + d (disturbance.unmatched)"),
 }
 PLANT_SIGNALS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "h": (("t", "state"), "m", "tank levels h (absolute, >= 0) of the nonlinear plant"),
@@ -153,6 +161,11 @@ def config_attrs(cfg) -> dict:
             "controller_kind": cfg.cfg.controller.kind, **plant_units(cfg.cfg.plant)}
 
 
+def config_signals(cfg) -> tuple[str, ...]:
+    """The optional root signals (:data:`OPTIONAL_SIGNALS`) a run of ``cfg`` records."""
+    return ("d",) if getattr(cfg, "unmatched", None) else ()
+
+
 def config_plant_attrs(cfg) -> dict | None:
     """The ``plant`` group's attributes of a run of ``cfg`` (None: a linear plant)."""
     if cfg.tank is None:
@@ -176,12 +189,16 @@ def _fmt(units: str, state_unit: str, input_unit: str) -> str:
 
 
 def variable_attrs(attrs: dict, *, Np: int | None = None, m: int | None = None,
-                   plant: bool = False) -> dict[str, dict]:
-    """Path -> {units, description, ...} of every dataset of a trace with root ``attrs``."""
+                   plant: bool = False, signals: tuple[str, ...] = ()) -> dict[str, dict]:
+    """Path -> {units, description, ...} of every dataset of a trace with root ``attrs``
+    (``signals``: the optional root signals it has)."""
     xu = attrs.get("state_unit") or STATE_UNIT
     uu = attrs.get("input_unit") or INPUT_UNIT
     out: dict[str, dict] = {}
     for name, (_, units, desc) in FINE_SIGNALS.items():
+        out[name] = {"units": _fmt(units, xu, uu), "description": desc}
+    for name in signals:
+        _, units, desc = OPTIONAL_SIGNALS[name]
         out[name] = {"units": _fmt(units, xu, uu), "description": desc}
     for name, (units, desc) in COORDS.items():
         out[name] = {"units": units, "description": desc}
@@ -251,15 +268,21 @@ class TraceWriter:
 
     Rows are buffered and appended in chunks of ``chunk`` rows, so memory stays bounded
     whatever the duration. ``attrs`` become root attributes (``state_unit``/``input_unit``
-    set the units of the datasets: see :func:`plant_units`).
+    set the units of the datasets: see :func:`plant_units`). ``signals``: the optional root
+    signals (:data:`OPTIONAL_SIGNALS`, e.g. ``("d",)``) to record as well.
     """
 
     def __init__(self, path: str | Path, *, n: int, m: int, N: int, Np: int, config_yaml: str,
-                 attrs: dict | None = None, chunk: int = 8192, plant: dict | None = None) -> None:
+                 attrs: dict | None = None, chunk: int = 8192, plant: dict | None = None,
+                 signals: tuple[str, ...] = ()) -> None:
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         root = _root_attrs(config_yaml, attrs)
-        vattrs = variable_attrs(root, Np=Np, m=m, plant=plant is not None)
+        unknown = [k for k in signals if k not in OPTIONAL_SIGNALS]
+        if unknown:
+            raise KeyError(f"no optional signal {unknown[0]!r} (known: {list(OPTIONAL_SIGNALS)})")
+        self._signals = tuple(signals)
+        vattrs = variable_attrs(root, Np=Np, m=m, plant=plant is not None, signals=self._signals)
         self._failed: StorageError | None = None
         self._f = None
         self._ensure_space(0)
@@ -302,7 +325,9 @@ class TraceWriter:
 
         for name, (dims, _, _) in FINE_SIGNALS.items():
             create(f, name, name, dims, np.int16 if name == "alpha" else np.float64, chunk)
-        self._fields = {k: k for k in FINE_FIELDS}
+        for name in self._signals:
+            create(f, name, name, OPTIONAL_SIGNALS[name][0], np.float64, chunk)
+        self._fields = {k: k for k in (*FINE_FIELDS, *self._signals)}
         if plant is not None:  # physical levels and flows of the nonlinear plant
             gp = f.create_group("plant")
             for k, v in plant.items():
@@ -624,6 +649,8 @@ class Trace:
         if blocks is None:
             raise TypeError("Trace.from_memory needs a MemoryRecorder")
         keys = list(FINE_FIELDS) + (list(PLANT_FIELDS) if plant is not None else [])
+        signals = tuple(k for k in OPTIONAL_FIELDS if blocks and k in blocks[0])
+        keys += list(signals)
         data = {}
         for k in keys:
             if blocks:
@@ -643,7 +670,8 @@ class Trace:
             Np = np.size(samples[0][2].U) // max(m, 1)
         m = data["u"].shape[1] if data["u"].ndim == 2 else None
         return cls(data, mpc, {k: _attr(v) for k, v in root.items()}, mpc_attrs,
-                   dict(plant or {}), variable_attrs(root, Np=Np, m=m, plant=plant is not None))
+                   dict(plant or {}), variable_attrs(root, Np=Np, m=m, plant=plant is not None,
+                                                     signals=signals))
 
     # ------------------------------------------------------------------------------------
     def to_xarray(self) -> xarray.Dataset:
@@ -677,12 +705,13 @@ class Trace:
             "horizon_input": ("horizon_input", np.arange(HU), va["horizon_input"]),
         }
         dims = {**{k: v[0] for k, v in FINE_SIGNALS.items()},
+                **{k: v[0] for k, v in OPTIONAL_SIGNALS.items()},
                 **{k: v[0] for k, v in PLANT_SIGNALS.items()}}
         variables = {}
         for k, v in self.data.items():
             if k == "t":
                 continue
-            path = k if k in FINE_SIGNALS else f"plant/{k}"
+            path = k if k in FINE_SIGNALS or k in OPTIONAL_SIGNALS else f"plant/{k}"
             variables[k] = (dims[k][: v.ndim], v, dict(va.get(path, {})))
         mdims = {k: v[0] for k, v in MPC_SIGNALS.items()}
         for k, v in self.mpc.items():
@@ -808,7 +837,7 @@ def read_trace(path: str | Path, *, lazy: bool = False) -> Trace:
     path = Path(path)
     with h5py.File(path, "r") as f:
         attrs = {k: _attr(v) for k, v in f.attrs.items()}
-        where = {k: k for k in FINE_FIELDS if k in f}
+        where = {k: k for k in (*FINE_FIELDS, *OPTIONAL_FIELDS) if k in f}
         plant_attrs = {}
         plant = "plant" in f
         if plant:
@@ -826,7 +855,7 @@ def read_trace(path: str | Path, *, lazy: bool = False) -> Trace:
                 continue
             mpc[k] = _mpc_value(ds, bools)
             var_attrs[f"mpc/{k}"] = _ds_attrs(ds)
-        for k in (*FINE_FIELDS, *COORDS):
+        for k in (*FINE_FIELDS, *OPTIONAL_FIELDS, *COORDS):
             if k in f:
                 var_attrs[k] = _ds_attrs(f[k])
         if plant:
