@@ -343,8 +343,9 @@ def _print_uncertainty(u, out) -> None:
     if u is None:
         return
     if u.state_dependent:
-        out(f"disturbance: phi depends on the state (evaluated at every fine step); sampled "
-            f"state gain max (||phi|| - delta)/||x|| = {u.phi_state_gain:.4g}")
+        out(f"disturbance: phi depends on the state (evaluated at every fine step; max ||phi|| "
+            f"above at x = 0); sampled state gain max ||phi(t, x) - phi(t, 0)||/||x|| = "
+            f"{u.phi_state_gain:.4g}, disturbance.gamma = {u.gamma:g}")
     if u.unmatched:
         kind = "in t and x" if u.unmatched_state_dependent else "in t"
         out(f"unmatched disturbance d ({kind}, state unit per s): x' = A x + B (u + phi) + d; "

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import re
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal, get_args
@@ -203,8 +204,8 @@ class NoiseCfg(CoreSection):
     core: ClassVar[type] = NoiseSpec
 
     kind: NoiseKind
-    std: Positive | list[Positive] | None = _NOISE["std"]
-    amplitude: Positive | list[Positive] | None = _NOISE["amplitude"]
+    std: Any = _NOISE["std"]  # a positive number or a list of m (checked in Config)
+    amplitude: Any = _NOISE["amplitude"]
     bandwidth: Positive | None = _NOISE["bandwidth"]
     dwell: Positive | None = _NOISE["dwell"]
     clip_to_delta: bool = _NOISE["clip_to_delta"]
@@ -556,10 +557,16 @@ class Config(Dimensions):
             v = getattr(nz, k)
             if v is None:
                 continue
+            what = f"a positive number, or a list of m = {m} positive numbers (one per input)"
+            items = v if isinstance(v, list) else [v]
             if isinstance(v, list) and len(v) != m:
-                raise ConfigError(f"{key}.{k}", f"one number, or a list of m = {m} numbers (one "
-                                  "per input)", f"a list of {len(v)}")
-            values[k] = tuple(float(a) for a in np.broadcast_to(np.asarray(v, dtype=float), (m,)))
+                raise ConfigError(f"{key}.{k}", what, f"a list of {len(v)}")
+            for i, a in enumerate(items):
+                sub = f"{key}.{k}[{i}]" if isinstance(v, list) else f"{key}.{k}"
+                if isinstance(a, bool) or not isinstance(a, (int, float)) or \
+                        not (math.isfinite(a) and a > 0):
+                    raise ConfigError(sub, what, a)
+            values[k] = tuple(float(a) for a in np.broadcast_to(np.asarray(items, dtype=float), (m,)))
         self._seed()
         return nz.to_core(**values)
 

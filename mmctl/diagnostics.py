@@ -95,14 +95,15 @@ class TankInfo:
 class UncertaintyInfo:
     """What the configuration adds to the paper's setting (docs/paper-notes.md, Uncertainty).
 
-    ``phi_state_gain``: max over sampled (t, x) of (||phi(t, x)|| - delta) / ||x|| (None when
-    phi does not use the state); ``prop2_gain_true``: ||B+|| max||A_true^a|| + gamma of the
+    ``phi_state_gain``: max over sampled (t, x) of ||phi(t, x) - phi(t, 0)|| / ||x|| (None
+    when phi does not use the state); ``prop2_gain_true``: ||B+|| max||A_true^a|| + gamma of the
     simulated models (None without mismatch); ``switch_times``/``switch_models`` (1-based)
     the schedule drawn from the seed (None without switching.random).
     """
 
     seed: int | None
     random_elements: list[str]
+    gamma: float
     state_dependent: bool
     phi_state_gain: float | None
     unmatched: list[str]
@@ -398,7 +399,7 @@ def diagnose(cfg: Config) -> Diagnostics:
                 f"{bmax:g} does not exceed {what}: beta(x) <= beta_max cannot dominate the "
                 "disturbance at any state, the sliding mode cannot be enforced", "warning"))
     if sup is not None and sup > delta:
-        at = " at x = x0" if exp.disturbance.uses_state else ""
+        at = " at x = 0" if exp.disturbance.uses_state else ""
         clip = cfg.noise is not None and cfg.noise.clip_to_delta
         tail = ("; disturbance.noise.clip_to_delta clips the applied phi (expression and noise) "
                 "to the bound, so the run meets it" if clip else "")
@@ -502,10 +503,11 @@ def diagnose(cfg: Config) -> Diagnostics:
 STATE_GAIN_SAMPLES = 4000
 
 
-def phi_state_gain(exp, delta: float, horizon: float, samples: int = STATE_GAIN_SAMPLES) -> float | None:
-    """max over sampled (t, x) of (||phi(t, x)|| - delta) / ||x||: the state gain gamma that a
-    state-dependent phi shows (a lower bound of the gamma Assumption A2 needs); None when phi
-    uses t alone. States: random directions at log-uniform radii in [0.01, 10] max(|x0|, 1e-3),
+def phi_state_gain(exp, horizon: float, samples: int = STATE_GAIN_SAMPLES) -> float | None:
+    """max over sampled (t, x) of ||phi(t, x) - phi(t, 0)|| / ||x||: the state gain of a
+    state-dependent phi (None when phi uses t alone). With the sampled sup ||phi(t, 0)|| as
+    delta, ||phi(t, x)|| <= delta + (this gain) ||x||: the gamma of Assumption A2 must be at
+    least this. States: random directions at log-uniform radii in [0.01, 10] max(|x0|, 1e-3),
     times uniform in [0, horizon]; a fixed generator, so the linter is deterministic."""
     dist = exp.disturbance
     if not dist.uses_state:
@@ -518,8 +520,8 @@ def phi_state_gain(exp, delta: float, horizon: float, samples: int = STATE_GAIN_
     X = V / np.linalg.norm(V, axis=1, keepdims=True) * radii[:, None]
     t = rng.uniform(0.0, horizon, samples)
     with np.errstate(all="ignore"):
-        phi = dist(t, X)
-        ratio = (np.linalg.norm(phi, axis=1) - delta) / np.linalg.norm(X, axis=1)
+        diff = dist(t, X) - dist(t, np.zeros_like(X))
+        ratio = np.linalg.norm(diff, axis=1) / np.linalg.norm(X, axis=1)
     ratio = ratio[np.isfinite(ratio)]
     return float(max(ratio.max(), 0.0)) if ratio.size else None
 
@@ -530,14 +532,14 @@ def _uncertainty(cfg: Config, exp, findings: list[Finding], *, ism_active: bool,
     ism-gain-phi-state, ism-gain-mismatch, noise-unbounded)."""
     c = cfg.cfg
     g = c.ism.gain
-    state_gain = phi_state_gain(exp, delta, horizon)
+    state_gain = phi_state_gain(exp, horizon)
     if state_gain is not None:
         if state_gain > gamma * (1 + 1e-9) + 1e-12:
             findings.append(Finding(
                 "disturbance-gamma", "disturbance.gamma",
                 f"{gamma:g} is below the state gain of phi(t, x) at sampled states, "
-                f"max (||phi|| - delta)/||x|| = {state_gain:.4g}: the bound ||phi|| <= "
-                "gamma|x| + delta of Assumption A2 does not hold there", "warning"))
+                f"max ||phi(t, x) - phi(t, 0)||/||x|| = {state_gain:.4g}: the bound ||phi|| <= "
+                "gamma|x| + delta of Assumption A2 does not hold at large |x|", "warning"))
         need = bplus_norm * max_a + state_gain
         if ism_active and g < need:
             findings.append(Finding(
@@ -564,7 +566,7 @@ def _uncertainty(cfg: Config, exp, findings: list[Finding], *, ism_active: bool,
             "(summary.json a2_margin says how far it went)", "warning"))
     unmatched_state = bool(cfg.unmatched) and exp.unmatched is not None and exp.unmatched.uses_state
     return UncertaintyInfo(
-        seed=c.seed, random_elements=cfg.random_elements(),
+        seed=c.seed, random_elements=cfg.random_elements(), gamma=gamma,
         state_dependent=bool(exp.disturbance.uses_state), phi_state_gain=state_gain,
         unmatched=list(cfg.unmatched), unmatched_state_dependent=unmatched_state,
         noise=nz, noise_std=None if nz is None else nz.stationary_std(),

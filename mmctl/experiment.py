@@ -116,13 +116,14 @@ def build(cfg: Config) -> Experiment:
 def sup_disturbance_norm(exp: Experiment, horizon: float | None = None, points: int = 200_001,
                          x: np.ndarray | None = None) -> float:
     """max ||phi(t)||_2 sampled on [0, horizon] (default: the simulated duration, capped);
-    an expression in the state is taken at the state ``x`` (default x0). The noise is not
-    included (the run records the sup of the phi it applied, summary.json max_norm_phi)."""
+    an expression in the state is taken at the state ``x`` (default 0: the delta part of
+    ||phi|| <= gamma ||x|| + delta). The noise is not included (the run records the sup of the
+    phi it applied, summary.json max_norm_phi)."""
     T = horizon if horizon is not None else min(exp.sim.duration, 100.0)
     t = np.linspace(0.0, T, points)
     X = None
     if exp.disturbance.uses_state:
-        X = np.broadcast_to(np.asarray(exp.config.x0 if x is None else x, dtype=float),
+        X = np.broadcast_to(np.zeros(exp.model.n) if x is None else np.asarray(x, dtype=float),
                             (points, exp.model.n))
     phi = exp.disturbance(t, X)
     return float(np.sqrt((phi * phi).sum(axis=1)).max()) if phi.size else 0.0
