@@ -1,18 +1,28 @@
 """Fine-step loop: mmctl's marginal wall time per fine step against a C loop of the same arithmetic.
 
-    python benchmarks/bench_fine_step.py [--repeats 5]
+    python benchmarks/bench_fine_step.py [--repeats 5] [--cases paper,state,noise,uncertain]
 
 * C reference: benchmarks/c/fine_step.c compiled with the system compiler (cc -O2, no
-  fast-math, as mmctl's kernel keeps IEEE order), fed the paper's four-tank matrices.
-* mmctl: the real `mmctl run configs/four_tank.yaml --no-plots` in a subprocess, at the fine
-  steps 1e-3 s and 5e-4 s (the same 80 MPC samples, 1.2 M and 2.4 M fine steps): the
-  difference of the wall times over the difference of the step counts, so start-up,
-  compilation and the controller cancel. Medians over the repeats, measured side by side.
+  fast-math, as mmctl's kernel keeps IEEE order), fed the paper's four-tank matrices; with
+  -DSTATE_PHI it also evaluates the state-dependent terms of the "state" case natively.
+* mmctl: the real `mmctl run CONFIG --no-plots` in a subprocess, at the fine steps 1e-3 s and
+  5e-4 s (the same 80 MPC samples, 1.2 M and 2.4 M fine steps): the difference of the wall
+  times over the difference of the step counts, so start-up, compilation and the controller
+  cancel. Medians over the repeats, measured side by side (the cases interleaved).
+* Cases (issue 13 adds the last three), each against its C reference:
+  - paper: configs/four_tank.yaml (phi(t) precomputed, vectorised) / C paper loop;
+  - state: phi_1 + 0.5 norm(x) cos(t), phi_2 - 0.5 x3: both expressions, the paper's terms
+    included, run by the stack machine at every fine step (target <= 2x) / C with STATE_PHI;
+  - noise: the paper plus band-limited noise (std 0.02, 0.5 Hz) clipped to delta (target
+    <= 1.5x) / C paper loop (the C loop draws no noise: the ratio counts mmctl's noise);
+  - uncertain: configs/four_tank_uncertain.yaml (noise, random switching, 5 % mismatch) /
+    C paper loop.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import shutil
 import statistics
@@ -22,8 +32,16 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "configs" / "four_tank.yaml"
+STATE_EXPR = [
+    "0.2*sin(pi/8*cos(3*pi*t) + pi/7*sin(5*pi*t) + 0.04) + 0.5*norm(x)*cos(t)",
+    "-0.2*cos(pi/8*cos(4*pi*t) + pi/9*cos(3*pi*t) - 0.03) - 0.5*x3",
+]
+NOISE = {"kind": "band_limited", "std": 0.02, "bandwidth": 0.5, "clip_to_delta": True}
+TARGETS = {"paper": 1.5, "state": 2.0, "noise": 1.5, "uncertain": 1.5}
 
 
 def c_matrix(name: str, a: np.ndarray) -> str:
@@ -36,12 +54,12 @@ def c_matrix(name: str, a: np.ndarray) -> str:
     return f"static const double {name}{dims} = {rec(a)};\n"
 
 
-def build_c(tmp: Path) -> Path:
+def build_c(tmp: Path, defines: tuple[str, ...] = (), name: str = "fine_step") -> Path:
     from mmctl.config import load
     from mmctl.core.discretize import zoh
     from mmctl.core.ism import left_inverse
 
-    cfg = load(ROOT / "configs" / "four_tank.yaml")
+    cfg = load(PAPER)
     tau = cfg.cfg.simulation.step
     Ad, Bd = zip(*(zoh(A, cfg.B, tau) for A in cfg.A), strict=True)
     ism = cfg.cfg.ism
@@ -58,43 +76,81 @@ def build_c(tmp: Path) -> Path:
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         sys.exit("no C compiler (cc) found")
-    exe = tmp / "fine_step"
-    subprocess.run([cc, "-O2", "-o", str(exe), str(tmp / "fine_step.c"), "-lm"], check=True)
+    exe = tmp / name
+    subprocess.run([cc, "-O2", *(f"-D{d}" for d in defines), "-o", str(exe),
+                    str(tmp / "fine_step.c"), "-lm"], check=True)
     return exe
 
 
-def mmctl_wall(step: float, out: Path) -> float:
+def case_config(case: str, tmp: Path) -> Path:
+    """The configuration file of a case."""
+    if case == "paper":
+        return PAPER
+    if case == "uncertain":
+        return ROOT / "configs" / "four_tank_uncertain.yaml"
+    raw = yaml.safe_load(PAPER.read_text())
+    raw = copy.deepcopy(raw)
+    if case == "state":
+        raw["disturbance"]["expr"] = STATE_EXPR
+    elif case == "noise":
+        raw["disturbance"]["noise"] = NOISE
+    else:
+        raise SystemExit(f"unknown case {case!r}")
+    path = tmp / f"{case}.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+def mmctl_wall(config: Path, step: float, out: Path) -> float:
     """Wall time of a real `mmctl run` as the run records it (summary.json: from the start of
     the run to its end, so the interpreter's start-up is out), less its import and kernel-load
     (JIT) times: those vary by +-0.3 s between processes, more than the whole difference
     being measured (1.2 M fine steps of ~100 ns)."""
-    subprocess.run([sys.executable, "-m", "mmctl", "run", str(ROOT / "configs" / "four_tank.yaml"),
-                    "--no-plots", "--out", str(out), "--set", f"simulation.step={step}"],
-                   check=True, capture_output=True)
+    subprocess.run([sys.executable, "-m", "mmctl", "run", str(config), "--no-plots", "--out",
+                    str(out), "--set", f"simulation.step={step}"], check=True, capture_output=True)
     summary = json.loads((out / "summary.json").read_text())
     return (float(summary["wall_time"]) - float(summary["jit_time"])
             - float(summary["import_time"]))
 
 
+def c_ns(exe: Path, steps: int) -> float:
+    return float(subprocess.run([str(exe), str(steps)], capture_output=True, text=True,
+                                check=True).stdout.split()[0])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--cases", default="paper,state,noise,uncertain")
     args = ap.parse_args()
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        exe = build_c(tmp)
-        c_ns, marg = [], []
+        exe = {"paper": build_c(tmp), "state": build_c(tmp, ("STATE_PHI",), "fine_step_state")}
+        ref = {c: "state" if c == "state" else "paper" for c in cases}
+        configs = {c: case_config(c, tmp) for c in cases}
+        c_times: dict[str, list[float]] = {k: [] for k in exe}
+        marg: dict[str, list[float]] = {c: [] for c in cases}
         n1, n2 = 1_200_000, 2_400_000
         for rep in range(args.repeats):
-            c_ns.append(float(subprocess.run([str(exe), str(n1)], capture_output=True, text=True,
-                                             check=True).stdout.split()[0]))
-            w1 = mmctl_wall(1e-3, tmp / f"a{rep}")
-            w2 = mmctl_wall(5e-4, tmp / f"b{rep}")
-            marg.append(1e9 * (w2 - w1) / (n2 - n1))
-    c, m = statistics.median(c_ns), statistics.median(marg)
-    print(f"C reference loop        : {c:7.1f} ns per fine step   {[round(v, 1) for v in c_ns]}")
-    print(f"mmctl run, marginal     : {m:7.1f} ns per fine step   {[round(v, 1) for v in marg]}")
-    print(f"ratio mmctl / C         : {m / c:7.2f}x (target <= 1.5x)")
+            for k, e in exe.items():
+                c_times[k].append(c_ns(e, n1))
+            for c in cases:
+                w1 = mmctl_wall(configs[c], 1e-3, tmp / f"{c}-a{rep}")
+                w2 = mmctl_wall(configs[c], 5e-4, tmp / f"{c}-b{rep}")
+                marg[c].append(1e9 * (w2 - w1) / (n2 - n1))
+    cm = {k: statistics.median(v) for k, v in c_times.items()}
+    for k, v in c_times.items():
+        print(f"C reference loop ({k:5s})  : {cm[k]:7.1f} ns per fine step   "
+              f"{[round(x, 1) for x in v]}")
+    for c in cases:
+        m = statistics.median(marg[c])
+        print(f"mmctl run, marginal ({c:9s}): {m:7.1f} ns per fine step   "
+              f"{[round(x, 1) for x in marg[c]]}")
+    print("ratios (mmctl / C reference):")
+    for c in cases:
+        m = statistics.median(marg[c])
+        print(f"  {c:9s} / C {ref[c]:5s}: {m / cm[ref[c]]:5.2f}x (target <= {TARGETS[c]}x)")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,9 @@
  * paper's disturbance (issue: speed). Same arithmetic as mmctl/core/kernel.py: sliding
  * variable (5), unit-vector ISM (6), exact-ZOH update with the active model, the paper's
  * phi(t) evaluated in the loop, the run metrics, one step in REC recorded.
+ * Compiled with -DSTATE_PHI, phi depends on the state as in the "state" case of
+ * bench_fine_step.py (issue 13): phi_1 += 0.5 ||x|| cos t, phi_2 -= 0.5 x_3, evaluated at
+ * every step (natively here, by mmctl's stack machine there).
  * The model data come from params.h, written by benchmarks/bench_fine_step.py.
  * Usage: fine_step STEPS  -> prints "ns_per_step checksum". */
 #include <math.h>
@@ -31,6 +34,14 @@ int main(int argc, char **argv) {
         int a = models[(long)(t / SWITCH_EVERY) % 4];
         double phi0 = 0.2 * sin(M_PI / 8 * cos(3 * M_PI * t) + M_PI / 7 * sin(5 * M_PI * t) + 0.04);
         double phi1 = -0.2 * cos(M_PI / 8 * cos(4 * M_PI * t) + M_PI / 9 * cos(3 * M_PI * t) - 0.03);
+#ifdef STATE_PHI
+        {
+            double nx = 0;
+            for (int k = 0; k < NX; k++) nx += x[k] * x[k];
+            phi0 += 0.5 * sqrt(nx) * cos(t);
+            phi1 -= 0.5 * x[2];
+        }
+#endif
         double ss = 0, xx = 0;
         for (int q = 0; q < NU; q++) {
             double sq = -iu0[q];
