@@ -140,17 +140,20 @@ def main() -> None:
                 w2 = mmctl_wall(configs[c], 5e-4, tmp / f"{c}-b{rep}")
                 marg[c].append(1e9 * (w2 - w1) / (n2 - n1))
     cm = {k: statistics.median(v) for k, v in c_times.items()}
+    cmin = {k: min(v) for k, v in c_times.items()}
     for k, v in c_times.items():
-        print(f"C reference loop ({k:5s})  : {cm[k]:7.1f} ns per fine step   "
-              f"{[round(x, 1) for x in v]}")
+        print(f"C reference loop ({k:5s})     : {cm[k]:7.1f} ns per fine step (min {cmin[k]:6.1f})"
+              f"   {[round(x, 1) for x in v]}")
     for c in cases:
         m = statistics.median(marg[c])
-        print(f"mmctl run, marginal ({c:9s}): {m:7.1f} ns per fine step   "
-              f"{[round(x, 1) for x in marg[c]]}")
-    print("ratios (mmctl / C reference):")
+        print(f"mmctl run, marginal ({c:9s}): {m:7.1f} ns per fine step (min {min(marg[c]):6.1f})"
+              f"   {[round(x, 1) for x in marg[c]]}")
+    print("ratios (mmctl / C reference; medians, and mins: the least disturbed repeats of a busy "
+          "machine):")
     for c in cases:
         m = statistics.median(marg[c])
-        print(f"  {c:9s} / C {ref[c]:5s}: {m / cm[ref[c]]:5.2f}x (target <= {TARGETS[c]}x)")
+        print(f"  {c:9s} / C {ref[c]:5s}: {m / cm[ref[c]]:5.2f}x, min/min "
+              f"{min(marg[c]) / cmin[ref[c]]:5.2f}x (target <= {TARGETS[c]}x)")
 
 
 if __name__ == "__main__":

@@ -109,6 +109,20 @@ def test_state_names_are_checked(text, n, needle):
         parse_expression(text, n)
 
 
+def test_t_only_parts_of_a_state_expression_are_precomputed_columns():
+    """sin(3 pi t) in x1 sin(3 pi t) + 2 sin(3 pi t) is one column, computed as an expression
+    in t alone would be (the same numpy operations, bit for bit); the kernel's code only
+    multiplies and adds."""
+    d = Disturbance(["x1*sin(3*pi*t) + 2*sin(3*pi*t) - t"], 1, 2)
+    p = d.program
+    assert len(p.columns) == 1
+    t = np.linspace(0, 1, 11)
+    assert np.array_equal(p.tcols(t)[:, 0], parse_expression("sin(3*pi*t)").fn(t))
+    assert pm.OP_FUNC not in p.ops[:, 0]
+    x = np.array([0.3, -1.0])
+    assert run(p, 0, t[4], x) == pytest.approx(1.3 * np.sin(3 * np.pi * t[4]) - t[4], rel=1e-14)
+
+
 def test_t_only_expressions_keep_the_vectorised_path():
     """An expression in t alone is precomputed as before (no program); one in x is not."""
     d = Disturbance(["0.2*sin(3*t)", "x2 + t"], 2, 2)
@@ -148,8 +162,9 @@ def test_compiled_and_interpreted_stack_machine_agree_bit_for_bit(text):
     for a in SPECIAL:
         for b in (0.0, -2.0, 3.0):
             x = np.array([a, b])
-            got = compiled(p.ops, p.consts, start, stop, 0.5, x, np.empty(p.depth))
-            want = pm._interpreted(p.ops, p.consts, start, stop, 0.5, x, np.empty(p.depth))
+            tc = p.tcols(np.array([0.5]))
+            got = compiled(p.ops, p.consts, start, stop, 0.5, x, tc, 0, np.empty(p.depth))
+            want = pm._interpreted(p.ops, p.consts, start, stop, 0.5, x, tc, 0, np.empty(p.depth))
             assert np.array_equal(np.float64(got), np.float64(want), equal_nan=True), (a, b)
             assert math.copysign(1, got) == math.copysign(1, want) or math.isnan(got), (a, b)
 

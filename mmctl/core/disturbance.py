@@ -291,12 +291,26 @@ class Program:
         precomputed: it depends on t only).
     depth
         The largest stack any of them needs.
+    columns
+        The maximal sub-expressions in t alone the code reads as columns (``OP_TCOL k``):
+        :meth:`tcols` evaluates them vectorised, with the numpy operations an expression in t
+        alone runs.
     """
 
     ops: np.ndarray
     consts: np.ndarray
     ranges: np.ndarray
     depth: int
+    columns: tuple = ()
+
+    def tcols(self, t: np.ndarray) -> np.ndarray:
+        """(K, len(columns)) the t-only sub-expressions at the times ``t``."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        out = np.empty((t.size, len(self.columns)))
+        with np.errstate(all="ignore"):
+            for k, node in enumerate(self.columns):
+                out[:, k] = _closure(node)(t)
+        return out
 
 
 _BIN_CODES = {ast.Add: pm.OP_ADD, ast.Sub: pm.OP_SUB, ast.Mult: pm.OP_MUL, ast.Div: pm.OP_DIV}
@@ -310,12 +324,15 @@ _LEFT_CONST = {ast.Add: pm.OP_ADDC, ast.Sub: pm.OP_RSUBC, ast.Mult: pm.OP_MULC,
 def compile_program(trees: Sequence[Node | None]) -> Program:
     """Stack-machine code of the folded ``trees`` (None: an expression left empty).
 
-    A binary operation with a constant operand becomes one instruction with that operand
-    (c + e as e + c, c * e as e * c: IEEE addition and multiplication are commutative, so
-    the result is the same number); everything else is plain postfix order.
+    A maximal sub-expression in t alone (not a bare number or t) becomes a column, read by
+    one instruction and evaluated vectorised per chunk (:meth:`Program.tcols`). A binary
+    operation with a constant operand becomes one instruction with that operand (c + e as
+    e + c, c * e as e * c: IEEE addition and multiplication are commutative, so the result
+    is the same number); everything else is plain postfix order.
     """
     ops: list[tuple[int, int]] = []
     consts: list[float] = []
+    columns: list[Node] = []
     ranges = []
     depth = 1
 
@@ -331,6 +348,11 @@ def compile_program(trees: Sequence[Node | None]) -> Program:
             return 1
         if kind == "t":
             ops.append((pm.OP_T, 0))
+            return 1
+        if not _uses_state(node):  # a sub-expression in t alone: a precomputed column
+            if node not in columns:
+                columns.append(node)
+            ops.append((pm.OP_TCOL, columns.index(node)))
             return 1
         if kind == "x":
             ops.append((pm.OP_X, node[1]))
@@ -370,6 +392,7 @@ def compile_program(trees: Sequence[Node | None]) -> Program:
         consts=np.array(consts, dtype=float),
         ranges=np.array(ranges, dtype=np.int64).reshape(-1, 2),
         depth=depth,
+        columns=tuple(columns),
     )
 
 
@@ -379,7 +402,7 @@ def run(program: Program, i: int, t: float, x: np.ndarray) -> float:
     start, stop = program.ranges[i]
     stack = np.empty(program.depth)
     return pm._interpreted(program.ops, program.consts, int(start), int(stop), float(t),
-                           np.asarray(x, dtype=float), stack)
+                           np.asarray(x, dtype=float), program.tcols(np.array([t])), 0, stack)
 
 
 class Disturbance:

@@ -121,7 +121,7 @@ def new_accumulator() -> np.ndarray:
 
 
 def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, phi, noise, dpre,
-               j0, rec) -> int:
+               tcols, j0, rec) -> int:
     """Advance ``x`` and ``int_u0`` in place over len(alpha) fine steps.
 
     ``plant`` is the data of a :class:`~mmctl.core.plants.Plant` (the compiled kernel is bound
@@ -129,7 +129,9 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     ``dist`` :class:`DisturbanceArgs`, ``buf`` :class:`Buffers`. Per step j of the chunk:
     ``t[j]`` its time, ``alpha[j]`` the active model, ``phi[j]`` the precomputed phi (the
     expressions in t alone), ``noise[j]`` the noise added to phi (``noise`` has 0 rows: no
-    noise), ``dpre[j]`` the precomputed unmatched d. Steps j = j0, j0 + rec, ... are written
+    noise), ``dpre[j]`` the precomputed unmatched d, ``tcols[j]`` the t-only sub-expressions
+    of the state-dependent ones (:class:`~mmctl.core.disturbance.Program`). Steps j = j0,
+    j0 + rec, ... are written
     to the rows of the buffers (state, sliding variable, u1, applied phi and d, and the
     plant's extras at the start of the step). ``acc`` accumulates the run metrics over every
     step: acc[ACC_ISE] += ||x||^2 tau, acc[ACC_MAX_S] = max |s_i|, acc[ACC_VIOL] = max
@@ -177,7 +179,9 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     gamma = dist.gamma
     delta = dist.delta
     clip = dist.clip
+    per_step = clip or gamma != 0.0  # else the A2 margin is sqrt(max ||phi||^2) - delta
     has_noise = noise.shape[0] > 0
+    has_prog = ops.shape[0] > 0  # some expression depends on the state
     s = np.empty(m)
     u1v = np.empty(m)
     v = np.empty(m)
@@ -192,7 +196,7 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     vmax_all = acc[ACC_VIOL_ALL]
     umax = acc[ACC_UVIOL]
     lost = acc[ACC_LOST]
-    phisup = acc[ACC_PHI_SUP]
+    ppmax = acc[ACC_PHI_SUP] * acc[ACC_PHI_SUP]  # max ||phi||^2 (sqrt is monotone)
     a2max = acc[ACC_A2]
     clipped = acc[ACC_CLIPPED]
     r = 0
@@ -226,39 +230,42 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
         # clipped onto ||phi|| <= gamma ||x|| + delta when asked (Assumption A2)
         pp = 0.0
         for i in range(m):
-            if phi_prog[i, 0] < phi_prog[i, 1]:
-                p = run_program(ops, consts, phi_prog[i, 0], phi_prog[i, 1], t[j], x, stack)
+            if has_prog and phi_prog[i, 0] < phi_prog[i, 1]:
+                p = run_program(ops, consts, phi_prog[i, 0], phi_prog[i, 1], t[j], x, tcols, j,
+                                stack)
             else:
                 p = phi[j, i]
             if has_noise:
                 p = p + noise[j, i]
             ph[i] = p
             pp += p * p
-        a2 = gamma * np.sqrt(xx) + delta
-        nphi = np.sqrt(pp)
-        if clip and nphi > a2:
-            c = a2 / nphi
-            for _ in range(8):  # the scaled norm may exceed a2 by a few ulps: shrink
+        if per_step:
+            a2 = gamma * np.sqrt(xx) + delta
+            nphi = np.sqrt(pp)
+            if clip and nphi > a2:
+                c = a2 / nphi
+                for _ in range(8):  # the scaled norm may exceed a2 by a few ulps: shrink
+                    pp = 0.0
+                    for i in range(m):
+                        q = ph[i] * c
+                        pp += q * q
+                    if np.sqrt(pp) <= a2:
+                        break
+                    c = c * (1.0 - 2.2e-16)
                 pp = 0.0
                 for i in range(m):
-                    q = ph[i] * c
-                    pp += q * q
-                if np.sqrt(pp) <= a2:
-                    break
-                c = c * (1.0 - 2.2e-16)
-            pp = 0.0
-            for i in range(m):
-                ph[i] = ph[i] * c
-                pp += ph[i] * ph[i]
-            nphi = np.sqrt(pp)
-            clipped += 1.0
-        if nphi > phisup:
-            phisup = nphi
-        if nphi - a2 > a2max:
-            a2max = nphi - a2
+                    ph[i] = ph[i] * c
+                    pp += ph[i] * ph[i]
+                nphi = np.sqrt(pp)
+                clipped += 1.0
+            if nphi - a2 > a2max:
+                a2max = nphi - a2
+        if pp > ppmax:
+            ppmax = pp
         for k in range(nd):
             if d_prog[k, 0] < d_prog[k, 1]:
-                dv[k] = run_program(ops, consts, d_prog[k, 0], d_prog[k, 1], t[j], x, stack)
+                dv[k] = run_program(ops, consts, d_prog[k, 0], d_prog[k, 1], t[j], x, tcols, j,
+                                    stack)
             else:
                 dv[k] = dpre[j, k]
         ism_u1_into(xx, s, ss, ism.gain, ism.offset, ism.beta_max, ism.enabled, u1v)
@@ -299,7 +306,10 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     acc[ACC_EFFORT] = effort
     acc[ACC_UVIOL] = umax
     acc[ACC_LOST] = lost
+    phisup = np.sqrt(ppmax)
     acc[ACC_PHI_SUP] = phisup
+    if not per_step and phisup - delta > a2max:  # max_j sqrt(pp_j) - delta, exactly
+        a2max = phisup - delta
     acc[ACC_A2] = a2max
     acc[ACC_CLIPPED] = clipped
     return stop
@@ -371,8 +381,10 @@ def compile_kernel(plant: Plant) -> Kernel:
         sliding_variable_into=_bind(ism.sliding_variable_into, njit=njit),
         ism_u1_into=_bind(ism.ism_u1_into, njit=njit, ism_beta=beta),
         plant_step=_plant_step(plant, njit),
-        run_program=_bind(program.run_program, njit=njit, unary=njit(program.unary),
-                          power=njit(program.power), divide=njit(program.divide)),
+        run_program=_bind(program.run_program, njit=numba.njit(cache=True, fastmath=False,
+                                                               nogil=True, inline="always"),
+                          unary=njit(program.unary), power=njit(program.power),
+                          divide=njit(program.divide)),
     )
     cache_file = getattr(getattr(kernel, "_cache", None), "_cache_file", None)
     if cache_file is not None and hasattr(cache_file, "_source_stamp"):

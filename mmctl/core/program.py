@@ -7,6 +7,13 @@ the state at the start of the step. The whitelisted, constant-folded expression 
 int64 per instruction (opcode, operand) in an ``(L, 2)`` array, and a float64 array of
 constants; :func:`run_program` interprets a slice of them. Nothing is generated as source
 and nothing is recompiled per expression: the one interpreter is compiled with the kernel.
+Its maximal sub-expressions in t alone (``sin(3*pi*t)`` in ``x1*sin(3*pi*t)``) are not run
+here: they are evaluated vectorised over the chunk, like an expression in t alone, and the
+program reads them as columns (``OP_TCOL``).
+
+The machine keeps the top of the stack in a local variable (``top``); ``stack`` holds the
+values below it. Opcodes are grouped (pushes, operations with a constant, unary, binary) so
+that an instruction is dispatched by a few comparisons.
 
 Floating-point semantics are those of IEEE double and the C library (libm), identical in
 the compiled and the interpreted kernel: numba calls libm for ``math.sin`` etc., and the
@@ -22,26 +29,31 @@ from __future__ import annotations
 import math
 
 # opcodes (column 0 of an instruction); the operand (column 1) is a constant's index, a state
-# component (0-based) or a function code, as noted
+# component (0-based), a column of the precomputed t-only sub-expressions or a function code.
+# pushes (< OP_ADDC): the previous top goes to the stack
 OP_CONST = 0  # push consts[arg]
 OP_T = 1  # push t
 OP_X = 2  # push x[arg]
-OP_NORM = 3  # push ||x||_2 (summed in index order)
-OP_NEG = 4  # top = -top
-OP_ADD = 5  # b = pop; top = top + b
-OP_SUB = 6  # b = pop; top = top - b
-OP_MUL = 7  # b = pop; top = top * b
-OP_DIV = 8  # b = pop; top = top / b
-OP_POW = 9  # top = top ** consts[arg] (exponents are constants in the grammar)
-OP_FUNC = 10  # top = f(top), f = arg (F_* below)
-OP_ADDC = 11  # top = top + consts[arg]
-OP_SUBC = 12  # top = top - consts[arg]
-OP_RSUBC = 13  # top = consts[arg] - top
-OP_MULC = 14  # top = top * consts[arg]
-OP_DIVC = 15  # top = top / consts[arg]
-OP_RDIVC = 16  # top = consts[arg] / top
+OP_TCOL = 3  # push tcols[j, arg] (a sub-expression in t alone, precomputed for step j)
+OP_NORM = 4  # push ||x||_2 (summed in index order)
+# operations with a constant operand c = consts[arg] (< OP_NEG)
+OP_ADDC = 5  # top = top + c
+OP_SUBC = 6  # top = top - c
+OP_RSUBC = 7  # top = c - top
+OP_MULC = 8  # top = top * c
+OP_DIVC = 9  # top = top / c
+OP_RDIVC = 10  # top = c / top
+OP_POW = 11  # top = top ** c (exponents are constants in the grammar)
+# unary (< OP_ADD)
+OP_NEG = 12  # top = -top
+OP_FUNC = 13  # top = f(top), f = arg (F_* below)
+# binary: a = pop (the value below the top); top = a (op) top
+OP_ADD = 14
+OP_SUB = 15
+OP_MUL = 16
+OP_DIV = 17
 
-# function codes (operand of OP_FUNC), in the order of mmctl.core.disturbance.FUNCTIONS
+# function codes (operand of OP_FUNC)
 F_SIN, F_COS, F_TAN, F_EXP, F_LOG, F_SQRT, F_ABS, F_TANH = range(8)
 FUNCTION_CODES = {"sin": F_SIN, "cos": F_COS, "tan": F_TAN, "exp": F_EXP, "log": F_LOG,
                   "sqrt": F_SQRT, "abs": F_ABS, "tanh": F_TANH}
@@ -112,60 +124,64 @@ def divide(a, b):
     return math.copysign(math.inf, a) * math.copysign(1.0, b)
 
 
-def run_program(ops, consts, start, stop, t, x, stack):
-    """Evaluate instructions ``ops[start:stop]`` at time ``t`` and state ``x``; returns the
-    value left on the stack. ``stack`` is scratch of at least the program's depth (see
-    :class:`mmctl.core.disturbance.Program`)."""
+def run_program(ops, consts, start, stop, t, x, tcols, j, stack):
+    """Evaluate instructions ``ops[start:stop]`` at time ``t``, state ``x`` and step ``j`` of
+    the precomputed columns ``tcols`` (K, C); returns the value it leaves. ``stack`` is
+    scratch of at least the program's depth (see :class:`mmctl.core.disturbance.Program`)."""
     sp = 0
+    top = 0.0
     for k in range(start, stop):
         op = ops[k, 0]
         arg = ops[k, 1]
-        if op == OP_CONST:
-            stack[sp] = consts[arg]
+        if op < OP_ADDC:  # a push: the previous top (garbage before the first) goes below
+            stack[sp] = top
             sp += 1
-        elif op == OP_T:
-            stack[sp] = t
-            sp += 1
-        elif op == OP_X:
-            stack[sp] = x[arg]
-            sp += 1
-        elif op == OP_NORM:
-            acc = 0.0
-            for i in range(x.shape[0]):
-                acc += x[i] * x[i]
-            stack[sp] = math.sqrt(acc)
-            sp += 1
-        elif op == OP_MULC:
-            stack[sp - 1] = stack[sp - 1] * consts[arg]
-        elif op == OP_ADDC:
-            stack[sp - 1] = stack[sp - 1] + consts[arg]
-        elif op == OP_FUNC:
-            stack[sp - 1] = unary(arg, stack[sp - 1])
-        elif op == OP_ADD:
+            if op == OP_TCOL:
+                top = tcols[j, arg]
+            elif op == OP_X:
+                top = x[arg]
+            elif op == OP_CONST:
+                top = consts[arg]
+            elif op == OP_T:
+                top = t
+            else:  # OP_NORM
+                acc = 0.0
+                for i in range(x.shape[0]):
+                    acc += x[i] * x[i]
+                top = math.sqrt(acc)
+        elif op < OP_NEG:
+            c = consts[arg]
+            if op == OP_MULC:
+                top = top * c
+            elif op == OP_ADDC:
+                top = top + c
+            elif op == OP_SUBC:
+                top = top - c
+            elif op == OP_RSUBC:
+                top = c - top
+            elif op == OP_DIVC:
+                top = divide(top, c)
+            elif op == OP_RDIVC:
+                top = divide(c, top)
+            else:  # OP_POW
+                top = power(top, c)
+        elif op < OP_ADD:
+            if op == OP_FUNC:
+                top = unary(arg, top)
+            else:  # OP_NEG
+                top = -top
+        else:
             sp -= 1
-            stack[sp - 1] = stack[sp - 1] + stack[sp]
-        elif op == OP_MUL:
-            sp -= 1
-            stack[sp - 1] = stack[sp - 1] * stack[sp]
-        elif op == OP_SUB:
-            sp -= 1
-            stack[sp - 1] = stack[sp - 1] - stack[sp]
-        elif op == OP_DIV:
-            sp -= 1
-            stack[sp - 1] = divide(stack[sp - 1], stack[sp])
-        elif op == OP_NEG:
-            stack[sp - 1] = -stack[sp - 1]
-        elif op == OP_SUBC:
-            stack[sp - 1] = stack[sp - 1] - consts[arg]
-        elif op == OP_RSUBC:
-            stack[sp - 1] = consts[arg] - stack[sp - 1]
-        elif op == OP_DIVC:
-            stack[sp - 1] = divide(stack[sp - 1], consts[arg])
-        elif op == OP_RDIVC:
-            stack[sp - 1] = divide(consts[arg], stack[sp - 1])
-        else:  # OP_POW
-            stack[sp - 1] = power(stack[sp - 1], consts[arg])
-    return stack[0]
+            a = stack[sp]
+            if op == OP_MUL:
+                top = a * top
+            elif op == OP_ADD:
+                top = a + top
+            elif op == OP_SUB:
+                top = a - top
+            else:  # OP_DIV
+                top = divide(a, top)
+    return top
 
 
 def _interpreted_copy():

@@ -28,7 +28,7 @@ from typing import Protocol
 import numpy as np
 
 from mmctl.core.controller import STATUSES, ControllerStep
-from mmctl.core.disturbance import Disturbance, compile_program
+from mmctl.core.disturbance import Disturbance, Program, compile_program
 from mmctl.core.ism import ISMLaw
 from mmctl.core.kernel import (
     ACC_A2,
@@ -175,7 +175,7 @@ def simulate(
         raise DesignError(f"the plant {kplant.name} takes no unmatched disturbance (its step "
                           "has no argument d)")
     pdata = kplant.data
-    dist = _disturbance_args(disturbance, unmatched if nd else None, m, bound, clip)
+    dist, program = _disturbance_args(disturbance, unmatched if nd else None, m, bound, clip)
     no_noise = np.zeros((0, m))
     extras = kplant.extras
     ne = sum(w for _, w in extras)
@@ -204,7 +204,8 @@ def simulate(
     j0 = time.perf_counter()  # compile (or load from numba's cache) outside the timed loop
     kernel(pdata, iargs, lim._replace(bound=1.0), dist, empty_buffers(0, n, m, ne, nd),
            np.zeros(N_ACC), x.copy(), int_u0.copy(), np.zeros(m), tau, np.zeros(0),
-           np.zeros(0, dtype=np.int64), np.zeros((0, m)), no_noise, np.zeros((0, nd)), 0, rec)
+           np.zeros(0, dtype=np.int64), np.zeros((0, m)), no_noise, np.zeros((0, nd)),
+           np.zeros((0, len(program.columns))), 0, rec)
     status = "complete"
     diverged_at = None
     jit_time = time.perf_counter() - j0
@@ -239,6 +240,7 @@ def simulate(
             alpha = np.ascontiguousarray(schedule.at(t), dtype=np.int64)
             nz = no_noise if noise is None else np.ascontiguousarray(noise.block(t))
             dpre = unmatched.precompute(t) if nd else np.zeros((nk, 0))
+            tcols = program.tcols(t)  # the t-only parts of the state-dependent expressions
             first = (-i0) % rec  # index in this chunk of its first recorded step
             nrec = len(range(first, nk, rec))
             buf = empty_buffers(nrec, n, m, ne, nd)
@@ -247,7 +249,7 @@ def simulate(
                 bad = 0
             else:
                 bad = kernel(pdata, iargs, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha,
-                             phi, nz, dpre, first, rec)
+                             phi, nz, dpre, tcols, first, rec)
             fine_time += time.perf_counter() - f0
             if lost_at is None and acc[ACC_LOST] >= 0:  # set in this chunk (the kernel sets it once)
                 lost_at = float(t[int(acc[ACC_LOST])])
@@ -298,9 +300,10 @@ def simulate(
 
 
 def _disturbance_args(matched, unmatched: Disturbance | None, m: int,
-                      bound: tuple[float, float], clip: bool) -> DisturbanceArgs:
+                      bound: tuple[float, float], clip: bool) -> tuple[DisturbanceArgs, Program]:
     """The kernel's :class:`DisturbanceArgs`: one stack program for the state-dependent
-    expressions of phi (``matched``, if a Disturbance) and of d (``unmatched``)."""
+    expressions of phi (``matched``, if a Disturbance) and of d (``unmatched``); and that
+    :class:`Program` (its t-only columns are evaluated per chunk)."""
     trees = [None] * m  # none: every phi_i precomputed
     if isinstance(matched, Disturbance) and matched.exprs:
         trees = matched.program_trees()
@@ -312,7 +315,7 @@ def _disturbance_args(matched, unmatched: Disturbance | None, m: int,
         d_prog=np.ascontiguousarray(prog.ranges[m:]).reshape(-1, 2),
         stack=np.zeros(prog.depth), gamma=float(bound[0]), delta=float(bound[1]),
         clip=bool(clip),
-    )
+    ), prog
 
 
 class MemoryRecorder:
