@@ -110,17 +110,19 @@ def test_state_names_are_checked(text, n, needle):
 
 
 def test_t_only_parts_of_a_state_expression_are_precomputed_columns():
-    """sin(3 pi t) in x1 sin(3 pi t) + 2 sin(3 pi t) is one column, computed as an expression
-    in t alone would be (the same numpy operations, bit for bit); the kernel's code only
-    multiplies and adds."""
-    d = Disturbance(["x1*sin(3*pi*t) + 2*sin(3*pi*t) - t"], 1, 2)
+    """sin(3 pi t) in x1 sin(3 pi t) + sin(3 pi t) x2 - t is one column (a maximal sub-expression
+    in t alone, once), computed as an expression in t alone would be (the same numpy
+    operations, bit for bit); the kernel's code only multiplies and adds."""
+    d = Disturbance(["x1*sin(3*pi*t) + sin(3*pi*t)*x2 - t", "x2 + 2*cos(t)"], 2, 2)
     p = d.program
-    assert len(p.columns) == 1
+    assert len(p.columns) == 2  # sin(3 pi t) and 2 cos(t)
     t = np.linspace(0, 1, 11)
     assert np.array_equal(p.tcols(t)[:, 0], parse_expression("sin(3*pi*t)").fn(t))
+    assert np.array_equal(p.tcols(t)[:, 1], parse_expression("2*cos(t)").fn(t))
     assert pm.OP_FUNC not in p.ops[:, 0]
     x = np.array([0.3, -1.0])
-    assert run(p, 0, t[4], x) == pytest.approx(1.3 * np.sin(3 * np.pi * t[4]) - t[4], rel=1e-14)
+    assert run(p, 0, t[4], x) == pytest.approx(-0.7 * np.sin(3 * np.pi * t[4]) - t[4], rel=1e-14)
+    assert run(p, 1, t[4], x) == pytest.approx(-1.0 + 2 * np.cos(t[4]), rel=1e-14)
 
 
 def test_t_only_expressions_keep_the_vectorised_path():
