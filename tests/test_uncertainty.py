@@ -350,6 +350,7 @@ def test_noise_in_a_run_does_not_depend_on_the_chunk_size(uncertain_raw, monkeyp
     for k in ("x", "phi", "s", "u1", "d", "alpha"):
         assert np.array_equal(a[k], b[k]), k
     assert ra.a2_margin == rb.a2_margin and ra.clipped_steps == rb.clipped_steps
+    assert ra.max_norm_phi == rb.max_norm_phi
 
 
 def test_clip_to_delta_holds_on_every_fine_step():

@@ -141,8 +141,8 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     acc[ACC_UVIOL] = max violation of the input box (ulo, uhi) by u = u0 + u1, acc[ACC_LOST] =
     the index j (in this call) of the first step at which max |s_i| over the run exceeds
     ``slim`` (sliding mode lost; checked only when the maximum grows), left as it is when it
-    was set before this call (>= 0) or no step exceeds it (-1); acc[ACC_PHI_SUP] = max ||phi||
-    of the applied phi, acc[ACC_A2] = max of ||phi|| - (gamma ||x|| + delta) (Assumption A2
+    was set before this call (>= 0) or no step exceeds it (-1); acc[ACC_PHI_SUP] = max
+    ||phi||^2 of the applied phi, acc[ACC_A2] = max of ||phi|| - (gamma ||x|| + delta) (Assumption A2
     holds at every step iff it is <= 0), acc[ACC_CLIPPED] += 1 per step whose phi was clipped.
 
     Returns -1, or the index of the first step whose state is not finite or exceeds
@@ -196,7 +196,7 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     vmax_all = acc[ACC_VIOL_ALL]
     umax = acc[ACC_UVIOL]
     lost = acc[ACC_LOST]
-    ppmax = acc[ACC_PHI_SUP] * acc[ACC_PHI_SUP]  # max ||phi||^2 (sqrt is monotone)
+    ppmax = acc[ACC_PHI_SUP]  # max ||phi||^2 (sqrt is monotone: its root is max ||phi||)
     a2max = acc[ACC_A2]
     clipped = acc[ACC_CLIPPED]
     r = 0
@@ -306,8 +306,8 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     acc[ACC_EFFORT] = effort
     acc[ACC_UVIOL] = umax
     acc[ACC_LOST] = lost
+    acc[ACC_PHI_SUP] = ppmax
     phisup = np.sqrt(ppmax)
-    acc[ACC_PHI_SUP] = phisup
     if not per_step and phisup - delta > a2max:  # max_j sqrt(pp_j) - delta, exactly
         a2max = phisup - delta
     acc[ACC_A2] = a2max

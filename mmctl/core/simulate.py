@@ -293,7 +293,7 @@ def simulate(
         fine_steps=total if diverged_at is None else round(diverged_at / tau),
         controller_time=ctrl_time, fine_time=fine_time, status=status, diverged_at=diverged_at,
         max_input_violation=float(acc[ACC_UVIOL]), sliding_lost_at=lost_at,
-        max_norm_phi=float(acc[ACC_PHI_SUP]), a2_margin=float(acc[ACC_A2]),
+        max_norm_phi=float(np.sqrt(acc[ACC_PHI_SUP])), a2_margin=float(acc[ACC_A2]),
         clipped_steps=int(acc[ACC_CLIPPED]),
         extra={"kernel": kernel_name, "jit_time": jit_time},
     )
