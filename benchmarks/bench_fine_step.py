@@ -1,6 +1,7 @@
 """Fine-step loop: mmctl's marginal wall time per fine step against a C loop of the same arithmetic.
 
     python benchmarks/bench_fine_step.py [--repeats 5] [--cases paper,state,noise,uncertain]
+                                         [--clock wall|cpu] [--mode run|inprocess]
 
 * C reference: benchmarks/c/fine_step.c compiled with the system compiler (cc -O2, no
   fast-math, as mmctl's kernel keeps IEEE order), fed the paper's four-tank matrices; with
@@ -9,6 +10,15 @@
   5e-4 s (the same 80 MPC samples, 1.2 M and 2.4 M fine steps): the difference of the wall
   times over the difference of the step counts, so start-up, compilation and the controller
   cancel. Medians over the repeats, measured side by side (the cases interleaved).
+* ``--clock cpu``: CPU time instead of wall time on both sides (the subprocess's user + system
+  time, from getrusage; the C loop's CLOCK_PROCESS_CPUTIME_ID), for a machine shared with
+  other work, where wall-time differences of runs are dominated by the other processes.
+* ``--mode inprocess``: instead of the marginal of two subprocess runs, the closed loop of
+  CONFIG in this process with the controller replaying the moves of a first run (so it costs
+  nothing): the fine-step path as `mmctl run` takes it (chunks, precomputed phi and noise, the
+  kernel, the recorded rows; no HDF5), per fine step, the least over the repeats of its thread
+  CPU time (with ``--clock cpu``) or wall time. On a busy machine the subprocess marginal
+  (0.1 s of difference between two runs of several seconds) can be noise; this cannot.
 * Cases (issue 13 adds the last three), each against its C reference:
   - paper: configs/four_tank.yaml (phi(t) precomputed, vectorised) / C paper loop;
   - state: phi_1 + 0.5 norm(x) cos(t), phi_2 - 0.5 x3: both expressions, the paper's terms
@@ -54,7 +64,8 @@ def c_matrix(name: str, a: np.ndarray) -> str:
     return f"static const double {name}{dims} = {rec(a)};\n"
 
 
-def build_c(tmp: Path, defines: tuple[str, ...] = (), name: str = "fine_step") -> Path:
+def build_c(tmp: Path, defines: tuple[str, ...] = (), name: str = "fine_step",
+            cpu: bool = False) -> Path:
     from mmctl.config import load
     from mmctl.core.discretize import zoh
     from mmctl.core.ism import left_inverse
@@ -77,6 +88,8 @@ def build_c(tmp: Path, defines: tuple[str, ...] = (), name: str = "fine_step") -
     if cc is None:
         sys.exit("no C compiler (cc) found")
     exe = tmp / name
+    if cpu:
+        defines = (*defines, "CLOCK_ID=CLOCK_PROCESS_CPUTIME_ID")
     subprocess.run([cc, "-O2", *(f"-D{d}" for d in defines), "-o", str(exe),
                     str(tmp / "fine_step.c"), "-lm"], check=True)
     return exe
@@ -101,6 +114,18 @@ def case_config(case: str, tmp: Path) -> Path:
     return path
 
 
+def mmctl_cpu(config: Path, step: float, out: Path) -> float:
+    """CPU time (user + system) of a real `mmctl run` subprocess: its import, kernel load and
+    controller are the same at both steps and cancel in the marginal."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run([sys.executable, "-m", "mmctl", "run", str(config), "--no-plots", "--out",
+                    str(out), "--set", f"simulation.step={step}"], check=True, capture_output=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
 def mmctl_wall(config: Path, step: float, out: Path) -> float:
     """Wall time of a real `mmctl run` as the run records it (summary.json: from the start of
     the run to its end, so the interpreter's start-up is out), less its import and kernel-load
@@ -118,15 +143,63 @@ def c_ns(exe: Path, steps: int) -> float:
                                 check=True).stdout.split()[0])
 
 
+class _Replay:
+    """A controller that returns the moves of a recorded run, in order."""
+
+    def __init__(self, steps: list) -> None:
+        self.steps = steps
+        self.k = 0
+
+    def step(self, x):
+        out = self.steps[self.k]
+        self.k += 1
+        return out
+
+
+class _Null:
+    def fine(self, block) -> None:
+        pass
+
+    def sample(self, t, x, step) -> None:
+        pass
+
+
+def inprocess_ns(config: Path, step: float, repeats: int, cpu: bool) -> float:
+    """Least time per fine step of the closed loop of ``config`` in this process, the
+    controller replaying the moves of a first run."""
+    import time
+
+    from mmctl.config import load
+    from mmctl.core.simulate import MemoryRecorder
+    from mmctl.experiment import build
+
+    exp = build(load(config, [f"simulation.step={step}"]))
+    first = MemoryRecorder()
+    result = exp.run(first)
+    moves = [s[2] for s in first.samples]
+    clock = time.thread_time if cpu else time.perf_counter
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = clock()
+        exp.run(_Null(), _Replay(moves))
+        best = min(best, clock() - t0)
+    return 1e9 * best / result.fine_steps
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--cases", default="paper,state,noise,uncertain")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall")
+    ap.add_argument("--mode", choices=("run", "inprocess"), default="run")
     args = ap.parse_args()
+    cpu = args.clock == "cpu"
+    measure = mmctl_cpu if cpu else mmctl_wall
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        exe = {"paper": build_c(tmp), "state": build_c(tmp, ("STATE_PHI",), "fine_step_state")}
+        exe = {"paper": build_c(tmp, cpu=cpu),
+               "state": build_c(tmp, ("STATE_PHI",), "fine_step_state", cpu=cpu)}
         ref = {c: "state" if c == "state" else "paper" for c in cases}
         configs = {c: case_config(c, tmp) for c in cases}
         c_times: dict[str, list[float]] = {k: [] for k in exe}
@@ -136,9 +209,15 @@ def main() -> None:
             for k, e in exe.items():
                 c_times[k].append(c_ns(e, n1))
             for c in cases:
-                w1 = mmctl_wall(configs[c], 1e-3, tmp / f"{c}-a{rep}")
-                w2 = mmctl_wall(configs[c], 5e-4, tmp / f"{c}-b{rep}")
+                if args.mode == "inprocess":
+                    marg[c].append(inprocess_ns(configs[c], 1e-3, 3, cpu))
+                    continue
+                w1 = measure(configs[c], 1e-3, tmp / f"{c}-a{rep}")
+                w2 = measure(configs[c], 5e-4, tmp / f"{c}-b{rep}")
                 marg[c].append(1e9 * (w2 - w1) / (n2 - n1))
+    print(f"clock: {args.clock} time; mmctl: "
+          + ("the fine-step path in process (controller replayed)" if args.mode == "inprocess"
+             else "the marginal of two `mmctl run` subprocesses"))
     cm = {k: statistics.median(v) for k, v in c_times.items()}
     cmin = {k: min(v) for k, v in c_times.items()}
     for k, v in c_times.items():
@@ -146,7 +225,7 @@ def main() -> None:
               f"   {[round(x, 1) for x in v]}")
     for c in cases:
         m = statistics.median(marg[c])
-        print(f"mmctl run, marginal ({c:9s}): {m:7.1f} ns per fine step (min {min(marg[c]):6.1f})"
+        print(f"mmctl ({c:9s})             : {m:7.1f} ns per fine step (min {min(marg[c]):6.1f})"
               f"   {[round(x, 1) for x in marg[c]]}")
     print("ratios (mmctl / C reference; medians, and mins: the least disturbed repeats of a busy "
           "machine):")

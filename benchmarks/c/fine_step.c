@@ -13,9 +13,13 @@
 #include <time.h>
 #include "params.h" /* N, NX, NU, TAU, GAIN, OFFSET, BMAX, REC, SWITCH_EVERY, AD, BD, BP, X0, U0 */
 
+#ifndef CLOCK_ID
+#define CLOCK_ID CLOCK_MONOTONIC /* -DCLOCK_ID=CLOCK_PROCESS_CPUTIME_ID: CPU time */
+#endif
+
 static double now(void) {
     struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
+    clock_gettime(CLOCK_ID, &ts);
     return ts.tv_sec + 1e-9 * ts.tv_nsec;
 }
 
