@@ -179,7 +179,10 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     gamma = dist.gamma
     delta = dist.delta
     clip = dist.clip
-    per_step = clip or gamma != 0.0  # else the A2 margin is sqrt(max ||phi||^2) - delta
+    # with gamma = 0 the bound is delta: the A2 margin is sqrt(max ||phi||^2) - delta, and a
+    # square root is only taken (to decide a clip exactly) when ||phi||^2 is near delta^2
+    per_step = gamma != 0.0
+    near = delta * delta * (1.0 - 1e-12)
     has_noise = noise.shape[0] > 0
     has_prog = ops.shape[0] > 0  # some expression depends on the state
     s = np.empty(m)
@@ -239,8 +242,8 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
                 p = p + noise[j, i]
             ph[i] = p
             pp += p * p
-        if per_step:
-            a2 = gamma * np.sqrt(xx) + delta
+        if per_step or (clip and pp > near):
+            a2 = gamma * np.sqrt(xx) + delta if per_step else delta
             nphi = np.sqrt(pp)
             if clip and nphi > a2:
                 c = a2 / nphi
@@ -258,7 +261,7 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
                     pp += ph[i] * ph[i]
                 nphi = np.sqrt(pp)
                 clipped += 1.0
-            if nphi - a2 > a2max:
+            if per_step and nphi - a2 > a2max:
                 a2max = nphi - a2
         if pp > ppmax:
             ppmax = pp

@@ -124,7 +124,9 @@ class NoiseGenerator:
         K = len(t)
         m = self.m
         if self.kind == "white":
-            return self.std * self.rng.standard_normal((K, m))
+            out = self.rng.standard_normal((K, m))
+            out *= self.std
+            return out
         if self.kind == "band_limited":
             from scipy.signal import lfilter
 
@@ -135,10 +137,11 @@ class NoiseGenerator:
                                         zi=[self._z[i]])
                 self._z[i] = zf[0]
             return out
-        k = np.floor(np.asarray(t, dtype=float) / self.dwell).astype(np.int64)
         if K == 0:
             return np.zeros((0, m))
-        first, last = int(k[0]), int(k[-1])
+        t = np.asarray(t, dtype=float)
+        first = int(np.floor(t[0] / self.dwell))
+        last = int(np.floor(t[-1] / self.dwell))
         new = last - self._k  # holds not drawn yet: self._k + 1 .. last
         values = np.empty((last - first + 1, m))
         if new > 0:
@@ -153,7 +156,14 @@ class NoiseGenerator:
         if new > 0:
             self._value = drawn[-1].copy()
             self._k = last
-        return values[k - first]
+        if first == last:
+            return np.repeat(values[:1], K, axis=0)
+        # the steps of each hold: k_j = floor(t_j / dwell) is non-decreasing, so the holds are
+        # runs; their ends are found by bisection on the hold index of t (only at the runs)
+        k = np.floor(t / self.dwell).astype(np.int64)
+        starts = np.searchsorted(k, np.arange(first, last + 1), side="left")
+        counts = np.diff(np.append(starts, K))
+        return np.repeat(values, counts, axis=0)
 
 
 # ---- random switching ------------------------------------------------------------------------
