@@ -353,18 +353,20 @@ def test_noise_in_a_run_does_not_depend_on_the_chunk_size(uncertain_raw, monkeyp
     assert ra.max_norm_phi == rb.max_norm_phi
 
 
-def test_clip_to_delta_holds_on_every_fine_step():
+@pytest.mark.parametrize("gamma", [0.5, 0.0])
+def test_clip_to_delta_holds_on_every_fine_step(gamma):
     """Large white noise, clip on: the kernel's A2 margin (over every fine step) is <= 0, every
     recorded phi is within gamma ||x|| + delta, and phi is the expression plus the noise where
-    that is within the bound, its radial scaling onto the bound where it is not."""
+    that is within the bound, its radial scaling onto the bound where it is not (gamma = 0
+    takes the kernel's path without a square root per step)."""
     raw = double_integrator(disturbance={
-        "expr": ["0.1*sin(5*t) + 0.5*x1"], "gamma": 0.5, "delta": 0.15,
+        "expr": ["0.1*sin(5*t) + 0.5*x1"], "gamma": gamma, "delta": 0.15,
         "noise": {"kind": "white", "std": 0.1, "clip_to_delta": True}}, seed=11)
     exp, rec, res = simulate(raw)
     assert res.a2_margin <= 0.0
     assert 0 < res.clipped_steps < res.fine_steps
     x, t, phi = rec["x"], rec["t"], rec["phi"][:, 0]
-    bound = 0.5 * np.linalg.norm(x, axis=1) + 0.15
+    bound = gamma * np.linalg.norm(x, axis=1) + 0.15
     assert np.all(np.abs(phi) <= bound * (1 + 1e-15))
     noise = exp.noise_generator().block(t)[:, 0]  # the same draws, from the seed
     raw_phi = 0.1 * np.sin(5 * t) + 0.5 * x[:, 0] + noise
