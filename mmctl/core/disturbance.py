@@ -329,6 +329,17 @@ def compile_program(trees: Sequence[Node | None]) -> Program:
     operation with a constant operand becomes one instruction with that operand (c + e as
     e + c, c * e as e * c: IEEE addition and multiplication are commutative, so the result
     is the same number); everything else is plain postfix order.
+
+    Parameters
+    ----------
+    trees
+        The ``tree`` of each :class:`Expression` to compile (those of phi_1..phi_m of (3),
+        then d_1..d_n), None for one that is not run in the kernel.
+
+    Returns
+    -------
+    Program
+        One code for all of them; ``ranges[i]`` is the slice of expression i.
     """
     ops: list[tuple[int, int]] = []
     consts: list[float] = []

@@ -59,7 +59,7 @@ FUNCTION_CODES = {"sin": F_SIN, "cos": F_COS, "tan": F_TAN, "exp": F_EXP, "log":
                   "sqrt": F_SQRT, "abs": F_ABS, "tanh": F_TANH}
 
 
-def unary(code, a):
+def unary(code, a) -> float:
     """f(a) for the function ``code`` (F_*), with libm's IEEE results (compiled by numba)."""
     if code == F_SIN:
         return math.sin(a)
@@ -78,12 +78,12 @@ def unary(code, a):
     return math.tanh(a)
 
 
-def power(a, b):
+def power(a, b) -> float:
     """a ** b with libm's pow (compiled by numba)."""
     return math.pow(a, b)
 
 
-def unary_checked(code, a):
+def unary_checked(code, a) -> float:
     """:func:`unary` in plain Python: where Python raises (ValueError, OverflowError) the
     result libm returns instead (what the compiled kernel computes)."""
     try:
@@ -100,7 +100,7 @@ def _odd_integer(b) -> bool:
     return b == math.floor(b) and abs(b) < 2.0**53 and math.fmod(b, 2.0) != 0.0
 
 
-def power_checked(a, b):
+def power_checked(a, b) -> float:
     """:func:`power` in plain Python, with libm's results where ``math.pow`` raises: a
     negative base to a non-integer power is NaN, 0 to a negative power and an overflow are
     infinite (negative for a negative base and an odd integer exponent, C99 F.9.4.4)."""
@@ -114,7 +114,7 @@ def power_checked(a, b):
         return math.nan
 
 
-def divide(a, b):
+def divide(a, b) -> float:
     """a / b with IEEE results for b = 0 (+-inf, NaN for 0/0), which neither Python nor numba
     (error model "python") returns on its own."""
     if b != 0.0:
@@ -124,7 +124,7 @@ def divide(a, b):
     return math.copysign(math.inf, a) * math.copysign(1.0, b)
 
 
-def run_program(ops, consts, start, stop, t, x, tcols, j, stack):
+def run_program(ops, consts, start, stop, t, x, tcols, j, stack) -> float:
     """Evaluate instructions ``ops[start:stop]`` at time ``t``, state ``x`` and step ``j`` of
     the precomputed columns ``tcols`` (K, C); returns the value it leaves. ``stack`` is
     scratch of at least the program's depth (see :class:`mmctl.core.disturbance.Program`)."""

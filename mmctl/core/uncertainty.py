@@ -120,7 +120,18 @@ class NoiseGenerator:
             self._z = self.a * w_prev  # the filter state: a w_{j-1}
 
     def block(self, t: np.ndarray) -> np.ndarray:
-        """(K, m) noise at the fine steps of times ``t`` (the K steps after the last block)."""
+        """The noise at the next K fine steps.
+
+        Parameters
+        ----------
+        t
+            (K,) their times, s: consecutive fine steps, following those of the last block.
+
+        Returns
+        -------
+        numpy.ndarray
+            (K, m) the noise added to phi at those steps (input unit).
+        """
         K = len(t)
         m = self.m
         if self.kind == "white":
@@ -191,12 +202,27 @@ class RandomSwitching:
 
 def random_schedule(spec: RandomSwitching, duration: float, N: int,
                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(times, models) of a random switching signal on [0, duration): ``models[i]`` (0-based)
-    is active on [times[i], times[i+1]).
+    """A random switching signal alpha(t) of the multi-model (3) on [0, duration).
 
     Draws, in this order, for each switch: the dwell time d = min + (max - min) u (u uniform in
     [0, 1)), then (if t + d < duration) the next model, uniform among ``spec.models`` without
     the current one (index floor(u' k) of the k candidates, in the order given).
+
+    Parameters
+    ----------
+    spec
+        Dwell bounds, the models (1-based) and the first one.
+    duration
+        End of the run, s: the last dwell is cut there.
+    N
+        Number of models (``spec.models`` None: all of 1..N).
+    rng
+        The switching stream (:func:`stream` (seed, "switching")).
+
+    Returns
+    -------
+    times, models
+        ``models[i]`` (0-based) is active on [times[i], times[i+1]); times[0] = 0.
     """
     lo, hi = float(spec.dwell[0]), float(spec.dwell[1])
     models = list(spec.models) if spec.models is not None else list(range(1, N + 1))
@@ -226,8 +252,25 @@ class Mismatch:
 
 def perturbed_models(A: np.ndarray, relative: float,
                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(A + E, realised ||E^a||_2 / ||A^a||_2 per model) with E^a = relative ||A^a||_2 G/||G||_2,
-    G an n x n matrix of independent standard normals (drawn model after model)."""
+    """The simulated models A^a + E^a of a mismatch study, E^a = relative ||A^a||_2 G/||G||_2
+    with G an n x n matrix of independent standard normals (drawn model after model).
+
+    Parameters
+    ----------
+    A
+        (N, n, n) the controller's models A^a of (3).
+    relative
+        eps: ||E^a||_2 = eps ||A^a||_2 (to rounding).
+    rng
+        The mismatch stream (:func:`stream` (seed, "mismatch")).
+
+    Returns
+    -------
+    A_true
+        (N, n, n) the perturbed matrices (B is not perturbed).
+    realised
+        (N,) ||E^a||_2 / ||A^a||_2 as computed (0 where A^a = 0).
+    """
     A = np.asarray(A, dtype=float)
     out = np.empty_like(A)
     realised = np.zeros(A.shape[0])
