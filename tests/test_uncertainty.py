@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import importlib.util
 import json
 import math
 
@@ -547,6 +548,8 @@ def test_run_of_the_uncertain_example_records_everything(tmp_path, uncertain_raw
     assert tr["d"].shape == tr["x"].shape
     assert tr.units("d") == "m/s" and "unmatched" in tr.var_attrs["d"]["description"]
     np.testing.assert_allclose(tr["d"][:, 3], -1e-6 * tr["x"][:, 0], rtol=1e-12)
+    if importlib.util.find_spec("xarray") is not None and importlib.util.find_spec("h5netcdf"):
+        assert tr.to_xarray()["d"].dims == ("t", "state")
     times, models = u["switching"]["times"], u["switching"]["models"]
     for t0, a in zip(times, models, strict=True):
         after = tr["t"] >= t0 + 0.05
