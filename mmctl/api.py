@@ -26,6 +26,7 @@ from mmctl.errors import ConfigError
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
 
+    from mmctl.ensemble import Ensemble
     from mmctl.trace import Trace
 
 ConfigSource = Config | str | Path | dict
@@ -181,22 +182,84 @@ def open_trace(path: str | Path) -> Trace:
     return read_trace(p / "traces.h5" if p.is_dir() else p)
 
 
-def sweep(config: ConfigSource, params: dict[str, list], out: str | Path, *, workers: int = 1,
-          executor: str = "local", scheduler: str | None = None, resume: bool = False,
-          plots: bool = False, random: dict | None = None) -> pandas.DataFrame:
+def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path, *,
+          workers: int = 1, executor: str = "local", scheduler: str | None = None,
+          resume: bool = False, plots: bool = False, random: dict | None = None,
+          seeds: int | str | range | None = None) -> pandas.DataFrame:
     """A parameter study, as ``mmctl sweep``: the grid product of ``params``
     (``{"mpc.Np": [4, 6, 8], "ism.enabled": [True, False]}``), optionally times seeded
-    ``random`` draws (the sweep file's ``random`` section). Writes ``out`` (sweep.yaml, one
-    run directory per run, summary.csv) and returns summary.csv's table (one row per run)."""
+    ``random`` draws (the sweep file's ``random`` section) and times ``seeds`` (an ensemble
+    over the config key ``seed``: ``10`` for seeds 0..9, ``"10:20"`` or ``range(10, 20)`` for
+    10..19, as ``--seeds``). Writes ``out`` (sweep.yaml, one run directory per run,
+    summary.csv) and returns summary.csv's table (one row per run)."""
     from mmctl.sweeps import run_sweep
-    from mmctl.sweepspec import build_sweep
+    from mmctl.sweepspec import add_seeds, build_sweep, parse_seeds
 
     base = _base(config)
-    grid = {str(k): list(v) for k, v in params.items()}
+    grid = {str(k): list(v) for k, v in (params or {}).items()}
+    if seeds is not None:
+        grid = add_seeds(grid, parse_seeds(seeds, "seeds"), "seeds")
     spec = build_sweep(base, grid, random)
     res = run_sweep(spec, Path(out), "<python>", workers=workers, executor=executor,
                     scheduler=scheduler, resume=resume, plots=plots)
     return _csv(res.out / "summary.csv")
+
+
+def stats(sweep_dir: str | Path, by: list[str] | str | None = None,
+          write: bool = True) -> pandas.DataFrame | list[dict]:
+    """The statistics of an ensemble, as ``mmctl summarize SWEEP --stats``: summary.csv's runs
+    grouped by ``by`` (swept keys; default: every swept key but ``seed``), per group and
+    metric ``count, mean, std`` (ddof = 1), ``min, q05, q50, q95`` (numpy's linear
+    quantiles), ``max``, and the fractions of the group's runs per status (see
+    :mod:`mmctl.ensemble_stats`).
+
+    Parameters
+    ----------
+    sweep_dir
+        A sweep folder (with summary.csv).
+    by
+        Grouping keys (a list, or comma-separated text).
+    write
+        Also write ``stats.csv`` and ``stats.md`` in the sweep folder (as the command does).
+
+    Returns
+    -------
+    pandas.DataFrame or list of dict
+        One row per group and metric: a DataFrame when pandas is installed, else the rows.
+
+    Raises
+    ------
+    ConfigError
+        A folder without a readable summary.csv, or a ``by`` key that is not swept.
+    """
+    from mmctl.ensemble_stats import ensemble_stats, stats_markdown
+    from mmctl.sweeps import load_rows, write_csv, write_text
+
+    sweep_dir = Path(sweep_dir)
+    rows = ensemble_stats(load_rows(sweep_dir), by)
+    if write:
+        if rows:
+            write_csv(sweep_dir / "stats.csv", rows)
+        write_text(sweep_dir / "stats.md", stats_markdown(rows, f"Ensemble statistics of "
+                                                          f"{sweep_dir.resolve().name}"))
+    try:
+        import pandas as pd
+    except ImportError:
+        return rows
+    return pd.DataFrame(rows)
+
+
+def ensemble_bands(sweep_dir: str | Path, by: list[str] | str | None = None,
+                   points: int = 1500) -> Ensemble:
+    """The bands of ``mmctl plot SWEEP --ensemble`` (a :class:`mmctl.ensemble.Ensemble`):
+    per group of runs (``by``, as in :func:`stats`), the 5/50/95 % quantiles over the runs
+    of ||x||, u0 and max |s_i| on a common grid of ``points`` times, read from the traces in
+    blocks; ``mmctl.plots.ensemble_plot(ens)`` draws them (see :mod:`mmctl.ensemble` for the
+    resampling)."""
+    from mmctl.ensemble import read_ensemble
+    from mmctl.sweeps import load_rows
+
+    return read_ensemble(Path(sweep_dir), load_rows(Path(sweep_dir)), by=by, points=points)
 
 
 def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, workers: int = 1,

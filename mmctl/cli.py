@@ -34,6 +34,8 @@ SetOpt = Annotated[
                  "Repeatable."),
 ]
 ConfigArg = Annotated[Path, typer.Argument(help="YAML configuration file.")]
+ByOpt = Annotated[str | None, typer.Option("--by", help="Group an ensemble by these swept keys "
+                  "(comma-separated; default: every swept key but seed).")]
 
 
 def _clean_errors(fn):
@@ -371,32 +373,51 @@ def sweep(
                             "rerun failed runs.")] = False,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List the runs and exit.")] = False,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip per-run figures.")] = False,
+    seeds: Annotated[str | None, typer.Option("--seeds", help="An ensemble: K runs (seeds "
+                     "0..K-1) or A:B (seeds A..B-1) of the config key seed, crossed with the "
+                     "-p grid.")] = None,
 ) -> None:
-    """Run a parameter study: the grid product of the -p lists (and/or a sweep file).
+    """Run a parameter study: the grid product of the -p lists (and/or a sweep file), times
+    --seeds.
 
     Exit code 0 when every run is ok, 1 when any is degraded, diverged, failed or not run.
     """
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.errors import ConfigError
-    from mmctl.sweepspec import build_sweep, parse_param, read_sweep_file
+    from mmctl.sweepspec import (
+        add_seeds,
+        build_sweep,
+        load_sweep_file,
+        parse_param,
+        parse_seeds,
+        sweep_file_sections,
+    )
 
     if executor not in ("local", "dask"):
         raise ConfigError("--executor", "local or dask", executor)
     if scheduler and executor != "dask":
         raise ConfigError("--scheduler", "--executor dask", executor)
+    seed_list = parse_seeds(seeds) if seeds is not None else None  # before any file is read
     base = apply_overrides(read_yaml(config), set_ or [])
     base_cfg = validate(base)  # the base itself must be a valid config
     grid: dict = {}
     random = None
     if sweep_file is not None:
-        grid, random = read_sweep_file(read_yaml(sweep_file, "--sweep-file", mapping=False))
+        grid, random, file_seeds = sweep_file_sections(load_sweep_file(sweep_file))
+        if file_seeds is not None:
+            if seed_list is not None:
+                raise ConfigError("--seeds", "seeds given once (on the command line or in the "
+                                  "sweep file)", seeds)
+            seed_list = file_seeds
     for item in param or []:
         key, values = parse_param(item)
         if key in grid:
             raise ConfigError(key, "each swept key given once (-p or sweep file)", item)
         grid[key] = values
+    if seed_list is not None:  # the seed is the last swept key (the fastest varying)
+        grid = add_seeds(grid, seed_list)
     if not grid and random is None:
-        raise ConfigError("-p", "at least one -p KEY=V1,V2 or a --sweep-file", None)
+        raise ConfigError("-p", "at least one -p KEY=V1,V2, --seeds or a --sweep-file", None)
     spec = build_sweep(base, grid, random)
     if dry_run:
         for r in spec.runs:
@@ -490,11 +511,35 @@ def plot(
     hue: Annotated[str | None, typer.Option("--hue", help="Swept key for one line per value.")] = None,
     compare: Annotated[bool, typer.Option("--compare", help="Overlay states and inputs of "
                        "several runs.")] = False,
+    ensemble: Annotated[bool, typer.Option("--ensemble", help="A sweep folder's ensemble.png: per "
+                        "group, the median and 5-95 % band over the runs of ||x||, u0 and "
+                        "|s|.")] = False,
+    by: ByOpt = None,
 ) -> None:
-    """Redraw figures from traces (no simulation), plot sweep metrics, or compare runs."""
+    """Redraw figures from traces (no simulation), plot sweep metrics, draw an ensemble, or
+    compare runs."""
     from mmctl.errors import ConfigError
 
     formats = _csv_list(format_, "--format", {"png", "pdf", "svg"}) or ["png"]
+    if by is not None and not ensemble:
+        raise ConfigError("--by", "--ensemble (it groups the runs of an ensemble)", by)
+    if ensemble:
+        others = [o for o, v in (("--compare", compare), ("--x", x), ("--metric", metric),
+                                 ("--hue", hue), ("--fig", fig)) if v]
+        if others or len(paths) != 1:
+            raise ConfigError("--ensemble", "one sweep folder and none of --compare, --x, "
+                              "--metric, --hue, --fig", others[0] if others else len(paths))
+        from mmctl.api import ensemble_bands
+        from mmctl.plots import ensemble_plot, save
+
+        ens = ensemble_bands(paths[0], by=by)
+        for name, why in ens.skipped:
+            typer.echo(f"mmctl: note: {name} is not drawn ({why})", err=True)
+        dest = out or paths[0]
+        dest.mkdir(parents=True, exist_ok=True)
+        for p in save(ensemble_plot(ens), dest / "ensemble", formats):
+            typer.echo(str(p))
+        return
     if compare:
         from mmctl.plots import compare_plot, save
 
@@ -558,14 +603,31 @@ def summarize(
     sort: Annotated[str | None, typer.Option("--sort", help="Sort by this column.")] = None,
     only_changed: Annotated[bool, typer.Option("--only-changed", help="Hide columns that are "
                             "the same in every row.")] = False,
+    stats: Annotated[bool, typer.Option("--stats", help="Write stats.csv and stats.md in the "
+                     "sweep folder: per group (see --by) and metric count, mean, std, min, max, "
+                     "5/50/95 % quantiles, and the fractions of runs per status.")] = False,
+    by: ByOpt = None,
 ) -> None:
-    """Print a sweep's summary.csv as a table."""
+    """Print a sweep's summary.csv as a table, or (--stats) the statistics of an ensemble."""
     from rich.console import Console
     from rich.table import Table
 
     from mmctl.errors import ConfigError
     from mmctl.sweeps import load_rows
 
+    if by is not None and not stats:
+        raise ConfigError("--by", "--stats (it groups the runs of an ensemble)", by)
+    if stats:
+        if sort or only_changed:
+            raise ConfigError("--stats", "no --sort or --only-changed (they shape the run table, "
+                              "which --stats does not print)", "--sort" if sort else "--only-changed")
+        from mmctl.api import stats as ensemble_stats
+
+        ensemble_stats(sweep_dir, by=by, write=True)
+        typer.echo((sweep_dir / "stats.md").read_text(encoding="utf-8"), nl=False)
+        typer.echo(str(sweep_dir / "stats.csv"))
+        typer.echo(str(sweep_dir / "stats.md"))
+        return
     rows = load_rows(sweep_dir)
     if not rows:
         typer.echo("no runs")

@@ -6,11 +6,15 @@ choose a backend (a notebook keeps its own); the CLI and sweep workers use Agg."
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 from mmctl.trace import Trace
+
+if TYPE_CHECKING:  # pragma: no cover
+    from mmctl.ensemble import Ensemble
 
 FIGURES = (1, 2, 3, 4, 5)  # 5: levels and flows, only for the nonlinear plant
 DPI = 130  # of the saved figures
@@ -355,6 +359,62 @@ def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -
         ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
     fig.tight_layout()
+    return fig
+
+
+def ensemble_plot(ens: Ensemble) -> plt.Figure:
+    """The bands of an ensemble (:func:`mmctl.ensemble.read_ensemble`): per group the median
+    (line) and the 5-95 % band over the runs (filled) of ||x(t)|| (log scale), of each u0
+    component (dashed red: U0) and of max_i |s_i(t)| (log scale), on the common grid."""
+    m = ens.m
+    panels = m + 2
+    fig, axes = plt.subplots(panels, 1, figsize=(WIDTH, 1.6 * panels + 0.9), sharex=True)
+    t = ens.t
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    xu = f" [{ens.state_unit}]" if ens.state_unit and " " not in ens.state_unit else ""
+    uu = f" [{ens.input_unit}]" if ens.input_unit and " " not in ens.input_unit else ""
+    for k, g in enumerate(ens.groups):
+        c = colors[k % len(colors)]
+        label = f"{g.label} ({g.runs} run{'s' * (g.runs != 1)})"
+        series = [(axes[0], g.norm_x, None), *((axes[1 + j], g.u0[:, :, j], "post") for j in range(m)),
+                  (axes[-1], g.s, None)]
+        for i, (ax, q, step) in enumerate(series):
+            ax.fill_between(t, q[0], q[2], color=c, alpha=0.22, lw=0, step=step)
+            ax.plot(t, q[1], color=c, lw=1.3, drawstyle="steps-post" if step else "default",
+                    label=label if i == 0 else None)
+    for ax, key in ((axes[0], "norm_x"), (axes[-1], "s")):
+        # log scale when the positive values span more than two decades (a zero, such as
+        # s(0) = 0, is left out of a log axis)
+        data = np.concatenate([np.ravel(getattr(g, key)) for g in ens.groups])
+        data = data[np.isfinite(data) & (data > 0)]
+        if data.size and data.max() > 100 * data.min():
+            ax.set_yscale("log", nonpositive="mask")
+    for j in range(m):
+        for b in (ens.u0_lower, ens.u0_upper):
+            if b is not None and j < len(b) and np.isfinite(b[j]):
+                axes[1 + j].axhline(b[j], color="r", ls="--", lw=0.9)
+        axes[1 + j].set_ylabel(f"$u_{{0,{j + 1}}}${uu}")
+    axes[0].set_ylabel(f"$\\|x\\|${xu}")
+    axes[-1].set_ylabel(r"$\max_i |s_i|$")
+    axes[-1].set_xlabel("t [s]")
+    runs = ens.runs
+    for ax in axes:
+        ax.grid(alpha=0.25, lw=0.5)
+    # the legend above the panels (group labels can be long): its rows widen the top margin
+    labels = [f"{g.label} ({g.runs} run{'s' * (g.runs != 1)})" for g in ens.groups]
+    longest = max(map(len, labels), default=0)
+    ncol = 3 if longest <= 28 else 2 if longest <= 45 else 1
+    ncol = max(min(ncol, len(labels)), 1)
+    legend_rows = -(-len(labels) // ncol)
+    w, h = fig.get_size_inches()
+    top = 0.45 + 0.2 * legend_rows
+    fig.set_size_inches(w, h + 0.2 * legend_rows)
+    _layout(fig, top=top)
+    h = fig.get_size_inches()[1]
+    fig.suptitle(f"Ensemble of {runs} run{'s' * (runs != 1)}: median (line) and 5-95 % band over "
+                 "the runs (dashed red: $U_0$)", y=1 - 0.08 / h, va="top", fontsize="large")
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=ncol,
+               fontsize="small", frameon=False, bbox_to_anchor=(0.5, 1 - 0.36 / h))
     return fig
 
 

@@ -28,6 +28,7 @@ from typing import Any
 
 import yaml
 
+from mmctl.ensemble_stats import has_results
 from mmctl.errors import ConfigError, MmctlError, RunError
 from mmctl.metrics import RUN_METRICS
 from mmctl.sweepspec import RunSpec, SweepSpec, format_value
@@ -39,12 +40,6 @@ METRICS = (
 )
 TIMING = ("wall_time", "time_per_sample", "time_per_fine_step")
 FINISHED = ("ok", "degraded", "diverged")  # summary statuses of a run with results
-
-
-def has_results(row_status: str) -> bool:
-    """Whether a summary.csv status (``ok``, ``degraded``, ``diverged at t = ...``, ...) is that
-    of a run that produced metrics."""
-    return row_status in ("ok", "degraded") or row_status.startswith("diverged")
 
 
 # ------------------------------------------------------------------------------ worker side

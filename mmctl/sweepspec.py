@@ -11,6 +11,10 @@ strings above) and/or ``random`` (``samples``, ``seed``, ``params``: key -> one 
 ``{choice: [v1, v2, ...]}``). The runs are the product of the grid with the random samples:
 every grid point is combined with each of the ``samples`` draws (the same draws for every
 point, so grid effects are compared on equal footing).
+
+Ensembles: ``--seeds K`` (seeds 0..K-1) or ``--seeds A:B`` (the half-open range A..B-1), or
+``seeds:`` in a sweep file (the same forms), sweep the config key ``seed``: it becomes the
+last swept key (the fastest varying), crossed with the rest of the grid and the random draws.
 """
 
 from __future__ import annotations
@@ -21,16 +25,77 @@ import json
 import math
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
 from mmctl._version import __version__
+from mmctl.ensemble_stats import SEED_KEY
 from mmctl.errors import ConfigError, MmctlError
 
 _FUNC = re.compile(r"^\s*(range|linspace)\s*\((.*)\)\s*$", re.S)
 MAX_RUNS = 100_000
+SEEDS_FORM = (f"a count K in 1..{MAX_RUNS} (seeds 0..K-1) or a half-open range A:B of integers "
+              f"(seeds A..B-1; 0 <= A < B <= 2**64, at most {MAX_RUNS} seeds)")
+_SEEDS = re.compile(r"(?:([0-9]{1,20})\s*:\s*)?([0-9]{1,20})", re.ASCII)
+
+
+def parse_seeds(value: Any, key: str = "--seeds") -> list[int]:
+    """The seeds of ``--seeds`` (or a sweep file's ``seeds``).
+
+    Parameters
+    ----------
+    value
+        ``K`` (an int or its text: seeds 0..K-1), ``"A:B"`` (the half-open range A..B-1), or a
+        ``range`` of step 1 (the Python API).
+    key
+        The option or key named in an error.
+
+    Returns
+    -------
+    list of int
+        The seeds, increasing; each one numpy's ``default_rng`` accepts (0..2**64 - 1).
+
+    Raises
+    ------
+    ConfigError
+        On ``key`` for any other form, an empty range, or more than :data:`MAX_RUNS` seeds.
+    """
+    from mmctl.config import MAX_SEED
+
+    if isinstance(value, range) and value.step == 1:
+        start, stop = value.start, value.stop
+    elif isinstance(value, int) and not isinstance(value, bool):
+        start, stop = 0, value
+        if not 1 <= value <= MAX_RUNS:
+            raise ConfigError(key, SEEDS_FORM, value)
+    elif isinstance(value, str) and (m := _SEEDS.fullmatch(value.strip())):
+        start = 0 if m.group(1) is None else int(m.group(1))
+        stop = int(m.group(2))
+        if m.group(1) is None and not 1 <= stop <= MAX_RUNS:
+            raise ConfigError(key, SEEDS_FORM, value)
+    else:
+        raise ConfigError(key, SEEDS_FORM, value)
+    if not 0 <= start < stop or stop - 1 > MAX_SEED or stop - start > MAX_RUNS:
+        raise ConfigError(key, SEEDS_FORM, value if not isinstance(value, range) else
+                          f"range({start}, {stop})")
+    return list(range(start, stop))
+
+
+def add_seeds(grid: dict[str, list[Any]], seeds: list[int], option: str = "--seeds") -> dict:
+    """``grid`` with the key ``seed`` swept over ``seeds``, as its last key.
+
+    Raises
+    ------
+    ConfigError
+        On ``option`` when ``seed`` is swept already (``-p seed=...`` or a sweep file).
+    """
+    if SEED_KEY in grid:
+        raise ConfigError(option, "seeds given once (not also as a swept key seed, by -p or in "
+                          "the sweep file)", f"seed={format_value(grid[SEED_KEY])[:40]}")
+    return {**grid, SEED_KEY: list(seeds)}
 
 
 def split_values(text: str) -> list[str]:
@@ -182,14 +247,25 @@ def _plain(v: Any) -> Any:
 
 
 def read_sweep_file(data: Any) -> tuple[dict[str, list[Any]], dict | None]:
+    """The (grid, random) of a sweep file's mapping; its ``seeds`` (see :func:`parse_seeds`)
+    become the grid's last key, ``seed``."""
+    grid, random, seeds = sweep_file_sections(data)
+    return (grid if seeds is None else add_seeds(grid, seeds, "seeds")), random
+
+
+def sweep_file_sections(data: Any) -> tuple[dict[str, list[Any]], dict | None, list[int] | None]:
+    """(grid, random, seeds) of a sweep file's mapping, each checked (seeds: None when the file
+    has none)."""
     from mmctl.config import check_size
 
     check_size(data, "<sweep-file>")
     if not isinstance(data, dict):
-        raise ConfigError("<sweep-file>", "a mapping with grid and/or random", type(data).__name__)
-    extra = set(data) - {"grid", "random"}
+        raise ConfigError("<sweep-file>", "a mapping with grid, random and/or seeds",
+                          type(data).__name__)
+    extra = set(data) - {"grid", "random", "seeds"}
     if extra:
-        raise ConfigError(f"<sweep-file>.{sorted(map(str, extra))[0]}", "only grid and random", None)
+        raise ConfigError(f"<sweep-file>.{sorted(map(str, extra))[0]}", "only grid, random and seeds",
+                          None)
     grid: dict[str, list[Any]] = {}
     for key, vals in (data.get("grid") or {}).items():
         k = f"grid.{key}"
@@ -201,9 +277,49 @@ def read_sweep_file(data: Any) -> tuple[dict[str, list[Any]], dict | None]:
     random = data.get("random")
     if random is not None:
         random = _check_random(random)
-    if not grid and not random:
-        raise ConfigError("<sweep-file>", "a grid or random section with at least one key", None)
-    return grid, random
+    seeds = None
+    if data.get("seeds") is not None:
+        seeds = parse_seeds(data["seeds"], "seeds")
+        add_seeds(grid, seeds, "seeds")  # refuses a grid that sweeps seed too
+    if not grid and not random and seeds is None:
+        raise ConfigError("<sweep-file>", "a grid or random section with at least one key, or "
+                          "seeds", None)
+    return grid, random, seeds
+
+
+def _sweep_loader() -> type:
+    """The config loader, but a YAML 1.1 base-60 number (``10:20``, which PyYAML reads as the
+    integer 620) stays a string: ``seeds: 10:20`` is the range 10..19, as on the command line."""
+    from mmctl.config import _UniqueKeyLoader
+
+    class SweepLoader(_UniqueKeyLoader):
+        pass
+
+    sexagesimal = re.compile(r"^[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+(?:\.[0-9_]*)?$")
+    resolvers = {k: list(v) for k, v in _UniqueKeyLoader.yaml_implicit_resolvers.items()}
+    for ch in "-+0123456789":
+        resolvers.setdefault(ch, []).insert(0, ("tag:yaml.org,2002:str", sexagesimal))
+    SweepLoader.yaml_implicit_resolvers = resolvers
+    return SweepLoader
+
+
+def load_sweep_file(path: str | Path, key: str = "--sweep-file") -> Any:
+    """A sweep file's YAML document (any problem is a ConfigError on ``key``), read as a
+    config file is, except that ``A:B`` is a string (see :func:`_sweep_loader`)."""
+    from mmctl.config import check_size, read_text_file
+
+    text = read_text_file(path, key)
+    try:
+        data = yaml.load(text, Loader=_sweep_loader())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = "" if mark is None else f" at line {mark.line + 1}, column {mark.column + 1}"
+        problem = getattr(exc, "problem", None) or type(exc).__name__
+        raise ConfigError(key, f"valid YAML ({problem}{where})", str(path)) from None
+    except RecursionError:
+        raise ConfigError(key, "YAML nested less deeply", str(path)) from None
+    check_size(data, key)
+    return data
 
 
 _DISTS = ("uniform", "loguniform", "randint", "choice")
@@ -288,7 +404,7 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
     total = math.prod(len(v) for v in grid.values()) * (random["samples"] if random else 1)
     if total > MAX_RUNS:
         raise ConfigError("-p", f"at most {MAX_RUNS} runs (the run-count cap; the grid is the "
-                          "product of the value counts)", total)
+                          "product of the value counts, --seeds included)", total)
     points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] \
         if grid else [{}]
     draws = draw_samples(random) if random else [{}]
