@@ -270,7 +270,27 @@ def _is_run_dir(path: Path) -> bool:
 
 
 def provenance(seed: int | None) -> dict:
-    """Versions, platform, seed and the commit (of the git checkout, else $MMCTL_GIT_COMMIT)."""
+    """Versions, platform, seed and the commit (of the git checkout, else $MMCTL_GIT_COMMIT).
+
+    After :func:`freeze_provenance` (a sweep's worker processes) everything but the seed is
+    that of the first call: the code and packages the process has loaded (a commit made while
+    a sweep runs is not the code its workers run)."""
+    static = _FROZEN[0] if _FROZEN else _static_provenance()
+    return {**static, "packages": dict(static["packages"]), "seed": seed}
+
+
+_FROZEN: list[dict] = []  # the static provenance of this process, once frozen
+
+
+def freeze_provenance() -> None:
+    """Compute the static part of :func:`provenance` (package versions, platform, git commit:
+    about 20 ms, two git processes) once for this process; idempotent. Sweep workers do (a
+    forked worker inherits its parent's)."""
+    if not _FROZEN:
+        _FROZEN.append(_static_provenance())
+
+
+def _static_provenance() -> dict:
     import platform
     from importlib import metadata
 
@@ -288,7 +308,6 @@ def provenance(seed: int | None) -> dict:
         "platform": platform.platform(),
         "machine": platform.machine(),
         "packages": packages,
-        "seed": seed,
     }
 
 

@@ -39,6 +39,7 @@ METRICS = (
     "time_per_fine_step",
 )
 TIMING = ("wall_time", "time_per_sample", "time_per_fine_step")
+FLUSH_EVERY = 1.0  # seconds: summary.csv is rewritten at most this often while runs finish
 FINISHED = ("ok", "degraded", "diverged")  # summary statuses of a run with results
 
 
@@ -66,9 +67,10 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
     """
     from mmctl.config import set_path, validate
     from mmctl.errors import Interrupted
-    from mmctl.rundir import run
+    from mmctl.rundir import freeze_provenance, run
 
     t0 = time.perf_counter()
+    freeze_provenance()  # once per worker process (inherited from a preloaded parent)
     out_p = Path(out)
     with run_lock(Path(lock)):
         state, summary = run_state(out_p)
@@ -112,6 +114,42 @@ def _failed(out: str, message: str, t0: float | None = None) -> dict:
             (p / "summary.json.tmp").unlink()
         summary["error"] = f"{message} (not recorded in {p.name}/summary.json: {one_line(exc)})"
     return summary
+
+
+PRELOAD_ROWS = 1000  # n N Np above which preload designs no controller (it would take long)
+PRELOAD_STEPS = 10_000  # fine steps preload simulates (enough to load the kernel)
+
+
+def preload(base: dict) -> None:
+    """Load into this process what every run needs, before the local pool forks its workers:
+    the numerical stack (numpy, scipy, piqp, h5py), the fine-step kernel (numba's compiled
+    code, loaded from its cache or compiled), the provenance (:func:`mmctl.rundir.
+    freeze_provenance`). Each forked worker then starts with all of it instead of paying it
+    itself (about 0.4 s a worker warm, more from a cold disk: benchmarks/bench_ensemble.py
+    --where).
+
+    The kernel is loaded by simulating ``base`` in memory for one sample (at most
+    :data:`PRELOAD_STEPS` fine steps; nothing is written); not when its design is large (n N Np
+    above :data:`PRELOAD_ROWS`: each worker then loads the kernel at its first run). Never
+    raises: a base that cannot run is left to the runs to report.
+    """
+    import copy
+
+    with contextlib.suppress(Exception):
+        from mmctl.api import simulate
+        from mmctl.config import validate
+        from mmctl.rundir import freeze_provenance
+        from mmctl.trace import TraceWriter  # noqa: F401  (h5py)
+
+        freeze_provenance()
+        cfg = validate(base)
+        if cfg.n * cfg.N * cfg.cfg.mpc.Np > PRELOAD_ROWS:
+            return
+        sim = cfg.cfg.simulation
+        steps = min(round(sim.duration / sim.step), round(cfg.cfg.mpc.Ts / sim.step), PRELOAD_STEPS)
+        raw = copy.deepcopy(cfg.raw)
+        raw["simulation"]["duration"] = steps * sim.step
+        simulate(raw)
 
 
 # ------------------------------------------------------------------------------ executors
@@ -685,7 +723,8 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
             if not got:
                 raise RunError(f"another mmctl sweep is running in {out}")
             plan = [_needs_run(r, out, retry_failed) for r in spec.runs]
-            ex = _start_executor(workers, executor, scheduler, out) if any(p[0] for p in plan) else None
+            ex = _start_executor(workers, executor, scheduler, out, spec.base) \
+                if any(p[0] for p in plan) else None
             created = []  # the sweep's folder is in use from here on
             try:
                 write_text(sweep_file, spec.to_yaml(config_path))
@@ -703,10 +742,14 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
                     p.rmdir()
 
 
-def _start_executor(workers: int, executor: str, scheduler: str | None, out: Path) -> Executor:
-    """Started only when something is to run: a resume of a finished sweep needs no cluster."""
+def _start_executor(workers: int, executor: str, scheduler: str | None, out: Path,
+                    base: dict | None = None) -> Executor:
+    """Started only when something is to run: a resume of a finished sweep needs no cluster.
+    The local pool's workers are forked from this process after :func:`preload` (Linux)."""
     if executor == "dask":
         return DaskExecutor(workers, scheduler)
+    if base is not None and sys.platform.startswith("linux"):
+        preload(base)
     try:
         return LocalExecutor(workers, out / ".logs")
     except OSError as exc:
@@ -777,8 +820,13 @@ def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple],
                 damaged.append((r.name, why))
     skipped = len(spec.runs) - len(todo)
     unwritten: list[str] = []
+    flushed = [0.0]  # when summary.csv was last written (time.monotonic)
 
-    def flush() -> None:
+    def flush(soon: bool = False) -> None:
+        """Write summary.csv; ``soon``: only when the last write is FLUSH_EVERY old (a sweep
+        of many short runs would spend its time rewriting the table, O(runs^2))."""
+        if soon and time.monotonic() - flushed[0] < FLUSH_EVERY:
+            return
         try:
             write_csv(out / "summary.csv", [rows[i] for i in sorted(rows)])
         except OSError as exc:  # a full disk: the rows stay in memory, the next flush retries
@@ -787,6 +835,7 @@ def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple],
                 (out / "summary.csv.tmp").unlink()
         else:
             unwritten.clear()
+        flushed[0] = time.monotonic()
 
     def result(ran: int) -> SweepResult:
         if unwritten:
@@ -839,11 +888,12 @@ def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple],
                 summary = _record_dead_worker(out, r, summary)
             rows[idx] = row_for(spec, r, summary)
             ran += summary.get("status") != "interrupted"
-            flush()
+            flush(soon=True)
             reporter.update(r, rows[idx])
             if fail_fast and rows[idx]["status"] != "ok" and not stopped:
                 stopped.append("")
                 ex.stop("SIGINT")
+        flush()
     finally:
         reporter.close()
         for sig, h in previous.items():
