@@ -6,7 +6,8 @@ Nothing in docs/results.md is written by hand: every number and figure comes fro
 this script makes (about two minutes on two cores; --quick shortens every run for tests).
 Sections: all controller kinds on the paper's example; the exact constrained min-max against
 the paper's two-stage method along one trajectory; the linear against the nonlinear plant;
-the payoff of the reduction (17)-(22) for N = 2..32 models.
+the payoff of the reduction (17)-(22) for N = 2..32 models; and, once its study
+configs/sweeps/monte_carlo.yaml exists, an ensemble (summarize --stats, plot --ensemble).
 """
 
 from __future__ import annotations
@@ -468,6 +469,52 @@ controller steps through {steps} states x0 0.85^k (median times).
 """
 
 
+MONTE_CARLO = ROOT / "configs" / "sweeps" / "monte_carlo.yaml"  # the ensemble study (to come)
+ENSEMBLE_METRICS = ("ise", "max_abs_s", "max_state_violation", "final_norm_x")
+
+
+def section_ensemble(work: Path, img: Path, workers: int, quick: bool,
+                     sweep_file: Path = MONTE_CARLO) -> str | None:
+    """5. An ensemble of the paper example (``sweep_file``: grid, random and/or seeds): the
+    statistics of summarize --stats and the bands of plot --ensemble. None (no section) while
+    the study's sweep file does not exist. ``quick``: short runs, at most 4 seeds a group."""
+    if not sweep_file.is_file():
+        return None
+    from mmctl.api import ensemble_bands, stats
+    from mmctl.plots import ensemble_plot, save
+    from mmctl.sweeps import run_sweep
+    from mmctl.sweepspec import add_seeds, build_sweep, load_sweep_file, sweep_file_sections
+
+    grid, random, seeds = sweep_file_sections(load_sweep_file(sweep_file))
+    if seeds is not None:
+        grid = add_seeds(grid, seeds[:4] if quick else seeds)
+    spec = build_sweep(shorten(read_yaml(PAPER), quick), grid, random)
+    out = work / "ensemble"
+    t0 = time.perf_counter()
+    run_sweep(spec, out, str(sweep_file), workers=workers, plots=False, stream=open(os.devnull, "w"))
+    took = time.perf_counter() - t0
+    table = stats(out, write=True)
+    save(ensemble_plot(ensemble_bands(out)), img / "ensemble", ["png"])
+    lines = ["| group | runs | ok / degraded / diverged / failed | metric | mean | std | 5 % | median "
+             "| 95 % |", "|---|---:|---|---|---:|---:|---:|---:|---:|"]
+    for _, r in table[table["metric"].isin(ENSEMBLE_METRICS)].iterrows():
+        shares = " / ".join(f"{100 * r[f'frac_{c}']:.0f} %" for c in ("ok", "degraded", "diverged", "failed"))
+        lines.append(f"| {r['group']} | {r['runs']} | {shares} | {r['metric']} | {fmt(r['mean'])} | "
+                     f"{fmt(r['std'])} | {fmt(r['q05'])} | {fmt(r['q50'])} | {fmt(r['q95'])} |")
+    rel = sweep_file.relative_to(ROOT) if sweep_file.is_relative_to(ROOT) else sweep_file.name
+    return f"""## 5. An ensemble of the paper example
+
+`mmctl sweep configs/four_tank.yaml --sweep-file {rel} --no-plots`, then
+`mmctl summarize --stats` and `mmctl plot --ensemble`: {len(spec.runs)} runs in {took:.0f} s on
+{workers} workers. Statistics over the runs with results; std with ddof = 1, numpy's linear
+quantiles.
+
+{chr(10).join(lines)}
+
+![ensemble](img/results/ensemble.png)
+"""
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "docs", help="where results.md and img/results go")
@@ -491,6 +538,7 @@ def main() -> None:
         s2 = section_exact(paper_trace, img, args.quick)
         s3 = section_nonlinear(work, img, args.quick)
         s4 = section_reduction(img, args.quick)
+        s5 = section_ensemble(work, img, args.workers, args.quick)  # once its study exists
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -504,7 +552,8 @@ wall-clock on that machine and move by 10-30 % between runs; every other number 
 reproducible to the digits shown (the chattering ISM moves the last digits of final norm(x)).
 
 """
-    (args.out / "results.md").write_text(head + "\n".join([s1, s2, s3, s4]), encoding="utf-8")
+    sections = [s1, s2, s3, s4] + ([s5] if s5 else [])
+    (args.out / "results.md").write_text(head + "\n".join(sections), encoding="utf-8")
     print(f"wrote {args.out / 'results.md'} and {img} in {took:.0f} s")
 
 

@@ -40,3 +40,22 @@ def test_the_script_regenerates_the_document(tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     check_document(tmp_path / "results.md")
     assert "--quick" in (tmp_path / "results.md").read_text()
+
+
+def test_the_ensemble_section_runs_once_its_study_exists(tmp_path):
+    """Section 5 is inactive without configs/sweeps/monte_carlo.yaml; given a sweep file it
+    runs the ensemble, its statistics and its figure."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_results", ROOT / "scripts" / "make_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    img = tmp_path / "img"
+    img.mkdir()
+    assert mod.section_ensemble(tmp_path, img, 2, True, tmp_path / "missing.yaml") is None
+    study = tmp_path / "mc.yaml"
+    study.write_text("grid:\n  ism.enabled: [true, false]\nseeds: 0:10\n")
+    text = mod.section_ensemble(tmp_path / "work", img, 2, True, study)
+    assert "## 5. An ensemble" in text and "8 runs" in text  # --quick: 4 seeds a group
+    assert text.count("| ism.enabled=") == 2 * len(mod.ENSEMBLE_METRICS)
+    assert "nan" not in text.lower() and (img / "ensemble.png").stat().st_size > 10_000
