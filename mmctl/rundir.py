@@ -269,28 +269,17 @@ def _is_run_dir(path: Path) -> bool:
     return bool(names & evidence) and names <= allowed
 
 
-def provenance(seed: int | None) -> dict:
+def provenance(seed: int | None, static: dict | None = None) -> dict:
     """Versions, platform, seed and the commit (of the git checkout, else $MMCTL_GIT_COMMIT).
 
-    After :func:`freeze_provenance` (a sweep's worker processes) everything but the seed is
-    that of the first call: the code and packages the process has loaded (a commit made while
-    a sweep runs is not the code its workers run)."""
-    static = _FROZEN[0] if _FROZEN else _static_provenance()
+    ``static``: what :func:`static_provenance` returned (a sweep computes it once for its
+    workers: two git processes and nine package look-ups, about 20 ms, per run otherwise)."""
+    static = static_provenance() if static is None else static
     return {**static, "packages": dict(static["packages"]), "seed": seed}
 
 
-_FROZEN: list[dict] = []  # the static provenance of this process, once frozen
-
-
-def freeze_provenance() -> None:
-    """Compute the static part of :func:`provenance` (package versions, platform, git commit:
-    about 20 ms, two git processes) once for this process; idempotent. Sweep workers do (a
-    forked worker inherits its parent's)."""
-    if not _FROZEN:
-        _FROZEN.append(_static_provenance())
-
-
-def _static_provenance() -> dict:
+def static_provenance() -> dict:
+    """Everything of :func:`provenance` but the seed."""
     import platform
     from importlib import metadata
 
@@ -330,13 +319,15 @@ def _git_commit() -> str | None:
 
 
 def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: bool = False,
-        force: bool = False) -> RunOutcome:
+        force: bool = False, *, static: dict | None = None) -> RunOutcome:
     """Simulate ``cfg`` and write the run directory.
 
     The trace is written to ``traces.h5.partial`` and renamed to ``traces.h5`` only when the
     run has ended (finished or diverged); an exception or an interrupt leaves the partial file
     marked ``complete = False`` with its status, and a summary.json that says what happened.
     ``force``: run even when the estimated trace exceeds the free disk or MAX_TRACE_BYTES.
+    ``static``: the provenance's static part (:func:`static_provenance`), when the caller
+    has it (a sweep's worker).
     """
     check_trace_size(cfg, out, force)
     wall0 = time.perf_counter()
@@ -345,7 +336,7 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
 
     import_time = time.perf_counter() - wall0
     with blas_threads():
-        return _run(cfg, out, plots, overwrite, wall0, import_time)
+        return _run(cfg, out, plots, overwrite, wall0, import_time, static)
 
 
 def check_trace_size(cfg: Config, out: Path | None, force: bool = False) -> int:
@@ -386,7 +377,7 @@ def blas_threads():
 
 
 def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: float,
-         import_time: float) -> RunOutcome:
+         import_time: float, static: dict | None = None) -> RunOutcome:
     from mmctl.experiment import build
 
     # everything that can fail on the configuration happens before the folder is touched, so
@@ -395,7 +386,7 @@ def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: flo
     t_design = time.perf_counter()
     controller = exp.controller()
     design_time = time.perf_counter() - t_design
-    prov = provenance(cfg.cfg.seed)
+    prov = provenance(cfg.cfg.seed, static)
     config_yaml = to_yaml(cfg.raw)
     target = _claim(out, cfg.name, overwrite)
     try:

@@ -67,10 +67,9 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
     """
     from mmctl.config import set_path, validate
     from mmctl.errors import Interrupted
-    from mmctl.rundir import freeze_provenance, run
+    from mmctl.rundir import run
 
     t0 = time.perf_counter()
-    freeze_provenance()  # once per worker process (inherited from a preloaded parent)
     out_p = Path(out)
     with run_lock(Path(lock)):
         state, summary = run_state(out_p)
@@ -82,13 +81,28 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
             raw = json.loads(json.dumps(base))
             for k, v in overrides.items():
                 set_path(raw, k, v)
-            outcome = run(validate(raw), out_p, plots=plots)
+            outcome = run(validate(raw), out_p, plots=plots, static=worker_provenance())
             return outcome.summary
         except (KeyboardInterrupt, Interrupted):
             # rundir.run marked the run interrupted: incomplete, so --resume reruns it
             return {"status": "interrupted", "error": "interrupted"}
         except Exception as exc:
             return _failed(out, one_line(exc), t0)
+
+
+_PROVENANCE: list[dict] = []  # the static provenance of this worker process (see below)
+
+
+def worker_provenance() -> dict:
+    """The static provenance (:func:`mmctl.rundir.static_provenance`: versions, platform, git
+    commit) of this worker process, computed at its first run, or inherited from the sweep
+    process that preloaded it before forking: the code a worker runs is what it loaded then
+    (a commit made during a sweep is not), and a run no longer starts two git processes."""
+    if not _PROVENANCE:
+        from mmctl.rundir import static_provenance
+
+        _PROVENANCE.append(static_provenance())
+    return _PROVENANCE[0]
 
 
 def one_line(exc: BaseException) -> str:
@@ -123,10 +137,10 @@ PRELOAD_STEPS = 10_000  # fine steps preload simulates (enough to load the kerne
 def preload(base: dict) -> None:
     """Load into this process what every run needs, before the local pool forks its workers:
     the numerical stack (numpy, scipy, piqp, h5py), the fine-step kernel (numba's compiled
-    code, loaded from its cache or compiled), the provenance (:func:`mmctl.rundir.
-    freeze_provenance`). Each forked worker then starts with all of it instead of paying it
-    itself (about 0.4 s a worker warm, more from a cold disk: benchmarks/bench_ensemble.py
-    --where).
+    code, loaded from its cache or compiled), the static provenance (:func:`worker_provenance`;
+    this process's own runs are not affected). Each forked worker then starts with all of it
+    instead of paying it itself (about 0.4 s a worker warm, more from a cold disk:
+    benchmarks/bench_ensemble.py --where).
 
     The kernel is loaded by simulating ``base`` in memory for one sample (at most
     :data:`PRELOAD_STEPS` fine steps; nothing is written); not when its design is large (n N Np
@@ -136,12 +150,13 @@ def preload(base: dict) -> None:
     import copy
 
     with contextlib.suppress(Exception):
-        from mmctl.api import simulate
         from mmctl.config import validate
-        from mmctl.rundir import freeze_provenance
+        from mmctl.core.simulate import MemoryRecorder
+        from mmctl.experiment import build
+        from mmctl.rundir import blas_threads, static_provenance
         from mmctl.trace import TraceWriter  # noqa: F401  (h5py)
 
-        freeze_provenance()
+        _PROVENANCE[:] = [static_provenance()]  # for the workers forked next (this sweep's)
         cfg = validate(base)
         if cfg.n * cfg.N * cfg.cfg.mpc.Np > PRELOAD_ROWS:
             return
@@ -149,7 +164,9 @@ def preload(base: dict) -> None:
         steps = min(round(sim.duration / sim.step), round(cfg.cfg.mpc.Ts / sim.step), PRELOAD_STEPS)
         raw = copy.deepcopy(cfg.raw)
         raw["simulation"]["duration"] = steps * sim.step
-        simulate(raw)
+        with blas_threads():
+            exp = build(validate(raw))
+            exp.run(MemoryRecorder(), exp.controller())
 
 
 # ------------------------------------------------------------------------------ executors

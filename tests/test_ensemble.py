@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -69,6 +70,11 @@ def test_seeds_cross_the_grid(ens):
         summary = json.loads((ens / r["dir"] / "summary.json").read_text())
         assert summary["provenance"]["seed"] == int(r["seed"])
     assert len({r["run_id"] for r in rs}) == 12  # the seed is part of each run's identity
+    # the provenance, computed once by the sweep, is this checkout's in every run
+    from mmctl.rundir import static_provenance
+
+    provs = [json.loads((ens / r["dir"] / "summary.json").read_text())["provenance"] for r in rs]
+    assert all({k: v for k, v in p.items() if k != "seed"} == static_provenance() for p in provs)
     meta = yaml.safe_load((ens / "sweep.yaml").read_text())
     assert meta["keys"] == ["x0", "ism.enabled", "seed"] and meta["grid"]["seed"] == [0, 1, 2]
 
@@ -171,6 +177,35 @@ def test_api_sweep_takes_seeds(tmp_path):
     assert list(table["seed"]) == [4, 5, 4, 5] and list(table["ism.enabled"]) == [True] * 2 + [False] * 2
     with pytest.raises(ConfigError, match="seeds"):
         mmctl.sweep(TINY, None, tmp_path / "t", seeds=0)
+
+
+# ------------------------------------------------------------------------------ speed
+def test_pool_workers_start_preloaded_and_compute_the_provenance_once(tmp_path, tiny_cfg):
+    """A git that logs its calls: a sweep of 6 runs on 2 workers asks git once for the commit
+    (the sweep process, before forking its workers), not once per run (2 calls each) or per
+    worker; and preload leaves the kernel compiled and the stack imported (a fresh process)."""
+    log = tmp_path / "git.log"
+    real = subprocess.run(["which", "git"], capture_output=True, text=True, check=True).stdout.strip()
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    (bindir / "git").write_text(f"#!/bin/sh\necho \"$@\" >> {log}\nexec {real} \"$@\"\n")
+    (bindir / "git").chmod(0o755)
+    env = {**os.environ, "PATH": f"{bindir}:{os.environ['PATH']}"}
+    out = tmp_path / "s"
+    res = subprocess.run([*PY, "sweep", str(tiny_cfg), "--seeds", "6", "--out", str(out), "--no-plots",
+                          "--workers", "2"], capture_output=True, text=True, check=False, env=env)
+    assert res.returncode == 0, res.stdout + res.stderr
+    calls = log.read_text().splitlines()
+    assert [c.split()[2] for c in calls] == ["rev-parse", "status"], calls  # git -C ROOT ...
+    commits = {json.loads((out / r["dir"] / "summary.json").read_text())["provenance"]["git_commit"]
+               for r in rows(out)}
+    assert len(commits) == 1 and None not in commits
+    probe = ("import sys, yaml; from mmctl.sweeps import preload; from mmctl.core import kernel; "
+             f"preload(yaml.safe_load(open({str(tiny_cfg)!r}))); "
+             "print(sorted(k for k, d in kernel._COMPILED.items() if d.signatures), "
+             "all(m in sys.modules for m in ('h5py', 'piqp', 'scipy')))")
+    res = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert res.stdout.split() == ["['linear']", "True"]
 
 
 # ------------------------------------------------------------------------------ --stats
