@@ -16,9 +16,12 @@ The same R runs (the config as it is, seeds 0..R-1, no figures) through:
   interpreter's start to its exit (the issue's goal: 200 runs in <= 60 s on 2 cores).
 
 Each line shows runs/s, the ratio to the sequential limit and, for 2 workers, to twice it (two
-cores). ``--where`` first prints where one run's time goes, cold (a fresh process) and warm
-(the next run in the same process). The machine's load average is printed: another busy
-process on a 2-core machine halves what 2 workers can reach.
+cores), and the CPU time per run (this process and its children: the pool's workers, the
+cluster's processes): wall-clock throughput depends on what else the machine runs (the load
+average is printed before and after; another busy process on a 2-core machine halves what 2
+workers can reach), the CPU per run much less, so ``limit CPU / CPU`` is the efficiency of
+each path whatever the load. ``--where`` first prints where one run's time goes, cold (a
+fresh process) and warm (the next run in the same process).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -75,6 +79,12 @@ def where(config: Path, tmp: Path) -> None:
     print(f"  {'the run (mmctl.run)':44s} {d['runs'][0]['wall']:8.3f} {d['runs'][1]['wall']:8.3f}")
 
 
+def cpu() -> float:
+    """CPU seconds (user + system) of this process and of its waited-for descendants."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def load() -> str:
     try:
         return " ".join(Path("/proc/loadavg").read_text().split()[:3])
@@ -100,7 +110,7 @@ def main() -> None:
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, load average {load()}")
     print(f"{R} runs of {args.config.name} (seeds 0..{R - 1}), no figures")
     devnull = open(os.devnull, "w")  # the progress lines of the sweeps
-    results: list[tuple[str, float, int]] = []
+    results: list[tuple[str, float, int, float]] = []  # (name, wall, workers, CPU s)
     with tempfile.TemporaryDirectory() as tmp_:
         tmp = Path(tmp_)
         if args.where:
@@ -108,42 +118,48 @@ def main() -> None:
         base = read_yaml(args.config)
         configs = [validate({**base, "seed": k}) for k in range(R)]
         mmctl.simulate(configs[0])  # warm-up: imports, kernel, caches
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu()
         for cfg in configs:
             mmctl.simulate(cfg)
-        results.append(("limit: in-process loop, mmctl.simulate", time.perf_counter() - t0, 1))
-        t0 = time.perf_counter()
+        results.append(("limit: in-process loop, mmctl.simulate", time.perf_counter() - t0, 1,
+                        cpu() - c0))
+        t0, c0 = time.perf_counter(), cpu()
         for k, cfg in enumerate(configs):
             mmctl.run(cfg, tmp / "inproc" / f"{k:04d}", plots=False)
-        results.append(("in-process loop + run folders (mmctl.run)", time.perf_counter() - t0, 1))
+        results.append(("in-process loop + run folders (mmctl.run)", time.perf_counter() - t0, 1,
+                        cpu() - c0))
         spec = build_sweep(base, {"seed": list(range(R))}, None)
         modes = [("local", 1), ("local", 2)] + ([] if args.no_dask else [("dask", 2)])
         for executor, workers in modes:
             try:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), cpu()
                 res = run_sweep(spec, tmp / f"{executor}{workers}", str(args.config), workers=workers,
                                 executor=executor, plots=False, stream=devnull)
-                wall = time.perf_counter() - t0
+                wall, used = time.perf_counter() - t0, cpu() - c0
             except mmctl.MmctlError as exc:  # no dask installed
                 print(f"({executor}: {exc})")
                 continue
             assert res.all_ok, [r["status"] for r in res.rows if r["status"] != "ok"][:3]
             name = "pool" if executor == "local" else "dask LocalCluster"
             results.append((f"{name}, {workers} worker{'s' * (workers > 1)} (start-up included)",
-                            wall, workers))
+                            wall, workers, used))
         if not args.no_cli:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu()
             subprocess.run([sys.executable, "-m", "mmctl", "sweep", str(args.config), "--seeds", str(R),
                             "--no-plots", "-w", "2", "--out", str(tmp / "cli")], check=True, cwd=ROOT,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                            env={**os.environ, "PYTHONPATH": str(ROOT)})
-            results.append(("CLI: mmctl sweep --seeds R --no-plots -w 2", time.perf_counter() - t0, 2))
+            results.append(("CLI: mmctl sweep --seeds R --no-plots -w 2", time.perf_counter() - t0, 2,
+                            cpu() - c0))
     limit = R / results[0][1]
-    print(f"\n{'':52s} {'wall s':>8s} {'runs/s':>8s} {'/ limit':>8s} {'/ cores x limit':>16s}")
-    for name, wall, workers in results:
+    limit_cpu = results[0][3] / R
+    print(f"\n{'':52s} {'wall s':>8s} {'runs/s':>8s} {'/ limit':>8s} {'/ 2 x limit':>12s} "
+          f"{'CPU ms/run':>11s} {'limit CPU / CPU':>16s}")
+    for name, wall, workers, used in results:
         rate = R / wall
-        per_core = f"{rate / (workers * limit):16.2f}" if workers > 1 else ""
-        print(f"{name:52s} {wall:8.2f} {rate:8.2f} {rate / limit:8.2f} {per_core}")
+        per_core = f"{rate / (workers * limit):12.2f}" if workers > 1 else " " * 12
+        print(f"{name:52s} {wall:8.2f} {rate:8.2f} {rate / limit:8.2f} {per_core} "
+              f"{1e3 * used / R:11.1f} {limit_cpu / (used / R):16.2f}")
     print(f"\nload average after: {load()}")
 
 
