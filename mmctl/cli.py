@@ -623,7 +623,9 @@ def summarize(
                               "which --stats does not print)", "--sort" if sort else "--only-changed")
         from mmctl.api import stats as ensemble_stats
 
-        ensemble_stats(sweep_dir, by=by, write=True)
+        if not len(ensemble_stats(sweep_dir, by=by, write=True)):
+            typer.echo("no runs")
+            return
         typer.echo((sweep_dir / "stats.md").read_text(encoding="utf-8"), nl=False)
         typer.echo(str(sweep_dir / "stats.csv"))
         typer.echo(str(sweep_dir / "stats.md"))
