@@ -1,6 +1,6 @@
 """Throughput of an ensemble (issue 13, item 6): runs per second of the paper example.
 
-    python benchmarks/bench_ensemble.py [--runs 200] [--config configs/four_tank.yaml]
+    python benchmarks/bench_ensemble.py [--runs 200] [--repeats 1] [--config configs/four_tank.yaml]
                                         [--no-dask] [--no-cli] [--where]
 
 The same R runs (the config as it is, seeds 0..R-1, no figures) through:
@@ -30,6 +30,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -95,6 +96,8 @@ def load() -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=1, help="rounds of every mode, interleaved "
+                    "(each round in another order); medians over the rounds")
     ap.add_argument("--config", type=Path, default=ROOT / "configs" / "four_tank.yaml")
     ap.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster")
     ap.add_argument("--no-cli", action="store_true", help="skip the command-line run")
@@ -108,9 +111,8 @@ def main() -> None:
     from mmctl.sweepspec import build_sweep
 
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, load average {load()}")
-    print(f"{R} runs of {args.config.name} (seeds 0..{R - 1}), no figures")
+    print(f"{R} runs of {args.config.name} (seeds 0..{R - 1}), no figures, {args.repeats} round(s)")
     devnull = open(os.devnull, "w")  # the progress lines of the sweeps
-    results: list[tuple[str, float, int, float]] = []  # (name, wall, workers, CPU s)
     with tempfile.TemporaryDirectory() as tmp_:
         tmp = Path(tmp_)
         if args.where:
@@ -118,48 +120,66 @@ def main() -> None:
         base = read_yaml(args.config)
         configs = [validate({**base, "seed": k}) for k in range(R)]
         mmctl.simulate(configs[0])  # warm-up: imports, kernel, caches
-        t0, c0 = time.perf_counter(), cpu()
-        for cfg in configs:
-            mmctl.simulate(cfg)
-        results.append(("limit: in-process loop, mmctl.simulate", time.perf_counter() - t0, 1,
-                        cpu() - c0))
-        t0, c0 = time.perf_counter(), cpu()
-        for k, cfg in enumerate(configs):
-            mmctl.run(cfg, tmp / "inproc" / f"{k:04d}", plots=False)
-        results.append(("in-process loop + run folders (mmctl.run)", time.perf_counter() - t0, 1,
-                        cpu() - c0))
         spec = build_sweep(base, {"seed": list(range(R))}, None)
-        modes = [("local", 1), ("local", 2)] + ([] if args.no_dask else [("dask", 2)])
-        for executor, workers in modes:
-            try:
-                t0, c0 = time.perf_counter(), cpu()
-                res = run_sweep(spec, tmp / f"{executor}{workers}", str(args.config), workers=workers,
-                                executor=executor, plots=False, stream=devnull)
-                wall, used = time.perf_counter() - t0, cpu() - c0
-            except mmctl.MmctlError as exc:  # no dask installed
-                print(f"({executor}: {exc})")
-                continue
-            assert res.all_ok, [r["status"] for r in res.rows if r["status"] != "ok"][:3]
-            name = "pool" if executor == "local" else "dask LocalCluster"
-            results.append((f"{name}, {workers} worker{'s' * (workers > 1)} (start-up included)",
-                            wall, workers, used))
-        if not args.no_cli:
-            t0, c0 = time.perf_counter(), cpu()
+        counter = iter(range(10**6))
+
+        def limit() -> None:
+            for cfg in configs:
+                mmctl.simulate(cfg)
+
+        def inprocess() -> None:
+            d = tmp / f"inproc{next(counter)}"
+            for k, cfg in enumerate(configs):
+                mmctl.run(cfg, d / f"{k:04d}", plots=False)
+
+        def sweep(executor: str, workers: int):
+            def go() -> None:
+                res = run_sweep(spec, tmp / f"{executor}{workers}-{next(counter)}", str(args.config),
+                                workers=workers, executor=executor, plots=False, stream=devnull)
+                assert res.all_ok, [r["status"] for r in res.rows if r["status"] != "ok"][:3]
+            return go
+
+        def cli() -> None:
             subprocess.run([sys.executable, "-m", "mmctl", "sweep", str(args.config), "--seeds", str(R),
-                            "--no-plots", "-w", "2", "--out", str(tmp / "cli")], check=True, cwd=ROOT,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            "--no-plots", "-w", "2", "--out", str(tmp / f"cli{next(counter)}")],
+                           check=True, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                            env={**os.environ, "PYTHONPATH": str(ROOT)})
-            results.append(("CLI: mmctl sweep --seeds R --no-plots -w 2", time.perf_counter() - t0, 2,
-                            cpu() - c0))
-    limit = R / results[0][1]
-    limit_cpu = results[0][3] / R
-    print(f"\n{'':52s} {'wall s':>8s} {'runs/s':>8s} {'/ limit':>8s} {'/ 2 x limit':>12s} "
+
+        modes = [("limit: in-process loop, mmctl.simulate", "limit", 1, limit),
+                 ("in-process loop + run folders (mmctl.run)", "in-process", 1, inprocess),
+                 ("pool, 1 worker (start-up included)", "pool 1", 1, sweep("local", 1)),
+                 ("pool, 2 workers (start-up included)", "pool 2", 2, sweep("local", 2))]
+        if not args.no_dask:
+            try:
+                import dask.distributed  # noqa: F401
+                modes.append(("dask LocalCluster, 2 workers (start-up included)", "dask 2", 2,
+                              sweep("dask", 2)))
+            except ImportError:
+                print("(dask is not installed: no Dask line)")
+        if not args.no_cli:
+            modes.append(("CLI: mmctl sweep --seeds R --no-plots -w 2", "CLI", 2, cli))
+        walls: dict[str, list[float]] = {m[0]: [] for m in modes}
+        cpus: dict[str, list[float]] = {m[0]: [] for m in modes}
+        for rnd in range(args.repeats):
+            k = rnd % len(modes)
+            for name, _, _, fn in modes[k:] + modes[:k]:  # each round in another order
+                t0, c0 = time.perf_counter(), cpu()
+                fn()
+                walls[name].append(time.perf_counter() - t0)
+                cpus[name].append(cpu() - c0)
+    first = modes[0][0]
+    limit_wall, limit_cpu = statistics.median(walls[first]), statistics.median(cpus[first]) / R
+    print(f"\n{'(medians)':52s} {'wall s':>8s} {'runs/s':>8s} {'/ limit':>8s} {'/ 2 x limit':>12s} "
           f"{'CPU ms/run':>11s} {'limit CPU / CPU':>16s}")
-    for name, wall, workers, used in results:
+    for name, _, workers, _ in modes:
+        wall, used = statistics.median(walls[name]), statistics.median(cpus[name]) / R
         rate = R / wall
-        per_core = f"{rate / (workers * limit):12.2f}" if workers > 1 else " " * 12
-        print(f"{name:52s} {wall:8.2f} {rate:8.2f} {rate / limit:8.2f} {per_core} "
-              f"{1e3 * used / R:11.1f} {limit_cpu / (used / R):16.2f}")
+        per_core = f"{rate * limit_wall / (workers * R):12.2f}" if workers > 1 else " " * 12
+        print(f"{name:52s} {wall:8.2f} {rate:8.2f} {rate * limit_wall / R:8.2f} {per_core} "
+              f"{1e3 * used:11.1f} {limit_cpu / used:16.2f}")
+    if args.repeats > 1:
+        print("\nwall s of every round: " + "; ".join(
+            f"{short} {', '.join(f'{x:.1f}' for x in walls[name])}" for name, short, _, _ in modes))
     print(f"\nload average after: {load()}")
 
 
