@@ -292,8 +292,17 @@ def _is_run_dir(path: Path) -> bool:
     return bool(names & evidence) and names <= allowed
 
 
-def provenance(seed: int | None) -> dict:
-    """Versions, platform, seed and the commit (of the git checkout, else $MMCTL_GIT_COMMIT)."""
+def provenance(seed: int | None, static: dict | None = None) -> dict:
+    """Versions, platform, seed and the commit (of the git checkout, else $MMCTL_GIT_COMMIT).
+
+    ``static``: what :func:`static_provenance` returned (a sweep computes it once for its
+    workers: two git processes and nine package look-ups, about 20 ms, per run otherwise)."""
+    static = static_provenance() if static is None else static
+    return {**static, "packages": dict(static["packages"]), "seed": seed}
+
+
+def static_provenance() -> dict:
+    """Everything of :func:`provenance` but the seed."""
     import platform
     from importlib import metadata
 
@@ -311,7 +320,6 @@ def provenance(seed: int | None) -> dict:
         "platform": platform.platform(),
         "machine": platform.machine(),
         "packages": packages,
-        "seed": seed,
     }
 
 
@@ -334,7 +342,7 @@ def _git_commit() -> str | None:
 
 
 def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: bool = False,
-        force: bool = False) -> RunOutcome:
+        force: bool = False, *, static: dict | None = None) -> RunOutcome:
     """Simulate ``cfg`` and write the run directory.
 
     The trace is written to ``traces.h5.partial`` and renamed to ``traces.h5`` only when the
@@ -343,6 +351,8 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     ``force``: run even when the estimated trace exceeds the free disk or MAX_TRACE_BYTES.
     The figures are drawn by the helper processes that ``mmctl run`` forked as it started
     (:func:`mmctl.figworker.prestart`), when there are, else in this process.
+    ``static``: the provenance's static part (:func:`static_provenance`), when the caller
+    has it (a sweep's worker).
     """
     check_trace_size(cfg, out, force)
     wall0 = time.perf_counter()
@@ -355,7 +365,7 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
 
         import_time = time.perf_counter() - wall0
         with blas_threads():
-            return _run(cfg, out, plots, overwrite, wall0, import_time, helper)
+            return _run(cfg, out, plots, overwrite, wall0, import_time, static, helper)
     finally:
         if helper is not None:
             helper.close()
@@ -399,7 +409,7 @@ def blas_threads():
 
 
 def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: float,
-         import_time: float, helper=None) -> RunOutcome:
+         import_time: float, static: dict | None = None, helper=None) -> RunOutcome:
     from mmctl.experiment import build
 
     # everything that can fail on the configuration happens before the folder is touched, so
@@ -408,7 +418,7 @@ def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: flo
     t_design = time.perf_counter()
     controller = exp.controller()
     design_time = time.perf_counter() - t_design
-    prov = provenance(cfg.cfg.seed)
+    prov = provenance(cfg.cfg.seed, static)
     config_yaml = to_yaml(cfg.raw)
     target = _claim(out, cfg.name, overwrite)
     try:
