@@ -10,7 +10,8 @@ from conftest import ROOT
 
 SECTIONS = ("## 1. The paper's controller and its baselines", "## 2. The exact constrained min-max",
             "## 3. The linear multi-model against the nonlinear plant", "## 4. The payoff of the reduction",
-            "## 5. The paper's controller against scenario MPC")
+            "## 5. The paper's controller against scenario MPC",
+            "## 6. Monte Carlo: the paper example under uncertainty")
 
 
 def check_document(path) -> None:
@@ -25,7 +26,7 @@ def check_document(path) -> None:
         lines = block.strip().splitlines()
         widths = {line.count("|") for line in lines}
         assert len(widths) == 1, lines[0]
-        assert set(lines[1].replace("|", "")) <= {"-"}
+        assert set(lines[1].replace("|", "")) <= {"-", ":"}  # (colons: alignment)
     assert "nan" not in text.lower()  # every number was computed
 
 
@@ -44,8 +45,8 @@ def test_the_script_regenerates_the_document(tmp_path):
 
 
 def test_the_ensemble_section_runs_once_its_study_exists(tmp_path):
-    """Section 5 is inactive without configs/sweeps/monte_carlo.yaml; given a sweep file it
-    runs the ensemble, its statistics and its figure."""
+    """Section 6 is inactive without its sweep file; given one it runs the ensemble, its
+    statistics and its figure."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("make_results", ROOT / "scripts" / "make_results.py")
@@ -57,6 +58,6 @@ def test_the_ensemble_section_runs_once_its_study_exists(tmp_path):
     study = tmp_path / "mc.yaml"
     study.write_text("grid:\n  ism.enabled: [true, false]\nseeds: 0:10\n")
     text = mod.section_ensemble(tmp_path / "work", img, 2, True, study)
-    assert "## 5. An ensemble" in text and "8 runs" in text  # --quick: 4 seeds a group
+    assert "## 6. Monte Carlo" in text and "8 runs" in text  # --quick: 4 seeds a group
     assert text.count("| ism.enabled=") == 2 * len(mod.ENSEMBLE_METRICS)
     assert "nan" not in text.lower() and (img / "ensemble.png").stat().st_size > 10_000
