@@ -9,6 +9,6 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 for script in ("bench_fine_step.py", "bench_controller.py", "bench_battery.py", "bench_models.py",
-               "bench_scale.py", "bench_memory.py", "sweep_speedup.py"):
+               "bench_scale.py", "bench_memory.py", "sweep_speedup.py", "bench_ensemble.py"):
     print(f"== {script}", flush=True)
     subprocess.run([sys.executable, str(HERE / script)], check=True)

@@ -203,9 +203,35 @@ def test_pool_workers_start_preloaded_and_compute_the_provenance_once(tmp_path, 
     probe = ("import sys, yaml; from mmctl.sweeps import preload; from mmctl.core import kernel; "
              f"preload(yaml.safe_load(open({str(tiny_cfg)!r}))); "
              "print(sorted(k for k, d in kernel._COMPILED.items() if d.signatures), "
-             "all(m in sys.modules for m in ('h5py', 'piqp', 'scipy')))")
+             "all(m in sys.modules for m in ('h5py', 'piqp', 'scipy')), 'matplotlib' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
-    assert res.stdout.split() == ["['linear']", "True"]
+    assert res.stdout.split() == ["['linear']", "True", "False"]  # no figures: no matplotlib
+
+
+def test_dask_ensemble_equals_the_local_one(ens, tmp_path):
+    """The same ensemble on a real Dask LocalCluster: the same runs and metrics, and each
+    Dask worker records this checkout's provenance (computed once per worker)."""
+    pytest.importorskip("dask.distributed")
+    from mmctl.rundir import static_provenance
+    from mmctl.sweeps import TIMING
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(TINY))
+    out = tmp_path / "dask"
+    res = subprocess.run([*PY, "sweep", str(cfg), "-p", f"x0={','.join(X0)}", "-p",
+                          "ism.enabled=true,false", "--seeds", "3", "--out", str(out), "--no-plots",
+                          "--workers", "2", "--executor", "dask"], capture_output=True, text=True,
+                         check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+    def strip(rs: list[dict]) -> list[dict]:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in rs]
+
+    assert strip(rows(out)) == strip(rows(ens))
+    for r in rows(out):
+        prov = json.loads((out / r["dir"] / "summary.json").read_text())["provenance"]
+        assert {k: v for k, v in prov.items() if k != "seed"} == static_provenance()
+        assert prov["seed"] == int(r["seed"])
 
 
 # ------------------------------------------------------------------------------ --stats
