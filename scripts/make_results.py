@@ -568,9 +568,8 @@ Read from the table:
   solution): {binding}.
 {peer}
 
-A Monte Carlo study over seeded disturbances and switching signals is being built (the
-uncertainty and ensemble work); when it exists this section can be extended with the spread of
-these metrics over the ensemble instead of the one run of the example.
+Over 50 seeds of random switching, noise within A2 and 5 % model mismatch the same four kinds
+are compared in section 6 ("The paper's controller against scenario MPC over the ensemble").
 
 ![states](img/results/scenario_compare_x.png)
 ![MPC input](img/results/scenario_compare_u0.png)
@@ -620,17 +619,15 @@ def _peer_line(quick: bool) -> str:
 
 
 MONTE_CARLO = ROOT / "configs" / "sweeps" / "monte_carlo.yaml"  # the ensemble study
+MONTE_CARLO_PEERS = ROOT / "configs" / "sweeps" / "monte_carlo_peers.yaml"  # kinds x seeds
 UNCERTAIN = ROOT / "configs" / "four_tank_uncertain.yaml"  # its base: the example under uncertainty
 ENSEMBLE_METRICS = ("ise", "max_abs_s", "max_state_violation", "final_norm_x")
 
 
-def section_ensemble(work: Path, img: Path, workers: int, quick: bool,
-                     sweep_file: Path = MONTE_CARLO) -> str | None:
-    """5. An ensemble of the paper example (``sweep_file``: grid, random and/or seeds): the
-    statistics of summarize --stats and the bands of plot --ensemble. None (no section) while
-    the study's sweep file does not exist. ``quick``: short runs, at most 4 seeds a group."""
-    if not sweep_file.is_file():
-        return None
+def _ensemble(work: Path, img: Path, workers: int, quick: bool, sweep_file: Path,
+              name: str) -> tuple[int, float, str]:
+    """Run the study of ``sweep_file`` on configs/four_tank_uncertain.yaml into work/name, write
+    its stats and img/name.png; (runs, seconds, markdown table of ENSEMBLE_METRICS)."""
     from mmctl.api import ensemble_bands, stats
     from mmctl.plots import ensemble_plot, save
     from mmctl.sweeps import run_sweep
@@ -640,30 +637,62 @@ def section_ensemble(work: Path, img: Path, workers: int, quick: bool,
     if seeds is not None:
         grid = add_seeds(grid, seeds[:4] if quick else seeds)
     spec = build_sweep(shorten(read_yaml(UNCERTAIN), quick), grid, random)
-    out = work / "ensemble"
+    out = work / name
     t0 = time.perf_counter()
     run_sweep(spec, out, str(sweep_file), workers=workers, plots=False, stream=open(os.devnull, "w"))
     took = time.perf_counter() - t0
     table = stats(out, write=True)
-    save(ensemble_plot(ensemble_bands(out)), img / "ensemble", ["png"])
+    save(ensemble_plot(ensemble_bands(out)), img / name, ["png"])
     lines = ["| group | runs | ok / degraded / diverged / failed | metric | mean | std | 5 % | median "
              "| 95 % |", "|---|---:|---|---|---:|---:|---:|---:|---:|"]
     for _, r in table[table["metric"].isin(ENSEMBLE_METRICS)].iterrows():
         shares = " / ".join(f"{100 * r[f'frac_{c}']:.0f} %" for c in ("ok", "degraded", "diverged", "failed"))
         lines.append(f"| {r['group']} | {r['runs']} | {shares} | {r['metric']} | {fmt(r['mean'])} | "
                      f"{fmt(r['std'])} | {fmt(r['q05'])} | {fmt(r['q50'])} | {fmt(r['q95'])} |")
-    rel = sweep_file.relative_to(ROOT) if sweep_file.is_relative_to(ROOT) else sweep_file.name
-    return f"""## 6. Monte Carlo: the paper example under uncertainty
+    return len(spec.runs), took, "\n".join(lines)
 
+
+def section_ensemble(work: Path, img: Path, workers: int, quick: bool,
+                     sweep_file: Path = MONTE_CARLO, peers_file: Path = MONTE_CARLO_PEERS) -> str | None:
+    """6. The Monte Carlo study (``sweep_file``: grid, random and/or seeds) on
+    configs/four_tank_uncertain.yaml: the statistics of summarize --stats and the bands of plot
+    --ensemble; then the paper's controller against the scenario MPC over an ensemble
+    (``peers_file``, when it exists). None (no section) while the study's sweep file does not
+    exist. ``quick``: short runs, at most 4 seeds a group."""
+    if not sweep_file.is_file():
+        return None
+    runs, took, table = _ensemble(work, img, workers, quick, sweep_file, "ensemble")
+    rel = sweep_file.relative_to(ROOT) if sweep_file.is_relative_to(ROOT) else sweep_file.name
+    text = f"""## 6. Monte Carlo: the paper example under uncertainty
+
+`configs/four_tank_uncertain.yaml`: the paper example with a random switching signal (dwell
+times uniform in 50-300 s), band-limited noise added to the matched disturbance and the sum
+clipped to the bound delta of A2, and the simulated models perturbed by 5 % (the controller
+keeps Table I's); every element drawn from the run's seed.
 `mmctl sweep configs/four_tank_uncertain.yaml --sweep-file {rel} --no-plots --workers {workers}`, then
-`mmctl summarize --stats` and `mmctl plot --ensemble`: {len(spec.runs)} runs in {took:.0f} s on
+`mmctl summarize --stats` and `mmctl plot --ensemble`: {runs} runs in {took:.0f} s on
 {workers} workers. Statistics over the runs with results; std with ddof = 1, numpy's linear
 quantiles.
 
-{chr(10).join(lines)}
+{table}
 
 ![ensemble](img/results/ensemble.png)
 """
+    if peers_file.is_file():
+        runs, took, table = _ensemble(work, img, workers, quick, peers_file, "ensemble_peers")
+        rel = peers_file.relative_to(ROOT) if peers_file.is_relative_to(ROOT) else peers_file.name
+        text += f"""
+### The paper's controller against scenario MPC over the ensemble
+
+`mmctl sweep configs/four_tank_uncertain.yaml --sweep-file {rel} --no-plots --workers {workers}`:
+{runs} runs in {took:.0f} s, the same seeds (so the same switching, noise and mismatch) for
+every controller kind (section 5 compares them on the example's one run).
+
+{table}
+
+![ensemble of the controller kinds](img/results/ensemble_peers.png)
+"""
+    return text
 
 
 def main() -> None:

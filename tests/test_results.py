@@ -57,7 +57,14 @@ def test_the_ensemble_section_runs_once_its_study_exists(tmp_path):
     assert mod.section_ensemble(tmp_path, img, 2, True, tmp_path / "missing.yaml") is None
     study = tmp_path / "mc.yaml"
     study.write_text("grid:\n  ism.enabled: [true, false]\nseeds: 0:10\n")
-    text = mod.section_ensemble(tmp_path / "work", img, 2, True, study)
+    peers = tmp_path / "peers.yaml"
+    peers.write_text("grid:\n  controller.kind: [ism_minmax, multistage]\nseeds: 3\n")
+    text = mod.section_ensemble(tmp_path / "work", img, 2, True, study, tmp_path / "none.yaml")
     assert "## 6. Monte Carlo" in text and "8 runs" in text  # --quick: 4 seeds a group
     assert text.count("| ism.enabled=") == 2 * len(mod.ENSEMBLE_METRICS)
     assert "nan" not in text.lower() and (img / "ensemble.png").stat().st_size > 10_000
+    assert "against scenario MPC over the ensemble" not in text  # no peers file: no table
+    text = mod.section_ensemble(tmp_path / "work2", img, 2, True, study, peers)
+    assert "against scenario MPC over the ensemble" in text and "6 runs" in text
+    assert text.count("| controller.kind=") == 2 * len(mod.ENSEMBLE_METRICS)
+    assert (img / "ensemble_peers.png").stat().st_size > 10_000
