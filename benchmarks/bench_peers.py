@@ -20,11 +20,9 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 import warnings
 from pathlib import Path
 
-import numpy as np
 from threadpoolctl import threadpool_limits
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,9 +36,9 @@ def measure(kind: str, repeats: int) -> list[dict]:
         box_states,
         comparable_controller,
         dompc_controller,
-        dompc_first_move,
         peer_config,
         run_states,
+        timed_first_moves,
     )
 
     raw = peer_config(kind=kind)
@@ -52,16 +50,10 @@ def measure(kind: str, repeats: int) -> list[dict]:
         t_ours, t_theirs, err = [], [], []
         for _ in range(repeats):  # each controller in its own loop over the states, as it runs
             ours.reset()
-            u_ours = []
-            for x in xs:
-                t0 = time.perf_counter()
-                u_ours.append(ours.step(x).u0)
-                t_ours.append(time.perf_counter() - t0)
-            for x, u in zip(xs, u_ours, strict=True):
-                t0 = time.perf_counter()
-                u_theirs = dompc_first_move(theirs, x)
-                t_theirs.append(time.perf_counter() - t0)
-                err.append(float(np.linalg.norm(u - u_theirs) / np.linalg.norm(u_theirs)))
+            e, to, tt = timed_first_moves(ours, theirs, xs)
+            err += e
+            t_ours += to
+            t_theirs += tt
         med_o, med_t = statistics.median(t_ours), statistics.median(t_theirs)
         rows.append({"kind": kind, "states": f"{label}, {len(xs)}", "ours": med_o,
                      "theirs": med_t, "ratio": med_t / med_o, "err": max(err)})

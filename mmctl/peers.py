@@ -131,3 +131,23 @@ def dompc_first_move(mpc, x: np.ndarray) -> np.ndarray:
 def box_states(states: list[np.ndarray]) -> list[np.ndarray]:
     """States farther out than the run's, where U0 binds (the QP path of the scenario MPC)."""
     return [2.0 * states[0], 3.0 * states[0], -4.0 * states[0], 6.0 * states[3]]
+
+
+def timed_first_moves(ours, theirs, states: list[np.ndarray]
+                      ) -> tuple[list[float], list[float], list[float]]:
+    """mmctl's controller ``ours`` and do-mpc's ``theirs`` at ``states``, each in its own loop
+    over them (as each runs): (relative first-move errors |u - u_do-mpc| / |u_do-mpc|, mmctl's
+    times per step, do-mpc's times per make_step), times in seconds."""
+    import time
+
+    u_ours, t_ours, t_theirs, err = [], [], [], []
+    for x in states:
+        t0 = time.perf_counter()
+        u_ours.append(ours.step(x).u0)
+        t_ours.append(time.perf_counter() - t0)
+    for x, u in zip(states, u_ours, strict=True):
+        t0 = time.perf_counter()
+        u_theirs = dompc_first_move(theirs, x)
+        t_theirs.append(time.perf_counter() - t0)
+        err.append(float(np.linalg.norm(u - u_theirs) / np.linalg.norm(u_theirs)))
+    return err, t_ours, t_theirs

@@ -587,9 +587,9 @@ def _peer_line(quick: bool) -> str:
         from mmctl.peers import (
             comparable_controller,
             dompc_controller,
-            dompc_first_move,
             peer_config,
             run_states,
+            timed_first_moves,
         )
     except ImportError:
         return "- do-mpc is not installed: its comparison is not part of this document."
@@ -597,17 +597,7 @@ def _peer_line(quick: bool) -> str:
     exp = build(validate(raw))
     states = run_states(raw)
     ours, theirs = comparable_controller(exp), dompc_controller(exp)
-    err, t_ours, t_theirs = [], [], []
-    us = []
-    for x in states:
-        t0 = time.perf_counter()
-        us.append(ours.step(x).u0)
-        t_ours.append(time.perf_counter() - t0)
-    for x, u in zip(states, us, strict=True):
-        t0 = time.perf_counter()
-        ut = dompc_first_move(theirs, x)
-        t_theirs.append(time.perf_counter() - t0)
-        err.append(float(np.linalg.norm(u - ut) / np.linalg.norm(ut)))
+    err, t_ours, t_theirs = timed_first_moves(ours, theirs, states)
     import do_mpc
 
     return f"""- checked against do-mpc {do_mpc.__version__} on the discrete-time form of the same

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import time
 from pathlib import Path
 
 import numpy as np
@@ -100,3 +101,25 @@ def mounted_tmpfs(where: Path, size: str):
         yield where
     finally:
         subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+def wait_for(cond, timeout: float = 120.0, what: str = "a condition"):
+    """Poll ``cond`` until it returns something true (returned) or ``timeout`` s pass (an
+    AssertionError naming ``what``): tests wait on conditions, never on fixed sleeps."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def simulate(raw: dict):
+    """The closed loop of a raw config in memory: (experiment, MemoryRecorder, result)."""
+    from mmctl.core.simulate import MemoryRecorder
+    from mmctl.experiment import build
+
+    exp = build(validate(raw))
+    rec = MemoryRecorder()
+    return exp, rec, exp.run(rec)

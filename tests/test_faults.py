@@ -10,13 +10,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import h5py
 import pytest
 import yaml
-from conftest import PAPER_CONFIG, mounted_tmpfs, short_paper
+from conftest import PAPER_CONFIG, mounted_tmpfs, short_paper, wait_for
 from typer.testing import CliRunner
 
 from mmctl.cli import app
@@ -34,15 +33,6 @@ def small_paper(tmp_path, paper_raw):
     p.write_text(yaml.safe_dump(short_paper(paper_raw, 45.0, 0.005)))
     return p
 
-
-def wait_for(cond, timeout=120.0, what="condition"):
-    """Poll a condition (never a fixed sleep as synchronisation)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture

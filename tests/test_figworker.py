@@ -9,11 +9,10 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
-from conftest import PAPER_CONFIG
+from conftest import PAPER_CONFIG, wait_for
 
 from mmctl import figworker
 from mmctl.rundir import run_is_complete
@@ -22,14 +21,6 @@ pytestmark = pytest.mark.skipif(not figworker.available(), reason="figure helper
 
 SHORT = ["--set", "simulation.duration=60"]
 
-
-def wait_for(cond, timeout=120.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _alive(pid: int) -> bool:
@@ -47,6 +38,19 @@ def _script(tmp_path: Path, body: str) -> Path:
     p.write_text("import os, sys, time\nfrom pathlib import Path\n" + body +
                  "\nsys.argv = ['mmctl', *sys.argv[1:]]\nfrom mmctl.cli import main\nmain()\n")
     return p
+
+
+def _blocked_drawers_script(tmp_path: Path, pids: Path) -> Path:
+    """A run whose two drawers each write their pid into ``pids`` and then never finish."""
+    pids.mkdir()
+    return _script(tmp_path, f"""
+import mmctl.figworker as fw  # (not mmctl.plots: numpy's threads would prevent the fork)
+def draw(*a, **k):  # runs in the drawers: announce, then never finish
+    Path({str(pids)!r}, str(os.getpid())).write_text("")
+    while True:
+        time.sleep(0.01)
+fw._draw = draw
+""")
 
 
 def test_the_helpers_draw_the_same_figures_as_mmctl_plot(tmp_path):
@@ -86,15 +90,7 @@ os.waitpid(pid, 0)
 def test_no_helper_outlives_a_killed_run(tmp_path):
     """SIGKILL of the run while both drawers draw: they die with it (parent-death signal)."""
     out, pids = tmp_path / "r", tmp_path / "pids"
-    pids.mkdir()
-    script = _script(tmp_path, f"""
-import mmctl.figworker as fw  # (not mmctl.plots: numpy's threads would prevent the fork)
-def draw(*a, **k):  # runs in the drawers: announce, then never finish
-    Path({str(pids)!r}, str(os.getpid())).write_text("")
-    while True:
-        time.sleep(0.01)
-fw._draw = draw
-""")
+    script = _blocked_drawers_script(tmp_path, pids)
     proc = subprocess.Popen([sys.executable, str(script), "run", str(PAPER_CONFIG), *SHORT,
                              "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -113,15 +109,7 @@ fw._draw = draw
 
 def test_sigterm_while_the_helpers_draw_stops_them(tmp_path):
     out, pids = tmp_path / "r", tmp_path / "pids"
-    pids.mkdir()
-    script = _script(tmp_path, f"""
-import mmctl.figworker as fw  # (not mmctl.plots: numpy's threads would prevent the fork)
-def draw(*a, **k):  # runs in the drawers: announce, then never finish
-    Path({str(pids)!r}, str(os.getpid())).write_text("")
-    while True:
-        time.sleep(0.01)
-fw._draw = draw
-""")
+    script = _blocked_drawers_script(tmp_path, pids)
     proc = subprocess.Popen([sys.executable, str(script), "run", str(PAPER_CONFIG), *SHORT,
                              "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)

@@ -6,19 +6,8 @@ import copy
 
 import numpy as np
 import pytest
-from conftest import short_paper, with_each_kernel
+from conftest import short_paper, simulate, with_each_kernel
 from scipy.linalg import expm
-
-from mmctl.config import validate
-from mmctl.core.simulate import MemoryRecorder
-from mmctl.experiment import build
-
-
-def simulate(raw):
-    exp = build(validate(raw))
-    rec = MemoryRecorder()
-    res = exp.run(rec)
-    return exp, rec, res
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from pathlib import Path
 import h5py
 import pytest
 import yaml
-from conftest import mounted_tmpfs
+from conftest import mounted_tmpfs, wait_for
 from test_sweep import SLOW, TINY
 
 PY = [sys.executable, "-m", "mmctl"]
@@ -28,15 +28,6 @@ def rows(d: Path) -> list[dict]:
     with open(d / "summary.csv", newline="") as fh:
         return list(csv.DictReader(fh))
 
-
-def wait_for(cond, timeout: float = 120.0, what: str = "a condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = cond()
-        if v:
-            return v
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def summaries(out: Path) -> dict[str, str]:

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 import yaml
-from conftest import ROOT, short_paper, with_each_kernel
+from conftest import ROOT, short_paper, simulate, with_each_kernel
 from scipy.linalg import expm
 from typer.testing import CliRunner
 
@@ -37,12 +37,6 @@ from mmctl.trace import read_trace
 UNCERTAIN = ROOT / "configs" / "four_tank_uncertain.yaml"
 runner = CliRunner()
 
-
-def simulate(raw):
-    exp = build(validate(raw))
-    rec = MemoryRecorder()
-    res = exp.run(rec)
-    return exp, rec, res
 
 
 @pytest.fixture(scope="module")
