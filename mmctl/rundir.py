@@ -356,19 +356,12 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     """
     check_trace_size(cfg, out, force)
     wall0 = time.perf_counter()
-    from mmctl import figworker
+    import mmctl.experiment  # noqa: F401  (scipy, piqp: loaded before their threads are set)
+    from mmctl.trace import TraceWriter  # noqa: F401  (h5py: counted in import_time)
 
-    helper = figworker.take() if plots else None
-    try:
-        import mmctl.experiment  # noqa: F401  (scipy, piqp: loaded before their threads are set)
-        from mmctl.trace import TraceWriter  # noqa: F401  (h5py: counted in import_time)
-
-        import_time = time.perf_counter() - wall0
-        with blas_threads():
-            return _run(cfg, out, plots, overwrite, wall0, import_time, static, helper)
-    finally:
-        if helper is not None:
-            helper.close()
+    import_time = time.perf_counter() - wall0
+    with blas_threads():
+        return _run(cfg, out, plots, overwrite, wall0, import_time, static)
 
 
 def check_trace_size(cfg: Config, out: Path | None, force: bool = False) -> int:
@@ -409,7 +402,7 @@ def blas_threads():
 
 
 def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: float,
-         import_time: float, static: dict | None = None, helper=None) -> RunOutcome:
+         import_time: float, static: dict | None = None) -> RunOutcome:
     from mmctl.experiment import build
 
     # everything that can fail on the configuration happens before the folder is touched, so
@@ -423,7 +416,7 @@ def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: flo
     target = _claim(out, cfg.name, overwrite)
     try:
         return _write_run(cfg, exp, controller, target, config_yaml, prov, plots, wall0,
-                          import_time, design_time, helper)
+                          import_time, design_time)
     except BaseException as exc:
         if target.replacing:  # the new run did not end: the previous one stays as it was
             target.discard()
@@ -476,11 +469,10 @@ class _Signals:
 
 
 def _write_run(cfg: Config, exp, controller, target: _Target, config_yaml: str, prov: dict,
-               plots: bool, wall0: float, import_time: float, design_time: float,
-               helper=None) -> RunOutcome:
+               plots: bool, wall0: float, import_time: float, design_time: float) -> RunOutcome:
     with _Signals() as signals:
         return _write_run_signals(cfg, exp, controller, target, config_yaml, prov, plots, wall0,
-                                  import_time, design_time, signals, helper)
+                                  import_time, design_time, signals)
 
 
 NOT_DRAWN = ("figures not drawn: the run stopped before they were finished; redraw them with "
@@ -491,7 +483,7 @@ SYSTEM_ERRNOS = {errno.ENOSPC, errno.EIO, errno.EACCES, errno.EPERM, errno.EROFS
 
 def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yaml: str,
                        prov: dict, plots: bool, wall0: float, import_time: float,
-                       design_time: float, signals: _Signals, helper=None) -> RunOutcome:
+                       design_time: float, signals: _Signals) -> RunOutcome:
     from mmctl.trace import TraceWriter, config_attrs, config_plant_attrs, config_signals
 
     out = target.write
@@ -550,7 +542,7 @@ def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yam
         signals.mode = "immediate"
         t_plot = time.perf_counter()
         try:
-            summary["plot_helper"] = _draw_figures(out, helper)
+            summary["plot_helper"] = _draw_figures(out)
         except (KeyboardInterrupt, Interrupted) as exc:  # the run itself is complete
             sig = exc.signal if isinstance(exc, Interrupted) else "SIGINT"
             summary["plot_error"] = f"interrupted by {sig} while drawing the figures"
@@ -581,16 +573,19 @@ def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yam
     return RunOutcome(out, strict(summary))
 
 
-def _draw_figures(out: Path, helper) -> bool:
-    """The run's figures into ``out``: by the figure helper when there is one and it answers
-    (True), else in this process (False)."""
-    if helper is not None:  # (without importing matplotlib here)
-        from mmctl.figworker import HelperGoneError
+def _draw_figures(out: Path) -> bool:
+    """The run's figures into ``out``: by the figure helper ``mmctl run`` prestarted, when
+    there is one and it answers (True), else in this process (False). The helper's owner (the
+    command that prestarted it, :func:`mmctl.figworker.discard`) stops it if the run never
+    gets here."""
+    from mmctl import figworker
 
+    helper = figworker.take()
+    if helper is not None:  # (without importing matplotlib here)
         try:
             helper.draw(out / "traces.h5", out)
             return True
-        except HelperGoneError:
+        except figworker.HelperGoneError:
             pass  # draw them here instead
     from mmctl.plots import save_figures  # matplotlib
     from mmctl.trace import read_trace
