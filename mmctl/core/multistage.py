@@ -493,6 +493,16 @@ class MultistageMPC(MinMaxMPC):
                 self._own_tails(x, f, sigma, inactive, up_c, dn_c, keep_lo, keep_hi, out)
         return out
 
+    def _solve_recorded(self, qp: QPProblem, out: _Outcome) -> QPSolution | None:
+        """Solve ``qp`` (kept as ``last_qp``), adding its iterations, status and rung to
+        ``out``; the solution if usable, else None."""
+        self.last_qp = qp
+        sol, rung = self._solve(qp)
+        out.iterations += sol.iterations
+        out.status = sol.status
+        out.rung = out.rung or rung
+        return sol if _usable(sol, qp) else None
+
     def _mean_qp(self, p: _Scaled, out: _Outcome) -> bool:
         """min 1/2 v^T H_w v + f_w^T v + p(eps) over the rows of ``p`` (scaled)."""
         ns = p.slack_rows.size
@@ -507,12 +517,8 @@ class MultistageMPC(MinMaxMPC):
                            np.concatenate([p.v_u, np.full(ns, np.inf)]))
         else:
             qp = QPProblem(self._Hmean, fm, p.G, p.h_l, p.h_u, p.v_l, p.v_u)
-        self.last_qp = qp
-        sol, rung = self._solve(qp)
-        out.iterations += sol.iterations
-        out.status = sol.status
-        out.rung = out.rung or rung
-        if not _usable(sol, qp):
+        sol = self._solve_recorded(qp, out)
+        if sol is None:
             return False
         out.v, out.e, out.lam, out.usable = sol.x[:nv], sol.x[nv:], self._w.copy(), True
         return True
@@ -578,12 +584,8 @@ class MultistageMPC(MinMaxMPC):
             G[epi, self._idx] = grad
             h_u = np.concatenate([p.h_u, np.einsum("ai,ai->a", grad, P) - J])
             qp = QPProblem(Pm.copy(), cvec.copy(), G.copy(), h_l, h_u, x_l, x_u)
-            self.last_qp = qp
-            sol, rung = self._solve(qp)
-            out.iterations += sol.iterations
-            out.status = sol.status
-            out.rung = out.rung or rung
-            if not _usable(sol, qp):
+            sol = self._solve_recorded(qp, out)
+            if sol is None:
                 out.sqp_iterations += it
                 return False
             y = sol.x
