@@ -184,14 +184,14 @@ def simulate(
     int_u0 = np.zeros(m)
     lo = np.ascontiguousarray(x_lower, dtype=float)
     hi = np.ascontiguousarray(x_upper, dtype=float)
-    bound = float(settings.divergence_bound)
+    div_bound = float(settings.divergence_bound)
     lim = Limits(
         lo=lo, hi=hi,
         lo_all=np.ascontiguousarray(lo.max(axis=0)),  # the intersection of all boxes
         hi_all=np.ascontiguousarray(hi.min(axis=0)),
         ulo=np.full(m, -np.inf) if u_lower is None else np.ascontiguousarray(u_lower, dtype=float),
         uhi=np.full(m, np.inf) if u_upper is None else np.ascontiguousarray(u_upper, dtype=float),
-        slim=float(sliding_loss_threshold(ism, tau)), bound=bound,
+        slim=float(sliding_loss_threshold(ism, tau)), bound=div_bound,
     )
     iargs = ISMArgs(np.ascontiguousarray(ism.Bplus, dtype=float), x0, float(ism.gain),
                     float(ism.offset), float(ism.beta_max), bool(ism.enabled))
@@ -215,7 +215,7 @@ def simulate(
         if stop is not None and (reason := stop()):
             raise Interrupted(reason)
         tk = i0 * tau
-        if not np.all(np.abs(x) <= bound):  # never hand a non-finite state to the controller
+        if not np.all(np.abs(x) <= div_bound):  # never hand a non-finite state to the controller
             status, diverged_at = "diverged", tk
             break
         c0 = time.perf_counter()
@@ -224,7 +224,7 @@ def simulate(
         counts[step.status] = counts.get(step.status, 0) + 1
         recorder.sample(tk, x.copy(), step)
         u0 = np.ascontiguousarray(step.u0, dtype=float)
-        u0_ok = bool(np.all(np.abs(u0) <= bound))  # also catches NaN; u0 is held all interval
+        u0_ok = bool(np.all(np.abs(u0) <= div_bound))  # also catches NaN; u0 is held all interval
         k += 1
         end = min(i0 + K, total)
         # the sample interval in chunks, so that memory stays bounded whatever Ts/step is
@@ -283,7 +283,7 @@ def simulate(
             i0 += nk
         if status != "complete":
             break
-    if status == "complete" and not np.all(np.abs(x) <= bound):  # the state after the last step
+    if status == "complete" and not np.all(np.abs(x) <= div_bound):  # the state after the last step
         status, diverged_at = "diverged", total * tau
     return SimulationResult(
         x_final=x, ise=float(acc[ACC_ISE]), input_effort=float(acc[ACC_EFFORT]),
