@@ -25,6 +25,7 @@ import ast
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -303,13 +304,18 @@ class Program:
     depth: int
     columns: tuple = ()
 
+    @cached_property
+    def _column_fns(self) -> tuple[Evaluator, ...]:
+        """The numpy evaluator of each column, built once (tcols runs every sample)."""
+        return tuple(_closure(node) for node in self.columns)
+
     def tcols(self, t: np.ndarray) -> np.ndarray:
         """(K, len(columns)) the t-only sub-expressions at the times ``t``."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         out = np.empty((t.size, len(self.columns)))
         with np.errstate(all="ignore"):
-            for k, node in enumerate(self.columns):
-                out[:, k] = _closure(node)(t)
+            for k, fn in enumerate(self._column_fns):
+                out[:, k] = fn(t)
         return out
 
 
