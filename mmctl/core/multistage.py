@@ -546,7 +546,8 @@ class MultistageMPC(MinMaxMPC):
             cvec = np.concatenate([np.zeros(nv), np.full(ns, p.rho), [1.0]])
             Pm = np.zeros((nv + ns + 1, nv + ns + 1))
             Pm[nv : nv + ns, nv : nv + ns] = p.rho2 * np.eye(ns)
-            return ns, k, Gv, Ge, slack_col, G, h_l, x_l, x_u, cvec, Pm
+            epi = np.arange(k, k + N)[:, None]  # the rows of the epigraph (one a scenario)
+            return ns, k, Gv, Ge, slack_col, G, h_l, x_l, x_u, cvec, Pm, epi
 
         def least_slacks(v: np.ndarray) -> np.ndarray:
             e = np.zeros(ns)
@@ -567,9 +568,8 @@ class MultistageMPC(MinMaxMPC):
             ok = bool(np.all(val <= p.h_u + 1e-12) and np.all(val >= p.h_l - 1e-12))
             return e, ok, *merit(v, e)
 
-        ns, k, Gv, Ge, slack_col, G, h_l, x_l, x_u, cvec, Pm = setup(p)
+        ns, k, Gv, Ge, slack_col, G, h_l, x_l, x_u, cvec, Pm, epi = setup(p)
         e, feasible, F, J = start(v)
-        epi = np.arange(k, k + N)[:, None]
         converged = False
         it = 0
         for it in range(1, SQP_MAX_ITER + 1):
@@ -592,8 +592,7 @@ class MultistageMPC(MinMaxMPC):
             v_new, e_new, z_new = y[:nv], np.clip(y[nv : nv + ns], 0.0, None), float(y[-1])
             if (wide := widen(v_new)) is not None:  # a row left out binds: carry them all
                 p = wide
-                ns, k, Gv, Ge, slack_col, G, h_l, x_l, x_u, cvec, Pm = setup(p)
-                epi = np.arange(k, k + N)[:, None]
+                ns, k, Gv, Ge, slack_col, G, h_l, x_l, x_u, cvec, Pm, epi = setup(p)
                 e, feasible, F, J = start(v)
                 continue
             zu = np.asarray(sol.info.get("z_u", np.zeros(0)))
