@@ -50,7 +50,7 @@ def solve_qp(problem: QPProblem, settings, sparse: bool = False) -> QPSolution:
     """Solve ``problem`` once with a fresh piqp dense solver (``settings``: eps_abs, eps_rel,
     max_iter and, if it has one that is not None, eps_gap for the duality gap), or its sparse
     solver (``sparse``: for structured problems such as the scenario QPs, whose rows touch one
-    scenario each). Rows of G and bounds that are infinite on both sides are not passed."""
+    scenario each). An empty G (no rows) is passed as none; infinite bounds go to piqp as they are."""
     p = problem
     solver = piqp.SparseSolver() if sparse else piqp.DenseSolver()
     s = solver.settings
