@@ -843,8 +843,9 @@ def read_trace(path: str | Path, *, lazy: bool = False) -> Trace:
         if plant:
             where.update({k: f"plant/{k}" for k in PLANT_FIELDS if k in f["plant"]})
             plant_attrs = {k: _attr(v) for k, v in f["plant"].attrs.items()}
+        shapes = {k: f[w].shape for k, w in where.items()}
         if lazy:
-            data = _LazyDatasets(path, where, {k: f[w].shape for k, w in where.items()})
+            data = _LazyDatasets(path, where, shapes)
         else:
             data = {k: f[w][()] for k, w in where.items()}
         bools = _bool_fields()
@@ -867,16 +868,10 @@ def read_trace(path: str | Path, *, lazy: bool = False) -> Trace:
     mpc = {k: mpc[k] for k in sorted(mpc, key=lambda k: order.index(k) if k in order else 999)}
     if "format_version" not in attrs:  # version 1: units from the config, the descriptions
         attrs_v1 = {**attrs, **_units_from_config(attrs.get("config", ""))}
-        m = _width(path, "u") if "u" in where else None
+        m = shapes["u"][1] if len(shapes.get("u", ())) == 2 else None
         Np = mpc["U"].shape[1] // m if m and "U" in mpc and mpc["U"].ndim == 2 else None
         var_attrs = variable_attrs(attrs_v1, Np=Np, m=m, plant=plant)
     return Trace(data, mpc, attrs, mpc_attrs, plant_attrs, var_attrs, path if lazy else None)
-
-
-def _width(path: Path, key: str) -> int | None:
-    with h5py.File(path, "r") as f:
-        shape = f[key].shape
-    return shape[1] if len(shape) == 2 else None
 
 
 def open_trace(path: str | Path) -> Trace:
