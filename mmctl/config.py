@@ -984,11 +984,13 @@ def read_text_file(path: str | Path, key: str = "<file>", what: str = "YAML file
         raise ConfigError(key, f"a UTF-8 {what}", f"{path} ({exc})") from None
 
 
-def read_yaml(path: str | Path, key: str = "<file>", mapping: bool = True) -> Any:
+def read_yaml(path: str | Path, key: str = "<file>", mapping: bool = True, *,
+              loader: type | None = None) -> Any:
     """Read a YAML file (a mapping unless ``mapping`` is False); any problem is a ConfigError
-    on ``key`` (see :func:`read_text_file` for what a readable file is)."""
+    on ``key`` (see :func:`read_text_file` for what a readable file is). ``loader``: as in
+    :func:`parse_yaml`."""
     text = read_text_file(path, key)
-    return parse_yaml(text, str(path), key, mapping)
+    return parse_yaml(text, str(path), key, mapping, loader=loader)
 
 
 def parse_value(text: str, key: str) -> Any:
@@ -1006,9 +1008,12 @@ def parse_value(text: str, key: str) -> Any:
 
 
 def parse_yaml(text: str, origin: str = "<string>", key: str = "<file>",
-               mapping: bool = True) -> Any:
+               mapping: bool = True, *, loader: type | None = None) -> Any:
+    """A YAML document, read by ``loader`` (default: the config files' safe loader that
+    refuses duplicate keys; a subclass of it for a variant), size-checked; any problem is a
+    ConfigError on ``key`` naming ``origin``."""
     try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)
+        data = yaml.load(text, Loader=loader or _UniqueKeyLoader)
     except yaml.YAMLError as exc:
         where = ""
         mark = getattr(exc, "problem_mark", None)

@@ -306,20 +306,9 @@ def _sweep_loader() -> type:
 def load_sweep_file(path: str | Path, key: str = "--sweep-file") -> Any:
     """A sweep file's YAML document (any problem is a ConfigError on ``key``), read as a
     config file is, except that ``A:B`` is a string (see :func:`_sweep_loader`)."""
-    from mmctl.config import check_size, read_text_file
+    from mmctl.config import read_yaml
 
-    text = read_text_file(path, key)
-    try:
-        data = yaml.load(text, Loader=_sweep_loader())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = "" if mark is None else f" at line {mark.line + 1}, column {mark.column + 1}"
-        problem = getattr(exc, "problem", None) or type(exc).__name__
-        raise ConfigError(key, f"valid YAML ({problem}{where})", str(path)) from None
-    except RecursionError:
-        raise ConfigError(key, "YAML nested less deeply", str(path)) from None
-    check_size(data, key)
-    return data
+    return read_yaml(path, key, mapping=False, loader=_sweep_loader())
 
 
 _DISTS = ("uniform", "loguniform", "randint", "choice")
