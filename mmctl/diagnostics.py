@@ -359,10 +359,8 @@ def diagnose(cfg: Config) -> Diagnostics:
     at_zero = min(o, bmax) > delta
 
     exp = build(cfg)
-    sup = horizon = None
-    if c.disturbance and c.disturbance.expr:
-        horizon = min(exp.sim.duration, 100.0)
-        sup = sup_disturbance_norm(exp, horizon)
+    horizon = min(exp.sim.duration, 100.0)  # of the sampled phi
+    sup = sup_disturbance_norm(exp, horizon) if c.disturbance and c.disturbance.expr else None
 
     # ---- the design, exactly as run does it ---------------------------------------------
     design_ok = _check_design(cfg, exp, findings)
@@ -408,9 +406,8 @@ def diagnose(cfg: Config) -> Diagnostics:
             f"{delta:g} is below the sampled sup||phi(t)||_2{at} = {sup:.4g} on [0, {horizon:g}] "
             f"s: the bound ||phi|| <= gamma|x| + delta of Assumption A2 does not hold{tail}",
             "warning"))
-    unc = _uncertainty(cfg, exp, findings, ism_active=ism_active, gamma=gamma, delta=delta,
-                       bplus_norm=bplus_norm, max_a=max_a,
-                       horizon=horizon if horizon is not None else min(exp.sim.duration, 100.0))
+    unc = _uncertainty(cfg, exp, findings, ism_active=ism_active, gamma=gamma,
+                       bplus_norm=bplus_norm, max_a=max_a, horizon=horizon)
 
     # ---- input boxes -----------------------------------------------------------------------
     u0_key = "mpc.u0_bounds" if c.mpc.u0_bounds is not None else "mpc.u_bounds"
@@ -490,7 +487,7 @@ def diagnose(cfg: Config) -> Diagnostics:
         B_singular_values=sv, B_condition=float(sv[0] / sv[-1]), Bplus_norm=bplus_norm,
         max_A_norm=max_a, prop2_gain=g2, norm_x0=nx0, beta_x0=g * nx0 + o,
         beta_required_x0=g2 * nx0 + delta, prop2_region=region, prop2_at_zero=at_zero,
-        sup_phi=sup, phi_horizon=horizon,
+        sup_phi=sup, phi_horizon=None if sup is None else horizon,
         u_lower=cfg.u_lower, u_upper=cfg.u_upper, u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper,
         u0_source=cfg.u0_source, u0_key=u0_key, u0_plus_beta_inside_u=lo_ok and hi_ok,
         x0_outside=outside, time_constants=tcs, eigenvalues=eigs, tank=tank,
@@ -527,7 +524,7 @@ def phi_state_gain(exp, horizon: float, samples: int = STATE_GAIN_SAMPLES) -> fl
 
 
 def _uncertainty(cfg: Config, exp, findings: list[Finding], *, ism_active: bool, gamma: float,
-                 delta: float, bplus_norm: float, max_a: float, horizon: float) -> UncertaintyInfo:
+                 bplus_norm: float, max_a: float, horizon: float) -> UncertaintyInfo:
     """The uncertainty of the configuration and its findings (disturbance-gamma,
     ism-gain-phi-state, ism-gain-mismatch, noise-unbounded)."""
     c = cfg.cfg
