@@ -18,6 +18,7 @@ the compiled one with).
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
 import types
@@ -78,14 +79,6 @@ class DisturbanceArgs(NamedTuple):
     gamma: float  # the bound gamma ||x|| + delta of Assumption A2
     delta: float
     clip: bool
-
-
-def no_disturbance_args(m: int, gamma: float = 0.0, delta: float = 0.0,
-                        clip: bool = False) -> DisturbanceArgs:
-    """Every phi_i precomputed, no unmatched term."""
-    return DisturbanceArgs(np.zeros((0, 2), dtype=np.int64), np.zeros(0),
-                           np.zeros((m, 2), dtype=np.int64), np.zeros((0, 2), dtype=np.int64),
-                           np.zeros(1), float(gamma), float(delta), bool(clip))
 
 
 class Buffers(NamedTuple):
@@ -323,26 +316,6 @@ def plant_step(p, x, v, d, a, tau, xn, e) -> None:
     raise NotImplementedError("fine_steps runs bound to a plant: use get_kernel(plant)")
 
 
-def step_without_d(p, x, v, d, a, tau, xn, e) -> None:
-    """The step of a plant of the earlier protocol (no d): ``old_step`` is bound to it."""
-    old_step(p, x, v, a, tau, xn, e)
-
-
-def old_step(p, x, v, a, tau, xn, e) -> None:
-    """Placeholder of :func:`step_without_d`."""
-    raise NotImplementedError("bound to a plant's step")
-
-
-def _plant_step(plant: Plant, njit=None):
-    """The plant's step with the kernel's arguments (the earlier 7-argument protocol wrapped)."""
-    from mmctl.core.plants import takes_unmatched
-
-    step = plant.step if njit is None else _bind(plant.step, njit=njit)
-    if takes_unmatched(plant):
-        return step
-    return _bind(step_without_d, f"step_without_d_{plant.name}", njit, old_step=step)
-
-
 _COMPILED: dict[str, Kernel] = {}
 
 
@@ -357,13 +330,13 @@ def _bind(fn, name: str | None = None, njit=None, **callees):
     return copy if njit is None else njit(copy)
 
 
-def _source_stamp(*modules) -> tuple:
-    """(mtime, size) of the source files of ``modules``."""
-    out = []
+def _sources_digest(*modules: types.ModuleType) -> str:
+    """A short digest of the source files of ``modules`` (their bytes, in the order given)."""
+    h = hashlib.sha256()
     for mod in modules:
-        st = os.stat(mod.__file__)
-        out.append((st.st_mtime, st.st_size))
-    return tuple(out)
+        with open(mod.__file__, "rb") as f:
+            h.update(hashlib.sha256(f.read()).digest())
+    return h.hexdigest()[:16]
 
 
 def compile_kernel(plant: Plant) -> Kernel:
@@ -371,29 +344,30 @@ def compile_kernel(plant: Plant) -> Kernel:
     machine it calls).
 
     numba's cache only checks the source file of the function it compiles, not those of the
-    functions it calls (numba documents this limitation); so the kernel's cache entry is stamped
-    with the source files of the callees' modules too, and is recompiled when one changes.
+    functions it calls (numba documents this limitation). The kernel's name, which names its
+    cache file, therefore carries a digest of the callees' source files
+    (``fine_steps_<plant>_<digest>``): when one of them changes, the kernel is looked up under
+    a new name, compiled and cached afresh (the stale entry is left where numba keeps its
+    cache). Only numba's public ``njit(cache=True)`` is used; where the cache goes (next to the
+    sources, the user-wide directory when they are read-only, or ``NUMBA_CACHE_DIR``) is
+    numba's choice.
     """
-    import numba
+    import numba  # lazy: the compiler (numba, llvmlite) is heavy; --help must not import it
 
     njit = numba.njit(cache=True, fastmath=False, nogil=True)
     beta = _bind(ism.ism_beta, njit=njit)
     step_module = sys.modules[plant.step.__module__]
-    kernel = _bind(
-        fine_steps, f"fine_steps_{plant.name}", njit,
+    digest = _sources_digest(ism, program, step_module)
+    return _bind(
+        fine_steps, f"fine_steps_{plant.name}_{digest}", njit,
         sliding_variable_into=_bind(ism.sliding_variable_into, njit=njit),
         ism_u1_into=_bind(ism.ism_u1_into, njit=njit, ism_beta=beta),
-        plant_step=_plant_step(plant, njit),
+        plant_step=_bind(plant.step, njit=njit),
         run_program=_bind(program.run_program, njit=numba.njit(cache=True, fastmath=False,
                                                                nogil=True, inline="always"),
                           unary=njit(program.unary), power=njit(program.power),
                           divide=njit(program.divide)),
     )
-    cache_file = getattr(getattr(kernel, "_cache", None), "_cache_file", None)
-    if cache_file is not None and hasattr(cache_file, "_source_stamp"):
-        cache_file._source_stamp = (cache_file._source_stamp,
-                                    _source_stamp(ism, program, step_module))
-    return kernel
 
 
 def get_kernel(plant: Plant, jit: bool | None = None) -> tuple[Kernel, str]:
@@ -409,5 +383,4 @@ def get_kernel(plant: Plant, jit: bool | None = None) -> tuple[Kernel, str]:
                 jit = False
         if jit:
             return _COMPILED[plant.name], "numba"
-    return _bind(fine_steps, plant_step=_plant_step(plant),
-                 run_program=program._interpreted), "python"
+    return _bind(fine_steps, plant_step=plant.step, run_program=program._interpreted), "python"

@@ -10,8 +10,7 @@ to that plant's ``step``; adding a plant touches this module only.
 ``v = u0 + u1 + phi`` and the unmatched disturbance ``d`` (n values in state unit per second,
 or an empty array: none) held over the step, with ``a`` the 0-based index of the active
 model, write the next state into ``xn`` and the extras of the step (at its start) into ``e``.
-A plant written for the earlier protocol, ``step(p, x, v, a, tau, xn, e)`` (no d), still
-plugs in (:func:`takes_unmatched` is False for it): it cannot take an unmatched disturbance.
+A plant that takes no unmatched disturbance ignores ``d`` (it is then always empty).
 """
 
 from __future__ import annotations
@@ -23,6 +22,9 @@ import numpy as np
 
 from mmctl.core.discretize import zoh
 from mmctl.core.models import MultiModel, NonlinearFourTank
+from mmctl.errors import DesignError
+
+STEP_ARGUMENTS = ("p", "x", "v", "d", "a", "tau", "xn", "e")  # the kernel's call of a step
 
 
 class Plant(Protocol):
@@ -34,11 +36,6 @@ class Plant(Protocol):
 
     @staticmethod
     def step(p, x, v, d, a, tau, xn, e) -> None: ...
-
-
-def takes_unmatched(plant: Plant) -> bool:
-    """Whether the plant's ``step`` takes the unmatched disturbance d (8 arguments, not 7)."""
-    return len(inspect.signature(plant.step).parameters) == 8
 
 
 class LinearData(NamedTuple):
@@ -185,11 +182,21 @@ def as_plant(model: MultiModel, tau: float, plant: NonlinearFourTank | MultiMode
              unmatched: bool = False) -> Plant:
     """The kernel's plant: the linear ``model`` by default, else ``plant`` (a
     :class:`MultiModel` with other matrices: the simulated models of a mismatch study).
-    ``unmatched``: the linear plant takes an unmatched input d (its Ed matrices)."""
+    ``unmatched``: the linear plant takes an unmatched input d (its Ed matrices).
+
+    Raises
+    ------
+    DesignError
+        When ``plant``'s ``step`` does not take the kernel's eight arguments.
+    """
     if plant is None:
         return LinearPlant(model, tau, unmatched)
     if isinstance(plant, MultiModel):  # a linear plant other than the controller's models
         return LinearPlant(plant, tau, unmatched)
     if isinstance(plant, NonlinearFourTank):
         return FourTankPlant(plant)
+    k = len(inspect.signature(plant.step).parameters)
+    if k != len(STEP_ARGUMENTS):
+        raise DesignError(f"the step of plant {plant.name} takes {k} arguments; expected "
+                          f"{len(STEP_ARGUMENTS)}: step({', '.join(STEP_ARGUMENTS)})")
     return plant

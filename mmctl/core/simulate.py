@@ -51,10 +51,10 @@ from mmctl.core.kernel import (
     new_accumulator,
 )
 from mmctl.core.models import MultiModel, NonlinearFourTank
-from mmctl.core.plants import Plant, as_plant, takes_unmatched
+from mmctl.core.plants import Plant, as_plant
 from mmctl.core.settings import SimulationSettings
 from mmctl.core.uncertainty import NoiseGenerator
-from mmctl.errors import DesignError, Interrupted
+from mmctl.errors import Interrupted
 
 
 class Controller(Protocol):
@@ -171,9 +171,6 @@ def simulate(
     rec = max(1, int(settings.record_every))
     nd = n if unmatched is not None and unmatched.exprs else 0
     kplant = as_plant(model, tau, plant, unmatched=nd > 0)
-    if nd and not takes_unmatched(kplant):
-        raise DesignError(f"the plant {kplant.name} takes no unmatched disturbance (its step "
-                          "has no argument d)")
     pdata = kplant.data
     dist, program = _disturbance_args(disturbance, unmatched if nd else None, m, bound, clip)
     no_noise = np.zeros((0, m))

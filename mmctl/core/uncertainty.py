@@ -33,7 +33,6 @@ import numpy as np
 STREAMS = {"noise": 0, "switching": 1, "mismatch": 2}
 
 NoiseKind = Literal["white", "band_limited", "random_steps"]
-NOISE_KINDS: tuple[str, ...] = ("white", "band_limited", "random_steps")
 
 
 def stream(seed: int, name: str) -> np.random.Generator:
