@@ -164,11 +164,12 @@ def _states(rng, n: int, k: int = 8) -> list[np.ndarray]:
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_max_with_every_move_shared_is_the_exact_minmax(seed):
-    """shared_moves = Np: one plan for all scenarios, and max is min_U max_a J_a(U), the
-    ism_minmax_exact problem (Clarabel SOCP) - the same optimum where it is feasible."""
-    d, rng = _binding_design(seed)
-    ours = MultistageMPC(d, "max", shared_moves=d.settings.Np)
+def test_max_with_a_one_move_horizon_is_the_exact_minmax(seed):
+    """Np = 1: the one move is shared by every scenario (no tails), and max is
+    min_U max_a J_a(U), the ism_minmax_exact problem (Clarabel SOCP) - the same optimum where
+    it is feasible."""
+    d, rng = _binding_design(seed, Np=1)
+    ours = MultistageMPC(d, "max")
     exact = ExactMinMaxMPC(d)
     checked = 0
     for x in _states(rng, d.model.n):
@@ -186,14 +187,18 @@ def test_max_with_every_move_shared_is_the_exact_minmax(seed):
     assert checked >= 1
 
 
-def test_ism_multistage_with_every_move_shared_is_ism_minmax_exact(paper_raw):
-    """The same on the paper's sliding-mode design (ism_multistage against ism_minmax_exact),
-    at the paper's x0 and at states where U0 and the state boxes bind."""
-    cfg = validate(copy.deepcopy(paper_raw))
-    d = design(MultiModel(cfg.A, cfg.B), build(cfg).mpc)
-    ours = MultistageMPC(d, "max", shared_moves=d.settings.Np)
-    exact = ExactMinMaxMPC(d)
-    x0 = np.array(cfg.x0)
+def test_ism_multistage_with_a_one_move_horizon_is_ism_minmax_exact(paper_raw):
+    """The same on the paper's sliding-mode design with Np = 1 (ism_multistage against
+    ism_minmax_exact, both built from the config), at the paper's x0 and at states where U0
+    and the state boxes bind."""
+    ours = from_config(paper_raw, "ism_multistage", "max", Np=1)
+    raw = copy.deepcopy(paper_raw)
+    raw["controller"] = {"kind": "ism_minmax_exact"}
+    raw["mpc"]["Np"] = 1
+    exact = build(validate(raw)).controller()
+    assert isinstance(exact, ExactMinMaxMPC)
+    x0 = np.array(paper_raw["x0"])
+    checked = 0
     for x in (x0, 0.6 * x0, -0.5 * x0, np.array([0.01, -0.012, 0.015, 0.0])):
         ours.reset()
         exact.reset()
@@ -202,6 +207,8 @@ def test_ism_multistage_with_every_move_shared_is_ism_minmax_exact(paper_raw):
         if so.status == "solved":
             assert abs(so.J_models.max() - se.J_models.max()) <= 1e-7 * se.J_models.max()
             assert np.linalg.norm(so.u0 - se.u0) <= 1e-4
+            checked += so.qp_status != "unconstrained"
+    assert checked >= 1  # compared where a limit binds, not only unconstrained
 
 
 @pytest.mark.parametrize("cost", ["mean", "max"])
