@@ -27,6 +27,7 @@ it reaches the state.
 from __future__ import annotations
 
 import math
+import types
 
 # opcodes (column 0 of an instruction); the operand (column 1) is a constant's index, a state
 # component (0-based), a column of the precomputed t-only sub-expressions or a function code.
@@ -187,8 +188,6 @@ def run_program(ops, consts, start, stop, t, x, tcols, j, stack) -> float:
 def _interpreted_copy():
     """:func:`run_program` for plain Python: its globals ``unary`` and ``power`` are the
     checked versions (the compiled kernel binds the libm ones)."""
-    import types
-
     ns = dict(run_program.__globals__)
     ns.update(unary=unary_checked, power=power_checked)
     return types.FunctionType(run_program.__code__, ns, "run_program")

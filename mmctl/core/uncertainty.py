@@ -138,7 +138,7 @@ class NoiseGenerator:
             out *= self.std
             return out
         if self.kind == "band_limited":
-            from scipy.signal import lfilter
+            from scipy.signal import lfilter  # lazy: scipy is heavy, only this kind needs it
 
             e = self.rng.standard_normal((K, m))
             out = np.empty((K, m))
