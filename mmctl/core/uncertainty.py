@@ -33,7 +33,6 @@ import numpy as np
 STREAMS = {"noise": 0, "switching": 1, "mismatch": 2}
 
 NoiseKind = Literal["white", "band_limited", "random_steps"]
-NOISE_KINDS: tuple[str, ...] = ("white", "band_limited", "random_steps")
 
 
 def stream(seed: int, name: str) -> np.random.Generator:
@@ -139,7 +138,7 @@ class NoiseGenerator:
             out *= self.std
             return out
         if self.kind == "band_limited":
-            from scipy.signal import lfilter
+            from scipy.signal import lfilter  # lazy: scipy is heavy, only this kind needs it
 
             e = self.rng.standard_normal((K, m))
             out = np.empty((K, m))
