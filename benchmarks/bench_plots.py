@@ -4,10 +4,8 @@
     python benchmarks/bench_plots.py --rss RUN_DIR   # peak RSS of `mmctl plot RUN_DIR`
 
 The first runs ``mmctl run configs/four_tank.yaml`` and prints summary.json's ``plot_time``
-(from the committed trace to the four saved figures) and ``wall_time``, side by side with the
-figure helper (the default on Linux: matplotlib loaded while the run simulates, two drawers)
-and without it (``MMCTL_FIGURE_HELPER=0``: matplotlib imported and the figures drawn in the
-run's process). The second redraws the figures of a run
+(from the committed trace to the four saved figures, matplotlib imported and the figures drawn
+in the run's process) and ``wall_time``. The second redraws the figures of a run
 folder in a subprocess and prints its peak RSS (``ru_maxrss`` of the child) and the trace's
 size: a 1 GB trace is ``--set simulation.duration=8400 --set simulation.record_every=1``.
 """
@@ -31,17 +29,16 @@ def _env() -> dict:
     return {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
 
 
-def plot_time(repeats: int = 3, helper: bool = True) -> list[tuple[float, float]]:
+def plot_time(repeats: int = 3) -> list[tuple[float, float]]:
     """(plot_time, wall_time) of ``repeats`` paper runs."""
     out = []
-    env = {**_env(), "MMCTL_FIGURE_HELPER": "1" if helper else "0"}
+    env = _env()
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeats):
             d = Path(tmp) / f"r{i}"
             subprocess.run([sys.executable, "-m", "mmctl", "run", str(ROOT / "configs/four_tank.yaml"),
                             "--out", str(d)], env=env, check=True, capture_output=True)
             s = json.loads((d / "summary.json").read_text())
-            assert s["plot_helper"] is helper, "the figure helper did (not) run as asked"
             out.append((s["plot_time"], s["wall_time"]))
     return out
 
@@ -65,14 +62,10 @@ def main() -> None:
         rss, wall = plot_rss(a.rss)
         print(f"mmctl plot {a.rss}: trace {size:.0f} MB, peak RSS {rss:.0f} MB, {wall:.1f} s")
         return
-    rows = {name: plot_time(a.repeats, helper) for name, helper in
-            (("figure helper", True), ("in-process", False))}
+    r = plot_time(a.repeats)
     print(f"{'paper run':16s} {'plot_time [s]':>28s} {'wall_time [s]':>28s}")
-    for name, r in rows.items():
-        print(f"{name:16s} {', '.join(f'{p:.3f}' for p, _ in r):>28s} "
-              f"{', '.join(f'{w:.3f}' for _, w in r):>28s}")
-    med = {k: sorted(p for p, _ in r)[len(r) // 2] for k, r in rows.items()}
-    print(f"median plot_time ratio in-process / helper: {med['in-process'] / med['figure helper']:.2f}")
+    print(f"{'in-process':16s} {', '.join(f'{p:.3f}' for p, _ in r):>28s} "
+          f"{', '.join(f'{w:.3f}' for _, w in r):>28s}")
 
 
 if __name__ == "__main__":

@@ -97,28 +97,8 @@ def _main(
     """mmctl: experiment runner for the ISM + min-max multi-model MPC."""
 
 
-def _figure_helper(fn):
-    """Fork the figure helper as the command starts, before numpy is imported (the process is
-    still single-threaded), so that matplotlib loads while the run simulates
-    (:mod:`mmctl.figworker`); stop it when the command ends."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        from mmctl import figworker
-
-        if not kwargs.get("no_plots"):
-            figworker.prestart()
-        try:
-            return fn(*args, **kwargs)
-        finally:
-            figworker.discard()
-
-    return wrapper
-
-
 @app.command()
 @_clean_errors
-@_figure_helper
 def run(
     config: Annotated[Path | None, typer.Argument(help="YAML configuration file.")] = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Run directory (must not "
@@ -239,8 +219,7 @@ def _print_profile(s: dict, t_cmd: float) -> None:
         (f"fine steps: {s['fine_steps']} (kernel)", s["fine_time"]),
         ("disturbance, recording, HDF5 streaming and the rest of the loop", other),
         ("closing the trace", s["write_time"]),
-        ("figures" + (" (2 helper processes, matplotlib loaded during the run)"
-                      if s.get("plot_helper") else ""), s.get("plot_time", 0.0)),
+        ("figures", s.get("plot_time", 0.0)),
     ]
     total = sum(v for _, v in rows)
     typer.echo("profile (wall time):")

@@ -349,8 +349,7 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     run has ended (finished or diverged); an exception or an interrupt leaves the partial file
     marked ``complete = False`` with its status, and a summary.json that says what happened.
     ``force``: run even when the estimated trace exceeds the free disk or MAX_TRACE_BYTES.
-    The figures are drawn by the helper processes that ``mmctl run`` forked as it started
-    (:func:`mmctl.figworker.prestart`), when there are, else in this process.
+    The figures are drawn in this process, after the commit point.
     ``static``: the provenance's static part (:func:`static_provenance`), when the caller
     has it (a sweep's worker).
     """
@@ -542,7 +541,7 @@ def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yam
         signals.mode = "immediate"
         t_plot = time.perf_counter()
         try:
-            summary["plot_helper"] = _draw_figures(out)
+            _draw_figures(out)
         except (KeyboardInterrupt, Interrupted) as exc:  # the run itself is complete
             sig = exc.signal if isinstance(exc, Interrupted) else "SIGINT"
             summary["plot_error"] = f"interrupted by {sig} while drawing the figures"
@@ -573,25 +572,12 @@ def _write_run_signals(cfg: Config, exp, controller, target: _Target, config_yam
     return RunOutcome(out, strict(summary))
 
 
-def _draw_figures(out: Path) -> bool:
-    """The run's figures into ``out``: by the figure helper ``mmctl run`` prestarted, when
-    there is one and it answers (True), else in this process (False). The helper's owner (the
-    command that prestarted it, :func:`mmctl.figworker.discard`) stops it if the run never
-    gets here."""
-    from mmctl import figworker
-
-    helper = figworker.take()
-    if helper is not None:  # (without importing matplotlib here)
-        try:
-            helper.draw(out / "traces.h5", out)
-            return True
-        except figworker.HelperGoneError:
-            pass  # draw them here instead
-    from mmctl.plots import save_figures  # matplotlib
+def _draw_figures(out: Path) -> None:
+    """The run's figures into ``out``, from its committed trace."""
+    from mmctl.plots import save_figures  # matplotlib: loaded only when figures are drawn
     from mmctl.trace import read_trace
 
     save_figures(read_trace(out / "traces.h5", lazy=True), out)
-    return False
 
 
 def _as_interrupt(exc: BaseException, writer) -> BaseException:

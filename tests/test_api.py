@@ -82,7 +82,7 @@ def test_simulate_writes_nothing_and_returns_the_run_summary(sim, tmp_path, monk
     disk = json.loads((tmp_path / "r" / "summary.json").read_text())
     timing = {"import_time", "design_time", "controller_time", "fine_time", "time_per_sample",
               "time_per_fine_step", "write_time", "jit_time", "wall_time", "provenance",
-              "name", "plot_time", "plot_helper"}
+              "name", "plot_time"}
     assert set(sim.summary) - timing == set(disk) - timing
     for k in ("ise", "final_norm_x", "max_abs_s", "status_counts", "samples", "fine_steps"):
         assert sim.summary[k] == pytest.approx(disk[k], rel=1e-9), k

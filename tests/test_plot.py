@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import shutil
+import subprocess
+import sys
 
 import matplotlib.image as mpimg
 import pytest
 import yaml
+from conftest import PAPER_CONFIG
 from test_sweep import TINY
 from typer.testing import CliRunner
 
@@ -92,3 +96,22 @@ def test_plot_refuses_a_non_trace(tmp_path):
     bad.write_text("not hdf5")
     res = runner.invoke(app, ["plot", str(bad)])
     assert res.exit_code == 2 and "PATH" in res.output and "Traceback" not in res.output
+
+
+def test_the_run_draws_the_same_figures_as_mmctl_plot(tmp_path):
+    """``mmctl run`` draws its figures in its own process from the committed trace: the same
+    bytes as ``mmctl plot`` of that run, and no staging folder left behind."""
+    out, redrawn = tmp_path / "r", tmp_path / "p"
+    res = subprocess.run([sys.executable, "-m", "mmctl", "run", str(PAPER_CONFIG), "--set",
+                          "simulation.duration=60", "--out", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert "plot_error" not in s and s["plot_time"] > 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "config.yaml", "fig1.png", "fig2.png", "fig3.png", "fig4.png", "summary.json", "traces.h5"]
+    res = subprocess.run([sys.executable, "-m", "mmctl", "plot", str(out), "--out", str(redrawn)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    for k in (1, 2, 3, 4):
+        assert (out / f"fig{k}.png").read_bytes() == (redrawn / f"fig{k}.png").read_bytes(), k
