@@ -227,7 +227,8 @@ class PlantCfg(CoreSection):
         "`plant.simulate: nonlinear`."))
     true_A: Any = Field(default=None, json_schema_extra={"doc_type": "list of N n x n matrices"},
                         description=("The simulated models, given (instead of "
-                                     "`plant.mismatch`); the controller keeps `plant.A`."))
+                                     "`plant.mismatch`); the controller keeps `plant.A`. Not "
+                                     "with `plant.simulate: nonlinear`."))
 
 
 _NOISE = core_defaults(NoiseSpec)
@@ -317,8 +318,10 @@ class ISMCfg(CoreSection):
 
     enabled: bool = Field(default=core_defaults(ISMLaw)["enabled"], description=(
         "The ISM is on (the default when the section is given): `gain`, `offset` and "
-        "`beta_max` are then required. No `ism:` section at all means `enabled: false` (beta = "
-        "0, U0 not shrunk), and `controller.kind` must then be one without ISM."))
+        "`beta_max` are then required; `enabled: false` needs none of them. No `ism:` section "
+        "at all means `enabled: false` (beta = 0, U0 not shrunk), and `controller.kind` must "
+        "then be one without ISM (`minmax`, `nominal`, `multistage`): an `ism_*` kind without "
+        "the section is a config error naming `ism`."))
     gain: NonNeg | None = Field(default=None, description=(
         "The gain of beta(x) = min(gain ||x|| + offset, beta_max) in the ISM law (5)-(6); "
         "Proposition 2 asks for at least ||B+|| max||A^a|| + gamma (finding `ism-gain`)."))
@@ -459,8 +462,8 @@ class ControllerCfg(_Strict):
         "its multipliers recorded as mu), `minmax` (min-max MPC on the plant models A^a, no "
         "ISM), `ism_nominal` (ISM + MPC on one model), `nominal` (plain MPC on one model), "
         "`multistage` (scenario MPC, robust horizon 1, on A^a, no ISM), `ism_multistage` (the "
-        "same on the sliding dynamics Abar^a, with ISM). The `ism_*` kinds need the ISM "
-        "enabled."))
+        "same on the sliding dynamics Abar^a, with ISM). The `ism_*` kinds need an `ism:` "
+        "section."))
     nominal_model: Int = Field(default=1, ge=1, description=(
         "The model (1-based) of the nominal kinds; ignored by the others."))
     scenario_cost: Literal["mean", "max"] = Field(default="mean", description=(
