@@ -287,6 +287,6 @@ def test_x0_outside_a_box_warns_and_strict_refuses(tmp_path):
 
 
 def test_every_code_is_documented():
-    readme = (PAPER_CONFIG.parents[1] / "README.md").read_text()
+    findings = (PAPER_CONFIG.parents[1] / "docs" / "findings.md").read_text()
     for code in CODES:
-        assert f"`{code}`" in readme, code
+        assert f"`{code}`" in findings, code

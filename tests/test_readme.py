@@ -1,4 +1,5 @@
-"""The README's Quick start: exactly two commands, and CI runs the second one verbatim."""
+"""The README: a front door of at most 150 lines whose Quick start has exactly two commands;
+CI runs the second one verbatim."""
 
 from __future__ import annotations
 
@@ -21,3 +22,23 @@ def test_quick_start_has_two_commands_and_ci_runs_the_test_one():
     assert "pytest" in cmds[1]
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
     assert cmds[1] in [ln.strip() for ln in ci]
+
+
+def test_quick_start_commands_are_unchanged():
+    # the two commands of the front door, as issue 19 requires them kept
+    assert quick_start_commands() == [
+        'python -m venv .venv && .venv/bin/pip install -q -e . && .venv/bin/mmctl run '
+        'configs/four_tank.yaml',
+        'python -m venv .venv && .venv/bin/pip install -q -e ".[test]" && .venv/bin/python -m '
+        'pytest',
+    ]
+
+
+def test_readme_is_a_front_door_of_at_most_150_lines():
+    # the details live in docs/ (tests/test_docs.py checks that README links every page)
+    lines = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= 150, len(lines)
+    text = "\n".join(lines)
+    for part in ("## Quick start", "## From Python", "## What the paper example gives",
+                 "## Commands", "## Documentation", "docs/img/fig1.png", "docs/img/fig4.png"):
+        assert part in text, part
