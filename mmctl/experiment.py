@@ -60,7 +60,8 @@ class Experiment:
             sub = MultiModel(self.model.A[k : k + 1], self.model.B)
             st = replace(self.mpc, Q=self.mpc.Q[k : k + 1], R=self.mpc.R[k : k + 1],
                          x_lower=self.mpc.x_lower[k : k + 1], x_upper=self.mpc.x_upper[k : k + 1])
-            return SubsetController(MinMaxMPC(design(sub, st)), [k], self.model.N)
+            return SubsetController(MinMaxMPC(design(sub, st, labels=(k + 1,))), [k],
+                                    self.model.N)
         if kind == "ism_minmax_exact":
             from mmctl.core.exact import ExactMinMaxMPC
 

@@ -26,7 +26,7 @@ from mmctl.core.minmax import MuResult, MuSolver, model_costs, weighted
 from mmctl.core.models import MultiModel
 from mmctl.core.qp import QPProblem, QPSolution, solve_qp
 from mmctl.core.reduction import ExtendedModel, extended_model
-from mmctl.core.riccati import care, dare
+from mmctl.core.riccati import care_of_model, dare
 from mmctl.core.settings import MPCSettings
 from mmctl.errors import DesignError
 
@@ -74,8 +74,13 @@ def cost_weights(
     return Qbar, S
 
 
-def design(model: MultiModel, settings: MPCSettings) -> MPCDesign:
-    """Offline design of the controller (everything that does not depend on the state)."""
+def design(model: MultiModel, settings: MPCSettings,
+           labels: tuple[int, ...] | None = None) -> MPCDesign:
+    """Offline design of the controller (everything that does not depend on the state).
+
+    ``labels``: the 1-based number of each model in the configuration, for error messages
+    (default 1..N; a nominal controller designs one model of several).
+    """
     st = settings
     N, n, m = model.N, model.n, model.m
     Bplus = left_inverse(model.B)
@@ -88,7 +93,10 @@ def design(model: MultiModel, settings: MPCSettings) -> MPCDesign:
                               "(the reduction (17)-(22) relies on B+ Abar = 0)")
         Abar = model.A.copy()
         Qbar, S = st.Q.copy(), np.zeros((N, n, m))
-    P = np.stack([care(Abar[a], model.B, Qbar[a], S[a], st.R[a]) for a in range(N)])
+    labels = tuple(range(1, N + 1)) if labels is None else tuple(labels)
+    sliding = st.dynamics == "sliding"
+    P = np.stack([care_of_model(Abar[a], model.B, Qbar[a], S[a], st.R[a], labels[a], sliding)
+                  for a in range(N)])
 
     ext = extended_model(st.formulation, Abar, model.B, Bplus)
     with np.errstate(all="ignore"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_continuous_are, solve_discrete_are
 
+from mmctl.core.modes import care_failure_detail, design_dynamics_name
 from mmctl.errors import DesignError
 
 
@@ -26,6 +27,35 @@ def care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, S: np.ndarray, R: np.ndarr
     if np.max(np.linalg.eigvals(A - B @ K).real) >= 0:
         raise DesignError("the continuous-time Riccati solution is not stabilising")
     return P
+
+
+class CareError(DesignError):
+    """No stabilising CARE solution for one model: ``model`` (1-based), ``what`` (its
+    prediction dynamics, as messages name it) and ``detail`` (the modes B does not reach or Q
+    does not see, :func:`mmctl.core.modes.care_failure_detail`; else the solver's reason)."""
+
+    code = "care"
+
+    def __init__(self, model: int, what: str, detail: str) -> None:
+        self.model = model
+        self.what = what
+        self.detail = detail
+        super().__init__(f"model {model}: no stabilising solution of the continuous-time "
+                         f"Riccati equation for {what}{detail} [care]")
+
+
+def care_of_model(A: np.ndarray, B: np.ndarray, Q: np.ndarray, S: np.ndarray, R: np.ndarray,
+                  model: int, sliding: bool) -> np.ndarray:
+    """:func:`care` for the prediction dynamics A of model ``model`` (1-based; ``sliding``:
+    A is Abar^alpha of (8)); on failure a :class:`CareError` that names the model and the
+    modes (the error ``mmctl run`` prints and the finding ``mmctl validate`` prints)."""
+    try:
+        with np.errstate(all="ignore"):
+            return care(A, B, Q, S, R)
+    except (DesignError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+        what = design_dynamics_name(model, sliding)
+        detail = care_failure_detail(A, B, Q, model, what) or f" ({exc})"
+        raise CareError(model, what, detail) from exc
 
 
 def care_residual(
