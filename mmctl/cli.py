@@ -316,12 +316,17 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
     out(f"extended state: full nN = {d.full_dim}, reduced (n-m)N+m = {d.reduced_dim}")
     out(f"B: singular values {d.B_singular_values}, condition number {d.B_condition:.4g}")
     verdict = "meets" if d.gain >= d.prop2_gain else "does NOT meet"
-    out(f"Proposition 2: ||B+|| max||A^alpha|| + gamma = {d.prop2_gain:.4f}; ism.gain = "
-        f"{d.gain:g} {verdict} it; delta = {d.delta:g}, ism.offset = {d.offset:g}, "
-        f"ism.beta_max = {d.beta_max:g}")
+    paper = "meets" if d.gain >= d.prop2_gain_paper else "does NOT meet"
+    out(f"Proposition 2: max||B+ A^alpha|| + gamma = {d.prop2_gain:.4f} (the bound its proof "
+        f"uses); ism.gain = {d.gain:g} {verdict} it; the paper's ||B+|| max||A^alpha|| + gamma "
+        f"= {d.prop2_gain_paper:.4f} (||B+|| = {d.Bplus_norm:.4g}, max||A^alpha|| = "
+        f"{d.max_A_norm:.4g}): ism.gain {paper} it; delta = {d.delta:g}, ism.offset = "
+        f"{d.offset:g}, ism.beta_max = {d.beta_max:g}")
+    zero = {"holds": "yes", "equality": "yes, with equality (beta(0) = delta: s = 0 is kept "
+            "since s(0) = 0, with no reaching margin)", "fails": "NO"}[d.prop2_zero]
     out(f"  with offset and cap, beta(x) = min({d.gain:g} |x| + {d.offset:g}, {d.beta_max:g}): "
-        f"{region_text(d.prop2_region, d.prop2_at_zero, d.prop2_gain, d.delta)}; at x = 0: "
-        f"{'yes' if d.prop2_at_zero else 'NO'}; at x0: {'yes' if d.prop2_at_x0 else 'NO'} "
+        f"{region_text(d.prop2_region, d.prop2_zero, d.prop2_gain, d.delta)}; at x = 0: "
+        f"{zero}; at x0: {'yes' if d.prop2_at_x0 else 'NO'} "
         f"(|x0| = {d.norm_x0:.4g}: gain |x0| + offset = {d.beta_x0:.4g}, required "
         f"{d.beta_required_x0:.4g}, cap {d.beta_max:g})")
     if d.sup_phi is not None:
@@ -345,6 +350,7 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
             out(f"time constants of model {a + 1} [s]: {np.array2string(tc, precision=1)}")
     for a, ev in enumerate(d.eigenvalues or []):
         out(f"eigenvalues of A^{a + 1}: {np.array2string(ev, precision=4)}")
+    _print_mode_checks(d.mode_checks, out)
     if d.tank is not None:
         tk = d.tank
         out(f"nonlinear plant around operating point {tk.reference} ({tk.reference_levels} "
@@ -359,6 +365,21 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
     _print_findings(d)
     if d.errors:
         raise typer.Exit(2)
+
+
+def _print_mode_checks(checks, out) -> None:
+    """The lines of ``info`` about x0 and the unstable modes the loop meets (x0-unrecoverable)."""
+    from mmctl.core.modes import format_eigenvalue
+
+    if not checks:
+        out("unstable modes the loop meets: none")
+        return
+    for ck in checks:
+        ok = "yes" if ck.recoverable else "NO"
+        out(f"unstable mode of model {ck.model}, {ck.dynamics}, inputs {ck.inputs}: lambda = "
+            f"{format_eigenvalue(ck.eigenvalue)}, |w'x0| = {ck.coordinate:.4g}, stoppable only "
+            f"below {ck.radius:.4g} (what the inputs push it back with, {ck.authority:.4g}, / "
+            f"Re lambda): x0 recoverable {ok}")
 
 
 def _print_uncertainty(u, out) -> None:

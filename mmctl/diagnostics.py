@@ -44,17 +44,19 @@ CODES: dict[str, str] = {
             "is not stabilisable from B, or not detectable from Q)",
     "dare": "error: no stabilising solution of the DARE of one model (mpc.terminal: dare)",
     "design": "error: the controller design fails for another reason (the message says which)",
-    "ism-gain": "warning: ism.gain is below the Proposition 2 gain ||B+|| max||A^a|| + gamma",
-    "ism-offset": "warning: ism.offset is below disturbance.delta",
+    "ism-gain": "warning: ism.gain is below the Proposition 2 gain max||B+ A^a|| + gamma (the "
+                "bound its proof uses; the paper's ||B+|| max||A^a|| + gamma is larger)",
+    "ism-offset": "warning: beta(0) = min(ism.offset, ism.beta_max) is below disturbance.delta "
+                  "(equality keeps the sliding mode, s(0) = 0)",
     "ism-beta-max-x0": "warning: beta_max caps beta at x0 (beta_max < gain |x0| + offset)",
     "ism-beta-max-phi": "warning: beta_max does not exceed the disturbance (sampled sup||phi||, "
                         "or delta): the sliding mode cannot be enforced",
     "disturbance-delta": "warning: the sampled sup||phi(t)|| exceeds disturbance.delta",
     "disturbance-gamma": "warning: a state-dependent phi(t, x) exceeds gamma ||x|| + delta at "
                          "sampled states (its state gain exceeds disturbance.gamma)",
-    "ism-gain-phi-state": "warning: ism.gain is below ||B+|| max||A^a|| + the state gain that "
+    "ism-gain-phi-state": "warning: ism.gain is below max||B+ A^a|| + the state gain that "
                           "phi(t, x) shows at sampled states",
-    "ism-gain-mismatch": "warning: ism.gain is below ||B+|| max||A_true^a|| + gamma of the "
+    "ism-gain-mismatch": "warning: ism.gain is below max||B+ A_true^a|| + gamma of the "
                          "simulated (mismatched) models",
     "noise-unbounded": "warning: Gaussian noise (white, band_limited) without clip_to_delta: "
                        "Assumption A2 cannot hold at every step",
@@ -64,6 +66,9 @@ CODES: dict[str, str] = {
                      "then trivial)",
     "x0-outside-box": "warning: x0 is outside the state box of a model (the first sample is "
                       "softened)",
+    "x0-unrecoverable": "warning: an unstable mode of a model (of the sliding dynamics Abar^a "
+                        "with U0, or of the plant with the inputs the run applies) cannot be "
+                        "brought back from x0: |w'x0| >= max|w'B u| / Re lambda",
 }
 
 
@@ -117,6 +122,29 @@ class UncertaintyInfo:
     prop2_gain_true: float | None
 
 
+@dataclass(frozen=True)
+class ModeCheck:
+    """One unstable mode of the dynamics the loop meets, against x0 (``x0-unrecoverable``).
+
+    ``model`` is 1-based; ``view`` is ``plant`` (A^a, or A_true^a, with the inputs the run
+    applies) or ``sliding`` (Abar^a of (8) with U0: the ISM holds s = 0); ``dynamics`` and
+    ``inputs`` name them in messages; ``coordinate`` = |w^T x0|, ``authority`` what the inputs
+    can push the mode back with on x0's side (max -sign(w^T x0) w^T B u; a complex pair:
+    max |w^T B u|), ``radius`` = authority / Re(lambda); ``recoverable`` =
+    :meth:`mmctl.core.modes.UnstableMode.recoverable_from`.
+    """
+
+    model: int
+    view: str
+    dynamics: str
+    inputs: str
+    eigenvalue: complex
+    coordinate: float
+    authority: float
+    radius: float
+    recoverable: bool
+
+
 @dataclass
 class Diagnostics:
     """Derived values of a configuration and the findings of the linter.
@@ -143,12 +171,15 @@ class Diagnostics:
     B_condition: float
     Bplus_norm: float
     max_A_norm: float
-    prop2_gain: float
+    max_BplusA_norm: float  # max_a ||B+ A^a||
+    prop2_gain: float  # max_a ||B+ A^a|| + gamma: the bound the proof uses (decides)
+    prop2_gain_paper: float  # ||B+|| max_a ||A^a|| + gamma: the paper's bound (>= prop2_gain)
     norm_x0: float
     beta_x0: float  # gain |x0| + offset (uncapped)
     beta_required_x0: float  # prop2_gain |x0| + delta
     prop2_region: tuple[float, float] | None  # |x| in (lo, hi) where beta(x) > g|x| + delta
-    prop2_at_zero: bool  # min(offset, beta_max) > delta
+    prop2_at_zero: bool  # min(offset, beta_max) >= delta (prop2_zero is not "fails")
+    prop2_zero: str  # prop2_zero_verdict(): "holds", "equality" or "fails"
     sup_phi: float | None
     phi_horizon: float | None
     u_lower: np.ndarray
@@ -171,6 +202,7 @@ class Diagnostics:
     design_ok: bool
     findings: list[Finding] = field(default_factory=list)
     uncertainty: UncertaintyInfo | None = None
+    mode_checks: list[ModeCheck] = field(default_factory=list)
 
     @property
     def errors(self) -> list[Finding]:
@@ -275,60 +307,56 @@ def _prop2_region(g: float, o: float, bmax: float, g2: float, delta: float):
     return (lo, hi) if lo < hi else None
 
 
-def _unreachable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray) -> tuple[list, list]:
-    """Eigenvalues of A with Re >= 0 that B cannot reach (PBH) and that Q does not see."""
-    n = A.shape[0]
-    scale = max(1.0, float(np.linalg.norm(A, 2)))
-    ev = np.linalg.eigvals(A)
-    Qh = _psd_sqrt(Q)
-    unreach, unobs = [], []
-    for lam in ev:
-        if lam.real < -1e-9 * scale:
-            continue
-        M = lam * np.eye(n) - A
-        sv = np.linalg.svd(np.hstack([M, B.astype(complex)]), compute_uv=False)
-        if sv[n - 1] <= 1e-8 * max(1.0, sv[0]):
-            unreach.append(lam)
-        sv = np.linalg.svd(np.vstack([M, Qh.astype(complex)]), compute_uv=False)
-        if sv[n - 1] <= 1e-8 * max(1.0, sv[0]):
-            unobs.append(lam)
-    return _dedupe(unreach), _dedupe(unobs)
+ZeroVerdict = Literal["holds", "equality", "fails"]
 
 
-def _psd_sqrt(Q: np.ndarray) -> np.ndarray:
-    w, V = np.linalg.eigh(0.5 * (Q + Q.T))
-    return (V * np.sqrt(np.clip(w, 0, None))).T
+def prop2_zero_verdict(offset: float, beta_max: float, delta: float) -> ZeroVerdict:
+    """Proposition 2 at x = 0: beta(0) = min(offset, beta_max) against delta.
+
+    ``holds`` (beta(0) > delta: the reaching condition with a margin), ``equality``
+    (beta(0) = delta: V' <= 0 in the proof, and since s(0) = 0 the sliding mode is kept, with
+    no margin to bring s back) or ``fails`` (beta(0) < delta). The one decision ``info``'s
+    "at x = 0" and ``validate``'s ``ism-offset`` read.
+    """
+    b0 = min(offset, beta_max)
+    if b0 > delta:
+        return "holds"
+    if b0 == delta:
+        return "equality"
+    return "fails"
 
 
-def _dedupe(vals: list) -> list:
-    out: list = []
-    for v in vals:
-        if not any(abs(v - u) <= 1e-9 * max(1.0, abs(v)) for u in out):
-            out.append(v)
-    return out
-
-
-def _fmt_eigs(vals: list) -> str:
-    def one(v: complex) -> str:
-        return f"{v.real:.4g}" if abs(v.imag) < 1e-12 else f"{v.real:.4g}{v.imag:+.4g}j"
-
-    return ", ".join(one(v) for v in vals)
-
-
-def region_text(region: tuple[float, float] | None, at_zero: bool, g2: float,
+def region_text(region: tuple[float, float] | None, at_zero: ZeroVerdict | bool, g2: float,
                 delta: float) -> str:
-    """Where beta(x) > g2 |x| + delta holds (Proposition 2), in words."""
+    """Where beta(x) > g2 |x| + delta holds (Proposition 2), in words; ``at_zero`` is
+    :func:`prop2_zero_verdict` (a bool: True for ``holds``, False for ``fails``)."""
+    if isinstance(at_zero, bool):
+        at_zero = "holds" if at_zero else "fails"
+    eq = " (at x = 0 with equality, beta(0) = delta)" if at_zero == "equality" else ""
     text = f"beta(x) > {g2:.6g} |x| + {delta:g} holds "
     if region is None:
-        return text + "for no x" + ("" if at_zero else ": Proposition 2 guarantees the sliding "
-                                    "mode nowhere")
+        if at_zero == "equality":
+            return text + ("for no x (at x = 0 only with equality, beta(0) = delta): "
+                           "Proposition 2 guarantees the sliding mode nowhere else")
+        return text + "for no x" + ("" if at_zero == "holds" else ": Proposition 2 guarantees "
+                                    "the sliding mode nowhere")
     lo, hi = region
     if lo == 0 and hi == np.inf:
-        return text + "for every x" + ("" if at_zero else " except x = 0 (offset = delta: "
-                                       "equality there)")
-    if lo == 0 and at_zero:
-        return text + f"only for |x| < {hi:.4g}"
+        return text + "for every x" + (" except x = 0, where it holds with equality "
+                                       "(beta(0) = delta)" if eq else "")
+    if lo == 0 and at_zero != "fails":
+        return text + f"only for |x| < {hi:.4g}{eq}"
     return text + f"only for {lo:.4g} < |x| < {hi:.4g}"
+
+
+def prop2_gain_bounds(A: np.ndarray, Bplus: np.ndarray, gamma: float) -> tuple[float, float]:
+    """The state gain of Proposition 2, (tight, paper): max_a ||B+ A^a||_2 + gamma, the bound
+    the proof uses (V' = s^T (B+ A^a x + u1 + phi), ||B+ A^a x|| <= ||B+ A^a|| ||x||), and the
+    paper's ||B+||_2 max_a ||A^a||_2 + gamma >= it (equal when B+ and A^a align; far apart on
+    structured systems: B+ A^a = 0 when A^a maps into the complement of range B)."""
+    tight = float(max(np.linalg.norm(Bplus @ Ai, 2) for Ai in A))
+    paper = float(np.linalg.norm(Bplus, 2) * max(np.linalg.norm(Ai, 2) for Ai in A))
+    return tight + gamma, paper + gamma
 
 
 # ------------------------------------------------------------------------------------------
@@ -352,11 +380,12 @@ def diagnose(cfg: Config) -> Diagnostics:
     Bplus = left_inverse(cfg.B)
     bplus_norm = float(np.linalg.norm(Bplus, 2))
     max_a = float(max(np.linalg.norm(Ai, 2) for Ai in cfg.A))
-    g2 = bplus_norm * max_a + gamma  # = core.ism.proposition2_gain
+    g2, g2_paper = prop2_gain_bounds(cfg.A, Bplus, gamma)  # paper: core.ism.proposition2_gain
+    max_bpa = g2 - gamma
     nx0 = float(np.linalg.norm(cfg.x0))
     g, o, bmax = c.ism.gain, c.ism.offset, c.ism.beta_max
     region = _prop2_region(g, o, bmax, g2, delta)
-    at_zero = min(o, bmax) > delta
+    zero = prop2_zero_verdict(o, bmax, delta)
 
     exp = build(cfg)
     horizon = min(exp.sim.duration, 100.0)  # of the sampled phi
@@ -370,18 +399,22 @@ def diagnose(cfg: Config) -> Diagnostics:
         if g < g2:
             findings.append(Finding(
                 "ism-gain", "ism.gain",
-                f"{g:g} is below the Proposition 2 gain ||B+|| max||A^a|| + gamma = {g2:.6g} "
-                f"(||B+|| = {bplus_norm:.4g}, max||A^a|| = {max_a:.4g}, gamma = {gamma:g}): "
-                f"{region_text(region, at_zero, g2, delta)}", "warning"))
-        if o < delta:
+                f"{g:g} is below the Proposition 2 gain max||B+ A^a|| + gamma = {g2:.6g} "
+                f"(max||B+ A^a|| = {max_bpa:.4g}, gamma = {gamma:g}; the paper's bound "
+                f"||B+|| max||A^a|| + gamma = {g2_paper:.6g}): "
+                f"{region_text(region, zero, g2, delta)}", "warning"))
+        if zero == "fails":
+            which, val = ("ism.offset", o) if o < delta else ("ism.beta_max", bmax)
             findings.append(Finding(
-                "ism-offset", "ism.offset",
-                f"{o:g} is below disturbance.delta = {delta:g}: near x = 0 beta(x) < ||phi|| "
-                "can happen and the reaching condition of Proposition 2 fails", "warning"))
+                "ism-offset", which,
+                f"{val:g} is below disturbance.delta = {delta:g}: at x = 0 beta(0) = "
+                f"min(offset, beta_max) = {min(o, bmax):g} < delta, so near x = 0 "
+                "beta(x) < ||phi|| can happen and the reaching condition of Proposition 2 "
+                "fails", "warning"))
         bx0 = g * nx0 + o
         need_x0 = g2 * nx0 + delta
         if bmax < bx0:
-            where = region_text(region, at_zero, g2, delta)
+            where = region_text(region, zero, g2, delta)
             side = "inside" if region and region[0] < nx0 < region[1] else "OUTSIDE"
             findings.append(Finding(
                 "ism-beta-max-x0", "ism.beta_max",
@@ -407,7 +440,7 @@ def diagnose(cfg: Config) -> Diagnostics:
             f"s: the bound ||phi|| <= gamma|x| + delta of Assumption A2 does not hold{tail}",
             "warning"))
     unc = _uncertainty(cfg, exp, findings, ism_active=ism_active, gamma=gamma,
-                       bplus_norm=bplus_norm, max_a=max_a, horizon=horizon)
+                       Bplus=Bplus, max_bpa=max_bpa, horizon=horizon)
 
     # ---- input boxes -----------------------------------------------------------------------
     u0_key = "mpc.u0_bounds" if c.mpc.u0_bounds is not None else "mpc.u_bounds"
@@ -466,6 +499,10 @@ def diagnose(cfg: Config) -> Diagnostics:
                 f"x0 is outside the state box of model {a + 1} (components {bad}, 1-based): the "
                 "first sample is softened (slack recorded)", "warning"))
 
+    # ---- x0 against the unstable modes the loop meets --------------------------------------
+    checks = mode_checks(cfg, ism_active=ism_active, u0_key=u0_key)
+    findings.extend(unrecoverable_findings(checks))
+
     # ---- the plant ----------------------------------------------------------------------
     tcs = eigs = None
     if c.plant.kind == "four_tank":
@@ -485,16 +522,96 @@ def diagnose(cfg: Config) -> Diagnostics:
         controller_kind=kind, ism_enabled=c.ism.enabled, ism_active=ism_active,
         gain=g, offset=o, beta_max=bmax, gamma=gamma, delta=delta,
         B_singular_values=sv, B_condition=float(sv[0] / sv[-1]), Bplus_norm=bplus_norm,
-        max_A_norm=max_a, prop2_gain=g2, norm_x0=nx0, beta_x0=g * nx0 + o,
-        beta_required_x0=g2 * nx0 + delta, prop2_region=region, prop2_at_zero=at_zero,
+        max_A_norm=max_a, max_BplusA_norm=max_bpa, prop2_gain=g2, prop2_gain_paper=g2_paper,
+        norm_x0=nx0, beta_x0=g * nx0 + o,
+        beta_required_x0=g2 * nx0 + delta, prop2_region=region,
+        prop2_at_zero=zero != "fails", prop2_zero=zero,
         sup_phi=sup, phi_horizon=None if sup is None else horizon,
         u_lower=cfg.u_lower, u_upper=cfg.u_upper, u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper,
         u0_source=cfg.u0_source, u0_key=u0_key, u0_plus_beta_inside_u=lo_ok and hi_ok,
         x0_outside=outside, time_constants=tcs, eigenvalues=eigs, tank=tank,
         Ts=exp.sim.Ts, step=exp.sim.step, steps_per_sample=K, total_steps=exp.sim.total_steps,
         samples=-(-exp.sim.total_steps // K), same_dynamics=bool(same), design_ok=design_ok,
-        findings=findings, uncertainty=unc,
+        findings=findings, uncertainty=unc, mode_checks=checks,
     )
+
+
+def mode_checks(cfg: Config, *, ism_active: bool, u0_key: str) -> list[ModeCheck]:
+    """Every unstable mode of the dynamics the run meets, for each model, against x0.
+
+    Without an ISM in use the loop is x' = A^a x + B u0 with u0 in U0 (= U unless
+    ``mpc.u0_bounds``): the plant's modes with U0. With it, while s = 0 the loop is the
+    sliding dynamics x' = Abar^a x + B u0 of (8): u1 is spent on the equivalent control
+    -(B+ A^a x + phi), so only u0 in U0 moves the modes of Abar^a (``sliding``); and no input
+    the run applies, u0 + u1 with ||u1|| <= beta_max, can stop a mode of A^a beyond its region
+    (``plant``: then the ISM cannot hold the sliding mode either). The simulated models
+    (``plant.mismatch``/``true_A``) are the ones checked. The ZOH of u0 over Ts gives the same
+    region for a real mode (docs/paper-notes.md), so the discrete-time design sees the same.
+    """
+    from mmctl.core.ism import left_inverse, projected_dynamics
+    from mmctl.core.modes import design_dynamics_name, unstable_modes
+
+    c = cfg.cfg
+    A = cfg.A_true if cfg.A_true is not None else cfg.A
+    true = "_true" if cfg.A_true is not None else ""
+    lo, hi = cfg.u0_lower, cfg.u0_upper
+    if ism_active or c.mpc.u0_bounds is not None:
+        box = f"U0 ({u0_key})"
+    else:
+        box = "U (mpc.u_bounds)"
+    views: list[tuple[str, np.ndarray, str, str, float]] = []
+    if ism_active:
+        Abar = projected_dynamics(A, cfg.B, left_inverse(cfg.B))
+        bmax = float(c.ism.beta_max)
+        views.append(("sliding", Abar, "Abar{t}^{a} = (I - B B+) A{t}^{a} (the sliding "
+                      "dynamics)", box, 0.0))
+        views.append(("plant", A, "A{t}^{a} (the plant)", f"u = u0 + u1, u0 in {box}, "
+                      f"||u1|| <= beta_max = {bmax:g}", bmax))
+    else:
+        views.append(("plant", A, "", box, 0.0))
+    out = []
+    for a in range(cfg.N):
+        for view, M, what, inputs, ball in views:
+            name = (what.format(t=true, a=a + 1) if what else
+                    design_dynamics_name(a + 1, False).replace("A^", f"A{true}^"))
+            with np.errstate(all="ignore"):
+                modes = unstable_modes(M[a], cfg.B, lo, hi, ball)
+            for md in modes:
+                if not (np.any(cfg.B.T @ md.w != 0)):
+                    continue  # B does not reach it: the design refuses it (care)
+                out.append(ModeCheck(a + 1, view, name, inputs, md.eigenvalue,
+                                     md.coordinate(cfg.x0), md.authority_at(cfg.x0),
+                                     md.radius_at(cfg.x0), md.recoverable_from(cfg.x0)))
+    return out
+
+
+_AUTH_REAL = "max_u(-sign(w'x0) w'B u) / lambda"
+_AUTH_PAIR = "max_u |w'B u| / Re lambda"
+
+
+def unrecoverable_findings(checks: list[ModeCheck]) -> list[Finding]:
+    """One ``x0-unrecoverable`` warning per model and view with a mode x0 cannot bring back."""
+    from mmctl.core.modes import format_eigenvalue
+
+    groups: dict[tuple[int, str], list[ModeCheck]] = {}
+    for ck in checks:
+        if not ck.recoverable:
+            groups.setdefault((ck.model, ck.view), []).append(ck)
+    out = []
+    for (a, view), cks in groups.items():
+        modes = "; ".join(
+            f"lambda = {format_eigenvalue(ck.eigenvalue)}: |w'x0| = {ck.coordinate:.4g} >= "
+            f"{_AUTH_REAL if ck.eigenvalue.imag == 0 else _AUTH_PAIR} = "
+            f"{ck.authority:.4g} / {ck.eigenvalue.real:.4g} = {ck.radius:.4g}" for ck in cks)
+        tail = ("the ISM cannot hold the sliding mode there either" if view == "plant"
+                and "u1" in cks[0].inputs else "the state grows whatever the controller does")
+        out.append(Finding(
+            "x0-unrecoverable", "x0",
+            f"x0 cannot be brought back under model {a}: unstable mode(s) of "
+            f"{cks[0].dynamics} with inputs {cks[0].inputs} ({modes}; z = w'x, w the unit left "
+            f"eigenvector, obeys z' = lambda z + w'B u, so |z| never decreases): when model {a} "
+            f"is active near x0, {tail}", "warning"))
+    return out
 
 
 STATE_GAIN_SAMPLES = 4000
@@ -524,7 +641,7 @@ def phi_state_gain(exp, horizon: float, samples: int = STATE_GAIN_SAMPLES) -> fl
 
 
 def _uncertainty(cfg: Config, exp, findings: list[Finding], *, ism_active: bool, gamma: float,
-                 bplus_norm: float, max_a: float, horizon: float) -> UncertaintyInfo:
+                 Bplus: np.ndarray, max_bpa: float, horizon: float) -> UncertaintyInfo:
     """The uncertainty of the configuration and its findings (disturbance-gamma,
     ism-gain-phi-state, ism-gain-mismatch, noise-unbounded)."""
     c = cfg.cfg
@@ -537,23 +654,23 @@ def _uncertainty(cfg: Config, exp, findings: list[Finding], *, ism_active: bool,
                 f"{gamma:g} is below the state gain of phi(t, x) at sampled states, "
                 f"max ||phi(t, x) - phi(t, 0)||/||x|| = {state_gain:.4g}: the bound ||phi|| <= "
                 "gamma|x| + delta of Assumption A2 does not hold at large |x|", "warning"))
-        need = bplus_norm * max_a + state_gain
+        need = max_bpa + state_gain
         if ism_active and g < need:
             findings.append(Finding(
                 "ism-gain-phi-state", "ism.gain",
-                f"{g:g} is below ||B+|| max||A^a|| + {state_gain:.4g} (the sampled state gain of "
+                f"{g:g} is below max||B+ A^a|| + {state_gain:.4g} (the sampled state gain of "
                 f"phi) = {need:.6g}: Proposition 2 fails where beta(x) is not capped, and the "
                 "sliding mode can be lost", "warning"))
     prop2_true = None
     if cfg.A_true is not None:
-        a_true = float(max(np.linalg.norm(Ai, 2) for Ai in cfg.A_true))
-        prop2_true = bplus_norm * a_true + gamma
+        prop2_true, _ = prop2_gain_bounds(cfg.A_true, Bplus, gamma)
         if ism_active and g < prop2_true:
             findings.append(Finding(
                 "ism-gain-mismatch", "ism.gain",
-                f"{g:g} is below the Proposition 2 gain of the simulated models, ||B+|| "
-                f"max||A_true^a|| + gamma = {prop2_true:.6g} (max||A_true^a|| = {a_true:.4g}; "
-                f"the controller's models give {bplus_norm * max_a + gamma:.6g})", "warning"))
+                f"{g:g} is below the Proposition 2 gain of the simulated models, "
+                f"max||B+ A_true^a|| + gamma = {prop2_true:.6g} (max||B+ A_true^a|| = "
+                f"{prop2_true - gamma:.4g}; the controller's models give {max_bpa + gamma:.6g})",
+                "warning"))
     nz = cfg.noise
     if nz is not None and nz.kind in ("white", "band_limited") and not nz.clip_to_delta:
         findings.append(Finding(
@@ -606,7 +723,7 @@ def _per_model_design(cfg: Config, exp) -> list[Finding]:
     from mmctl.core.controller import cost_weights, design
     from mmctl.core.ism import left_inverse, projected_dynamics
     from mmctl.core.models import MultiModel
-    from mmctl.core.riccati import care
+    from mmctl.core.riccati import CareError, care_of_model
     from mmctl.errors import DesignError
 
     c = cfg.cfg
@@ -624,30 +741,16 @@ def _per_model_design(cfg: Config, exp) -> list[Finding]:
         if sliding:
             Abar = projected_dynamics(Aa, B, Bplus)
             Qbar, S = cost_weights(Abar, Bplus, st.Q[a : a + 1], st.R[a : a + 1])
-            what = f"Abar^{a + 1} = (I - B B+) A^{a + 1}"
         else:
             Abar, Qbar, S = Aa, st.Q[a : a + 1], np.zeros((1, cfg.n, cfg.m))
-            what = f"A^{a + 1} (no ISM: the plant dynamics)"
         key = _model_key(cfg, a)
         try:
             with warnings.catch_warnings(), np.errstate(all="ignore"):
                 warnings.simplefilter("ignore", RuntimeWarning)
-                care(Abar[0], B, Qbar[0], S[0], st.R[a])
-        except (DesignError, *_NUMERIC) as exc:
-            detail = ""
-            try:
-                unreach, unobs = _unreachable_modes(Abar[0], B, Qbar[0])
-            except _NUMERIC:
-                unreach, unobs = [], []
-            if unreach:
-                detail += f"; eigenvalue(s) {_fmt_eigs(unreach)} of {what} not reachable from B"
-            if unobs:
-                detail += (f"; eigenvalue(s) {_fmt_eigs(unobs)} on or right of the imaginary axis "
-                           f"not seen by mpc.Q of model {a + 1}")
-            if not detail:
-                detail = f" ({exc})"
+                care_of_model(Abar[0], B, Qbar[0], S[0], st.R[a], a + 1, sliding)
+        except CareError as exc:
             out.append(Finding("care", key, f"expected model {a + 1} with a stabilising CARE "
-                               f"solution for {what}, got none{detail}", "error"))
+                               f"solution for {exc.what}, got none{exc.detail}", "error"))
             continue
         sub = MultiModel(cfg.A[a : a + 1], B)
         one = replace(st, Q=st.Q[a : a + 1], R=st.R[a : a + 1],
