@@ -58,11 +58,12 @@ def test_clean_config_has_no_finding(tmp_path):
 def test_paper_config_validates_with_its_documented_warnings():
     res = runner.invoke(app, ["validate", str(PAPER_CONFIG)])
     assert res.exit_code == 0, res.output
-    # docs/paper-notes.md: 3.51 < 3.5155; sup|phi| = 0.2515 > delta = 0.24; the printed U0 plus
-    # beta_bar is not inside U; x0 violates the boxes of models 3 and 4
-    assert warned_keys(res) == {"ism.gain", "disturbance.delta", "mpc.u0_bounds",
+    # docs/paper-notes.md: sup|phi| = 0.2515 > delta = 0.24; the printed U0 plus beta_bar is
+    # not inside U; x0 violates the boxes of models 3 and 4. 3.51 < 3.5155 (the paper's bound)
+    # but 3.51 > max||B+ A^a|| = 2.7585 (the bound Proposition 2's proof uses): no ism-gain
+    assert warned_keys(res) == {"disturbance.delta", "mpc.u0_bounds",
                                 "mpc.x_bounds[2]", "mpc.x_bounds[3]"}
-    assert "3.51548" in res.output and "0.2515" in res.output
+    assert "0.2515" in res.output and "[ism-gain]" not in res.output
     assert "error" not in res.output
     res = runner.invoke(app, ["validate", str(PAPER_CONFIG), "--strict"])
     assert res.exit_code == 2
@@ -226,8 +227,10 @@ def test_info_verdict_accounts_for_offset_and_beta_max(tmp_path, paper_raw):
     d["ism"].update(gain=4.0, offset=0.3, beta_max=0.74, enabled=True)
     d["disturbance"]["delta"] = 0.26
     res = runner.invoke(app, ["info", str(write(tmp_path, d))])
-    # the cap: only for |x| < (0.74 - 0.26) / g2; x0 inside
-    assert "only for |x| < 0.1365" in res.output, res.output
+    # the cap: only for |x| < (0.74 - 0.26) / g2, g2 = max||B+ A^a||; x0 inside
+    cfg = validate(d)
+    g2 = max(np.linalg.norm(np.linalg.pinv(cfg.B) @ a, 2) for a in cfg.A)
+    assert f"only for |x| < {(0.74 - 0.26) / g2:.4g}" in res.output, res.output
     assert "at x = 0: yes; at x0: yes" in res.output
 
 

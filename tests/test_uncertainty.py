@@ -568,7 +568,12 @@ def test_info_and_validate_report_the_new_elements(tmp_path, uncertain_raw):
                    "switching.random (drawn from the seed)", "model mismatch (plant.mismatch)",
                    "seed: 1"):
         assert needle in res.output, needle
+    # between max||B+ A^a|| = 2.7585 of the controller's models and 2.8251 of the simulated
+    # (mismatched) ones: only the mismatch finds the gain short (issue 18, item 7)
+    raw["ism"]["gain"] = 2.79
+    p = _write(tmp_path, raw)
     res = runner.invoke(app, ["validate", str(p)])
+    assert "[ism-gain]" not in res.output
     for code in ("disturbance-gamma", "ism-gain-phi-state", "ism-gain-mismatch",
                  "noise-unbounded"):
         assert f"[{code}]" in res.output, code
