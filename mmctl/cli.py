@@ -376,6 +376,10 @@ def _print_mode_checks(checks, out) -> None:
         return
     for ck in checks:
         ok = "yes" if ck.recoverable else "NO"
+        if ck.active_from is None:
+            ok += " (model never active in this run)"
+        elif ck.active_from > 0:
+            ok += f" (model active from t = {ck.active_from:g} s: it meets x(t) there, not x0)"
         out(f"unstable mode of model {ck.model}, {ck.dynamics}, inputs {ck.inputs}: lambda = "
             f"{format_eigenvalue(ck.eigenvalue)}, |w'x0| = {ck.coordinate:.4g}, stoppable only "
             f"below {ck.radius:.4g} (what the inputs push it back with, {ck.authority:.4g}, / "

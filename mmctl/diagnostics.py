@@ -143,6 +143,7 @@ class ModeCheck:
     authority: float
     radius: float
     recoverable: bool
+    active_from: float | None  # first time the schedule activates the model (None: never)
 
 
 @dataclass
@@ -569,6 +570,14 @@ def mode_checks(cfg: Config, *, ism_active: bool, u0_key: str) -> list[ModeCheck
                       f"||u1|| <= beta_max = {bmax:g}", bmax))
     else:
         views.append(("plant", A, "", box, 0.0))
+    if cfg.tank is not None:  # one physical plant around plant.reference
+        times, models = np.array([0.0]), np.array([c.plant.reference - 1])
+    else:
+        times, models = np.asarray(cfg.switch_times), np.asarray(cfg.switch_models)
+    active_from: dict[int, float] = {}
+    for t, a in zip(times, models, strict=True):
+        if t < c.simulation.duration or t == 0:
+            active_from.setdefault(int(a), float(t))
     out = []
     for a in range(cfg.N):
         for view, M, what, inputs, ball in views:
@@ -581,7 +590,8 @@ def mode_checks(cfg: Config, *, ism_active: bool, u0_key: str) -> list[ModeCheck
                     continue  # B does not reach it: the design refuses it (care)
                 out.append(ModeCheck(a + 1, view, name, inputs, md.eigenvalue,
                                      md.coordinate(cfg.x0), md.authority_at(cfg.x0),
-                                     md.radius_at(cfg.x0), md.recoverable_from(cfg.x0)))
+                                     md.radius_at(cfg.x0), md.recoverable_from(cfg.x0),
+                                     active_from.get(a)))
     return out
 
 
@@ -590,12 +600,14 @@ _AUTH_PAIR = "max_u |w'B u| / Re lambda"
 
 
 def unrecoverable_findings(checks: list[ModeCheck]) -> list[Finding]:
-    """One ``x0-unrecoverable`` warning per model and view with a mode x0 cannot bring back."""
+    """One ``x0-unrecoverable`` warning per view of the model active at t = 0 with a mode x0
+    cannot bring back (a model activated later meets x(t), not x0: ``info`` shows its region;
+    so a warning is never a false alarm)."""
     from mmctl.core.modes import format_eigenvalue
 
     groups: dict[tuple[int, str], list[ModeCheck]] = {}
     for ck in checks:
-        if not ck.recoverable:
+        if not ck.recoverable and ck.active_from == 0:
             groups.setdefault((ck.model, ck.view), []).append(ck)
     out = []
     for (a, view), cks in groups.items():
@@ -609,8 +621,8 @@ def unrecoverable_findings(checks: list[ModeCheck]) -> list[Finding]:
             "x0-unrecoverable", "x0",
             f"x0 cannot be brought back under model {a}: unstable mode(s) of "
             f"{cks[0].dynamics} with inputs {cks[0].inputs} ({modes}; z = w'x, w the unit left "
-            f"eigenvector, obeys z' = lambda z + w'B u, so |z| never decreases): when model {a} "
-            f"is active near x0, {tail}", "warning"))
+            f"eigenvector, obeys z' = lambda z + w'B u, so |z| never decreases): model {a} is "
+            f"active from t = 0 and {tail}", "warning"))
     return out
 
 

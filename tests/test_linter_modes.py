@@ -48,21 +48,68 @@ def codes(d: dict) -> list[str]:
 
 
 # ---- item 6: x0 against the unstable modes --------------------------------------------------
-def test_repro_config_warns_per_model_and_strict_refuses(tmp_path):
+def test_repro_config_warns_and_strict_refuses(tmp_path):
+    # no switching: model 1 (lambda = 1) is the one the run meets; |w'x0| = 1 >= 0.1 / 1
     p = write(tmp_path, REPRO)
     res = runner.invoke(app, ["validate", str(p)])
     assert res.exit_code == 0, res.output
-    hits = [ln for ln in res.output.splitlines() if "[x0-unrecoverable]" in ln]
-    assert len(hits) == 2, res.output
-    for model, lam, radius in ((1, "1", 0.1 / 1.0), (2, "1.2", 0.1 / 1.2)):
-        [ln] = [h for h in hits if f"under model {model}:" in h]
-        assert ln.startswith("warning: x0: ") and f"lambda = {lam}:" in ln
-        assert f"A^{model}" in ln and f"= {radius:.4g}" in ln and "|w'x0| = 1 " in ln
+    [ln] = [ln for ln in res.output.splitlines() if "[x0-unrecoverable]" in ln]
+    assert ln.startswith("warning: x0: ") and "under model 1:" in ln and "lambda = 1:" in ln
+    assert "A^1" in ln and f"= {0.1:.4g} " in ln and "|w'x0| = 1 " in ln
     res = runner.invoke(app, ["validate", str(p), "--strict"])
     assert res.exit_code == 2 and "ok (" not in res.output
     res = runner.invoke(app, ["info", str(p)])
     assert res.exit_code == 0
     assert res.output.count("x0 recoverable NO") == 2, res.output
+    assert "x0 recoverable NO (model never active in this run)" in res.output
+    assert f"below {0.1 / 1.2:.4g} (what the inputs" in res.output
+
+
+@pytest.mark.parametrize(("models", "warned"), [([2, 1], 2), ([1, 2], 1)])
+def test_the_model_active_at_t0_is_the_one_x0_meets(tmp_path, models, warned):
+    d = copy.deepcopy(REPRO)
+    d["switching"] = {"times": [0.0, 5.0], "models": models}
+    p = write(tmp_path, d)
+    res = runner.invoke(app, ["validate", str(p)])
+    [ln] = [ln for ln in res.output.splitlines() if "[x0-unrecoverable]" in ln]
+    lam = {1: "1", 2: "1.2"}[warned]
+    assert f"under model {warned}:" in ln and f"lambda = {lam}:" in ln
+    assert f"model {warned} is active from t = 0" in ln
+    res = runner.invoke(app, ["info", str(p)])
+    assert "(model active from t = 5 s: it meets x(t) there, not x0)" in res.output
+
+
+def test_battery_a_warned_mode_never_comes_back():
+    """Seeded random unstable systems without ISM and without disturbance: whenever the linter
+    warns, the run's |w'x| never drops below |w'x0| (the mode cannot be brought back), and the
+    final |x| exceeds |x0|; a warning is never a false alarm."""
+    import mmctl
+
+    warned = 0
+    for seed in range(12):
+        rng = np.random.default_rng(100 + seed)
+        n = int(rng.integers(2, 5))
+        A, B = random_multimodel(rng, n, 1, 2, unstable=float(rng.uniform(1.5, 4.0)))
+        d = linear_raw(A, B, controller={"kind": "minmax"})
+        d.pop("ism")
+        d["x0"] = rng.uniform(-2, 2, n).tolist()
+        d["mpc"]["u_bounds"] = {"lower": -float(rng.uniform(0.2, 2)),
+                                "upper": float(rng.uniform(0.2, 2))}
+        d["simulation"] = {"duration": 10.0, "step": 0.01, "record_every": 1}
+        cfg = validate(d)
+        dg = diagnose(cfg)
+        bad = [ck for ck in dg.mode_checks if not ck.recoverable and ck.active_from == 0]
+        assert bool(bad) == ("x0-unrecoverable" in {f.code for f in dg.findings})
+        if not bad:
+            continue
+        warned += 1
+        x = np.asarray(mmctl.simulate(cfg).trace.data["x"])
+        [md] = [md for md in unstable_modes(A[0], B, cfg.u0_lower, cfg.u0_upper)
+                if md.eigenvalue == bad[0].eigenvalue]
+        z = np.abs(x @ md.w)
+        assert z.min() >= md.coordinate(cfg.x0) * (1 - 1e-9), seed
+        assert np.linalg.norm(x[-1]) > np.linalg.norm(cfg.x0), seed
+    assert warned >= 4  # the battery exercises the warning
 
 
 def test_the_boundary_is_not_recoverable_and_just_inside_is():
