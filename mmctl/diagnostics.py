@@ -735,7 +735,7 @@ def _per_model_design(cfg: Config, exp) -> list[Finding]:
     from mmctl.core.controller import cost_weights, design
     from mmctl.core.ism import left_inverse, projected_dynamics
     from mmctl.core.models import MultiModel
-    from mmctl.core.riccati import CareError, care_of_model
+    from mmctl.core.riccati import care_of_model
     from mmctl.errors import DesignError
 
     c = cfg.cfg
@@ -760,7 +760,9 @@ def _per_model_design(cfg: Config, exp) -> list[Finding]:
             with warnings.catch_warnings(), np.errstate(all="ignore"):
                 warnings.simplefilter("ignore", RuntimeWarning)
                 care_of_model(Abar[0], B, Qbar[0], S[0], st.R[a], a + 1, sliding)
-        except CareError as exc:
+        except DesignError as exc:
+            if getattr(exc, "code", None) != "care":
+                raise
             out.append(Finding("care", key, f"expected model {a + 1} with a stabilising CARE "
                                f"solution for {exc.what}, got none{exc.detail}", "error"))
             continue

@@ -29,33 +29,34 @@ def care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, S: np.ndarray, R: np.ndarr
     return P
 
 
-class CareError(DesignError):
-    """No stabilising CARE solution for one model: ``model`` (1-based), ``what`` (its
-    prediction dynamics, as messages name it) and ``detail`` (the modes B does not reach or Q
-    does not see, :func:`mmctl.core.modes.care_failure_detail`; else the solver's reason)."""
-
-    code = "care"
-
-    def __init__(self, model: int, what: str, detail: str) -> None:
-        self.model = model
-        self.what = what
-        self.detail = detail
-        super().__init__(f"model {model}: no stabilising solution of the continuous-time "
-                         f"Riccati equation for {what}{detail} [care]")
+def care_error(model: int, what: str, detail: str) -> DesignError:
+    """The :class:`~mmctl.errors.DesignError` of a model without a stabilising CARE solution,
+    with ``code = "care"``, ``model`` (1-based), ``what`` (its prediction dynamics, as
+    messages name it) and ``detail`` (the modes B does not reach or Q does not see,
+    :func:`mmctl.core.modes.care_failure_detail`; else the solver's reason). A plain
+    DesignError, so that statuses keep reading ``DesignError: ...``."""
+    exc = DesignError(f"model {model}: no stabilising solution of the continuous-time "
+                      f"Riccati equation for {what}{detail} [care]")
+    exc.code = "care"
+    exc.model = model
+    exc.what = what
+    exc.detail = detail
+    return exc
 
 
 def care_of_model(A: np.ndarray, B: np.ndarray, Q: np.ndarray, S: np.ndarray, R: np.ndarray,
                   model: int, sliding: bool) -> np.ndarray:
     """:func:`care` for the prediction dynamics A of model ``model`` (1-based; ``sliding``:
-    A is Abar^alpha of (8)); on failure a :class:`CareError` that names the model and the
-    modes (the error ``mmctl run`` prints and the finding ``mmctl validate`` prints)."""
+    A is Abar^alpha of (8)); on failure a DesignError that names the model and the
+    modes, :func:`care_error` (the error ``mmctl run`` prints and the finding ``mmctl
+    validate`` prints)."""
     try:
         with np.errstate(all="ignore"):
             return care(A, B, Q, S, R)
     except (DesignError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
         what = design_dynamics_name(model, sliding)
         detail = care_failure_detail(A, B, Q, model, what) or f" ({exc})"
-        raise CareError(model, what, detail) from exc
+        raise care_error(model, what, detail) from exc
 
 
 def care_residual(
