@@ -324,7 +324,8 @@ class ISMCfg(CoreSection):
         "the section is a config error naming `ism`."))
     gain: NonNeg | None = Field(default=None, description=(
         "The gain of beta(x) = min(gain ||x|| + offset, beta_max) in the ISM law (5)-(6); "
-        "Proposition 2 asks for at least ||B+|| max||A^a|| + gamma (finding `ism-gain`)."))
+        "Proposition 2 asks for at least max||B+ A^a|| + gamma, the bound its proof uses (at "
+        "most the paper's ||B+|| max||A^a|| + gamma; finding `ism-gain`)."))
     offset: NonNeg | None = Field(default=None, description=(
         "The offset of beta(x); at least delta for the reaching condition near x = 0."))
     beta_max: NonNeg | None = Field(default=None, description=(

@@ -64,9 +64,10 @@ FINDING_DETAILS: dict[str, tuple[str, str]] = {
              "mode B cannot reach (named, PBH test) or Q does not see"),
     "dare": ("`plant.A[i]`", "the DARE of model i+1's discretised cost"),
     "design": ("`plant.A[i]` or `mpc`", "the message is the design's"),
-    "ism-gain": ("`ism.gain`", ""),
-    "ism-offset": ("`ism.offset`", "δ = `disturbance.delta`: the reaching condition fails "
-                                   "near x = 0"),
+    "ism-gain": ("`ism.gain`", "the bound the proof uses; ≤ the paper's ‖B⁺‖·max‖A^α‖ + γ, "
+                               "which the message also gives"),
+    "ism-offset": ("`ism.offset` (`ism.beta_max`)", "δ = `disturbance.delta`: the reaching "
+                   "condition fails near x = 0 (equality is no warning: s(0) = 0 is kept)"),
     "ism-beta-max-x0": ("`ism.beta_max`", "the message gives the ‖x‖ range where Proposition 2 "
                                           "holds and whether x0 is in it"),
     "ism-beta-max-phi": ("`ism.beta_max`", "β̄ ≤ max(δ, sampled sup‖φ‖)"),
@@ -84,6 +85,10 @@ FINDING_DETAILS: dict[str, tuple[str, str]] = {
     "u0-outside-u": ("`mpc.u0_bounds`", ""),
     "same-dynamics": ("`plant.A`", "every prediction model (Ā^α, or A^α without ISM)"),
     "x0-outside-box": ("`mpc.x_bounds[i]`", "model i+1's state box"),
+    "x0-unrecoverable": ("`x0`", "for the model active at t = 0: |wᵀx0| ≥ what the inputs can "
+                         "push the mode back with / Re λ (A^α with U0 without ISM; with it Ā^α "
+                         "with U0, and A^α with u0 + u1); `info` shows every model's regions; "
+                         "paper-notes.md"),
 }
 
 
