@@ -438,7 +438,8 @@ def sweep(
     """Run a parameter study: the grid product of the -p lists (and/or a sweep file), times
     --seeds.
 
-    Exit code 0 when every run is ok, 1 when any is degraded, diverged, failed or not run.
+    Exit code 0 when every run is ok, 1 when any is degraded, diverged, failed or not run
+    (docs/status.md); 2 for bad input, among it --seeds on a config without a random element.
     """
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.errors import ConfigError
@@ -476,6 +477,8 @@ def sweep(
         grid = add_seeds(grid, seed_list)
     if not grid and random is None:
         raise ConfigError("-p", "at least one -p KEY=V1,V2, --seeds or a --sweep-file", None)
+    if seed_list is not None:
+        _require_random_element(base_cfg, grid, random, len(seed_list))
     spec = build_sweep(base, grid, random)
     if dry_run:
         for r in spec.runs:
@@ -506,9 +509,29 @@ def sweep(
     typer.echo(f"sweep written to {res.out}: {len(res.rows) - len(bad)} ok, {len(bad)} not ok "
                f"({res.ran} run now, {res.skipped} already done{damaged})")
     for r in bad[:10]:
-        typer.echo(f"  {r['name']}: {r['status']}")
+        why = f" ({r['why'].replace(',', ', ')})" if r.get("why") else ""
+        typer.echo(f"  {r['name']}: {r['status']}{why}")
     if bad:
         raise typer.Exit(1)
+
+
+def _require_random_element(base_cfg, grid: dict, random: dict | None, k: int) -> None:
+    """--seeds on a config whose runs draw nothing from the seed is refused (exit 2): the K
+    runs would be identical. A swept key inside (or above) a random element's section
+    (disturbance.noise, switching.random, plant.mismatch) may add one, so it counts."""
+    from mmctl.config import Config
+    from mmctl.errors import ConfigError
+
+    if base_cfg.random_elements():
+        return
+    keys = [*grid, *((random or {}).get("params") or {})]
+    for key in keys:
+        for rk in Config.RANDOM_KEYS:
+            if key == rk or key.startswith(rk + ".") or rk.startswith(key + "."):
+                return
+    raise ConfigError("--seeds", "a configuration with a random element (disturbance.noise, "
+                      "switching.random or plant.mismatch) drawn from the seed",
+                      f"none in {base_cfg.name}: the {k} runs would be identical")
 
 
 @app.command()

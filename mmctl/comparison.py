@@ -10,8 +10,10 @@ metrics table, ``compare.csv`` and ``compare.md``:
 * max violation of the active model's state box and of every model's box (the intersection);
 * max |s_i| (only with an ISM; s is not a sliding variable without one), final ||x||;
 * max violation of the input box U by u = u0 + u1 (over every fine step);
-* status: ``ok``, ``degraded`` (failed or fallback samples, u left U, the sliding mode lost:
-  the run's summary.json lists the warnings), ``diverged at t = ...`` or ``failed: ...``;
+* final ||x|| / ||x0|| and the settling time (to simulation.regulation.settle ||x0||);
+* status: ``ok``, ``degraded``, ``diverged at t = ...`` or ``failed: ...``, and ``why``: the
+  warning codes that made it not ok (docs/status.md: failed or fallback samples, u left U,
+  the sliding mode lost, the state left its box, the state not regulated);
 * time per sample (the controller's mean wall time per MPC sample) and the sample statuses.
 """
 
@@ -25,15 +27,16 @@ from typing import Any
 from mmctl.config import CONTROLLER_KINDS, set_path, uses_ism, validate
 from mmctl.errors import ConfigError
 from mmctl.metrics import RUN_METRICS
-from mmctl.sweeps import has_results
+from mmctl.sweeps import SAMPLE_STATUSES, has_results
 
 # (column, header, format) of the metrics table
 COLUMNS = (
     ("controller", "controller", "{}"),
     ("status", "status", "{}"),
+    ("why", "why", "{}"),
     *((m.name, m.label, m.fmt) for m in RUN_METRICS if m.label is not None),
     ("time_per_sample_ms", "time per sample [ms]", "{:.2f}"),
-    ("samples", "samples (solved/softened/fallback/failed)", "{}"),
+    ("samples", "samples (solved/softened/retried/fallback/failed)", "{}"),
 )
 SIGNALS = ("x", "u0", "u", "s", "J")
 PLANT_SIGNALS = ("h", "q")
@@ -85,7 +88,8 @@ def run_compare(base: dict, kinds: list[str], out: Path, config_path: str, *, wo
 def table_row(sweep_row: dict) -> dict[str, Any]:
     """One row of the metrics table from a sweep row (which carries the run's summary)."""
     kind = sweep_row["controller.kind"]
-    row: dict[str, Any] = {"controller": kind, "status": sweep_row["status"], "dir": sweep_row["dir"]}
+    row: dict[str, Any] = {"controller": kind, "status": sweep_row["status"],
+                           "why": sweep_row.get("why", ""), "dir": sweep_row["dir"]}
     if not has_results(sweep_row["status"]):
         return row
     for m in RUN_METRICS:
@@ -93,9 +97,8 @@ def table_row(sweep_row: dict) -> dict[str, Any]:
             row[m.name] = sweep_row.get(m.name)
     tps = sweep_row.get("time_per_sample")
     row["time_per_sample_ms"] = None if tps in (None, "") else 1e3 * tps
-    row["samples"] = "/".join(str(sweep_row.get(k, 0)) for k in ("solved", "softened", "fallback",
-                                                                   "failed"))
-    if not uses_ism(kind):
+    row["samples"] = "/".join(str(sweep_row.get(k, 0)) for k in SAMPLE_STATUSES)
+    if not uses_ism(kind) or row.get("max_abs_s") in (None, ""):  # no ISM: no sliding variable
         row["max_abs_s"] = "n/a"
     return row
 

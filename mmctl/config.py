@@ -39,7 +39,13 @@ from pydantic import (
 from mmctl.core.disturbance import parse_expression
 from mmctl.core.ism import ISMLaw
 from mmctl.core.models import Dimensions, FourTankParameters, OperatingPoint
-from mmctl.core.settings import CostDiscretization, MPCSettings, SimulationSettings, Terminal
+from mmctl.core.settings import (
+    CostDiscretization,
+    MPCSettings,
+    RegulationSettings,
+    SimulationSettings,
+    Terminal,
+)
 from mmctl.core.uncertainty import (
     MAX_SWITCHES,
     Mismatch,
@@ -305,18 +311,36 @@ class MPCCfg(CoreSection):
 
 
 _SIM = core_defaults(SimulationSettings)
+_REG = core_defaults(RegulationSettings)
+
+
+class RegulationCfg(CoreSection):
+    """What counts as regulating (docs/status.md): a :class:`RegulationSettings`."""
+
+    core: ClassVar[type] = RegulationSettings
+
+    fraction: Positive = _REG["fraction"]
+    settle: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = _REG["settle"]
+    box_tol: NonNeg = _REG["box_tol"]
 
 
 class SimulationCfg(CoreSection):
     """The closed-loop simulation: a :class:`SimulationSettings`."""
 
     core: ClassVar[type] = SimulationSettings
-    derived: ClassVar[dict[str, str]] = {"Ts": "mpc.Ts"}
+    derived: ClassVar[dict[str, str]] = {"Ts": "mpc.Ts",
+                                         "regulation": "simulation.regulation (RegulationCfg)"}
 
     duration: Positive
     step: Positive
     record_every: Int = Field(default=_SIM["record_every"], ge=1, le=MAX_FINE_STEPS)
     divergence_bound: Positive = _SIM["divergence_bound"]
+    regulation: RegulationCfg = Field(default_factory=RegulationCfg)
+
+    def to_core(self, **values: Any) -> Any:
+        """The :class:`SimulationSettings`; ``regulation`` from its own section unless given."""
+        values.setdefault("regulation", self.regulation.to_core())
+        return super().to_core(**values)
 
 
 ControllerKind = Literal["ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax",

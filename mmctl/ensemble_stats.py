@@ -60,10 +60,11 @@ def swept_keys(header: Sequence[str]) -> list[str]:
 
 
 def metric_columns(header: Sequence[str]) -> list[str]:
-    """The metric columns of summary.csv: those after ``status``, but ``warnings``."""
+    """The metric columns of summary.csv: those after ``status``, but ``warnings`` and
+    ``why`` (text)."""
     cols = list(header)
     start = cols.index("status") + 1 if "status" in cols else len(cols)
-    return [c for c in cols[start:] if c != "warnings"]
+    return [c for c in cols[start:] if c not in ("warnings", "why")]
 
 
 def default_by(keys: Sequence[str]) -> list[str]:

@@ -17,6 +17,16 @@ def _norm(x) -> float:
     return float(np.linalg.norm(x))
 
 
+def _ratio(r: SimulationResult) -> float | None:
+    """||x(T)|| / ||x0|| (None when x0 = 0)."""
+    return _norm(r.x_final) / r.norm_x0 if r.norm_x0 > 0 else None
+
+
+def _max_abs_s(r: SimulationResult) -> float | None:
+    """max |s_i|: only with an ISM (without one s is no sliding variable: None)."""
+    return r.max_abs_s if r.extra.get("ism", True) else None
+
+
 @dataclass(frozen=True)
 class Metric:
     """One metric of a run.
@@ -43,8 +53,13 @@ RUN_METRICS: tuple[Metric, ...] = (
            lambda r: r.max_violation, "max violation", "{:.3g}", "max state violation", ".2e"),
     Metric("max_state_violation_all_models", "max violation of every model's box (intersection)",
            lambda r: r.max_violation_all, "max violation (all boxes)", "{:.3g}"),
-    Metric("max_abs_s", "max |s_i| over every fine step", lambda r: r.max_abs_s,
-           "max abs(s)", "{:.3g}", "max |s|", ".2e"),
+    Metric("max_state_excess", "max over every fine step of the active model's box violation "
+           "beyond x0's own violation of that box (per component; 0: never further out)",
+           lambda r: r.max_box_excess),
+    Metric("state_excess_at", "time (s) of that maximum (None: x never went further out)",
+           lambda r: r.box_excess_at),
+    Metric("max_abs_s", "max |s_i| over every fine step (None without an ISM: no sliding "
+           "variable)", _max_abs_s, "max abs(s)", "{:.3g}", "max |s|", ".2e"),
     Metric("max_input_violation", "max violation of the input box U by u = u0 + u1",
            lambda r: r.max_input_violation, "max input violation", "{:.3g}",
            "max input violation", ".2e"),
@@ -55,6 +70,11 @@ RUN_METRICS: tuple[Metric, ...] = (
     Metric("final_norm_x", "||x|| at the end of the run",
            lambda r: _norm(r.x_final), "final norm(x)", "{:.3g}",
            "final |x|", ".3e"),
+    Metric("final_to_initial", "||x(T)|| / ||x0|| (None when x0 = 0)", _ratio,
+           "final/initial", "{:.3g}", "final/initial", ".3g"),
+    Metric("settling_time", "first time (s) after which ||x|| <= simulation.regulation.settle "
+           "||x0|| up to the end, over every fine step (None: not settled, or x0 = 0)",
+           lambda r: r.settling_time, "settling time [s]", "{:.4g}"),
     Metric("sliding_mode_lost_at", "time (s) the sliding mode was lost (None: never)",
            lambda r: r.sliding_lost_at),
     Metric("max_norm_phi", "max ||phi||_2 of the applied matched disturbance over every fine "

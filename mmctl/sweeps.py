@@ -33,9 +33,10 @@ from mmctl.errors import ConfigError, MmctlError, RunError
 from mmctl.metrics import RUN_METRICS
 from mmctl.sweepspec import RunSpec, SweepSpec, format_value
 
+SAMPLE_STATUSES = ("solved", "softened", "retried", "fallback", "failed")  # controller.STATUSES
 METRICS = (
     *(m.name for m in RUN_METRICS),
-    "samples", "solved", "softened", "fallback", "failed", "fine_steps", "wall_time", "time_per_sample",
+    "samples", *SAMPLE_STATUSES, "fine_steps", "wall_time", "time_per_sample",
     "time_per_fine_step",
 )
 TIMING = ("wall_time", "time_per_sample", "time_per_fine_step")
@@ -621,10 +622,25 @@ def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
     counts = s.get("status_counts", {})
     done = has_results(row["status"])
     for m in METRICS:
-        v = counts.get(m) if m in ("solved", "softened", "fallback", "failed") else s.get(m)
+        v = counts.get(m) if m in SAMPLE_STATUSES else s.get(m)
         row[m] = "" if v is None or not done else v
     row["warnings"] = " ".join(w.get("code", "") for w in s.get("warnings") or []) if done else ""
+    row["why"] = ",".join(why_not_ok(summary)) if done else ""
     return row
+
+
+def why_not_ok(summary: dict | None) -> list[str]:
+    """The warning codes that made a run not ``ok`` (summary.csv's and compare's ``why``):
+    summary.json's ``status_reasons``, or for a summary written before it existed the same
+    rule (:func:`mmctl.rundir.status_reasons`) applied to its warnings."""
+    from mmctl.rundir import status_reasons
+
+    s = summary or {}
+    reasons = s.get("status_reasons")
+    if isinstance(reasons, list):
+        return [str(r) for r in reasons]
+    warnings = s.get("warnings")
+    return status_reasons(str(s.get("status", "")), warnings if isinstance(warnings, list) else [])
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:

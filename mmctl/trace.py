@@ -95,7 +95,7 @@ MPC_SIGNALS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "gap": (("t",), "1", "duality gap certificate of mu° (relative)"),
     "mu_iterations": (("t",), "1", "iterations of the mu° solver"),
     "mu_converged": (("t",), "1", "1 if mu° met its certificate within its cap, else 0"),
-    "status": (("t",), "", "sample status: solved, softened, fallback or failed"),
+    "status": (("t",), "", "sample status: solved, softened, retried, fallback or failed"),
     "slack": (("t",), "{x}", "largest state-constraint slack"),
     "iterations": (("t",), "1", "QP iterations"),
     "rung": (("t",), "", "rung of the fallback ladder that gave the move: '' (none), "

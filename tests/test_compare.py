@@ -110,8 +110,9 @@ def test_every_controller_kind_runs_through_the_real_compare_cli(config, tmp_pat
     assert [r["controller"] for r in rows] == list(CONTROLLER_KINDS)
     for r in rows:
         assert r["status"] == "ok", r
-        solved, softened, fallback, failed = map(int, r["samples"].split("/"))
-        assert solved + softened == 3 and fallback == failed == 0, r  # t = 0, 15, 30 s
+        solved, softened, retried, fallback, failed = map(int, r["samples"].split("/"))
+        assert solved + softened + retried == 3 and fallback == failed == 0, r  # t = 0, 15, 30 s
+        assert r["why"] == ""
         assert float(r["time_per_sample_ms"]) > 0
         s = json.loads((out / r["dir"] / "summary.json").read_text())
         assert s["controller"] == r["controller"]

@@ -79,7 +79,10 @@ def test_ok_run_exits_0_and_warns_about_softened_samples(tmp_path, paper_raw):
     res, s = cli_run(tmp_path, short_paper(paper_raw, 45.0, 0.005))
     assert res.exit_code == 0, res.output
     assert s["status"] == "ok"
-    assert codes(s) == ["samples_softened"]  # x0 violates the boxes of models 3 and 4
+    # x0 violates the boxes of models 3 and 4; the printed phi (sup 0.2515) exceeds the
+    # paper's delta = 0.24, so Assumption A2 does not hold (docs/paper-notes.md): both warn only
+    assert codes(s) == ["samples_softened", "assumption_a2_violated"]
+    assert s["status_reasons"] == [] and s["max_state_excess"] == 0.0
     assert s["failed_samples"] == 0 and s["fallback_samples"] == 0
     assert s["max_input_violation"] == 0.0 and s["sliding_mode_lost_at"] is None
     assert "warning: samples_softened:" in res.output
@@ -158,7 +161,9 @@ def test_interrupted_summary_has_a_warning(tmp_path, monkeypatch):
 def test_assess_each_code():
     base = dict(status="complete", diverged_at=None, samples=10, max_abs_s=0.0,
                 max_input_violation=0.0, sliding_lost_at=None,
-                status_counts={"solved": 10, "softened": 0, "fallback": 0, "failed": 0})
+                status_counts={"solved": 10, "softened": 0, "fallback": 0, "failed": 0},
+                max_box_excess=0.0, box_excess_at=None, max_violation=0.0,
+                x_final=np.array([0.1]), norm_x0=1.0, a2_margin=-1.0, max_norm_phi=0.0)
 
     def status(**kw):
         r = SimpleNamespace(**(base | kw))

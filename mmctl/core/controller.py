@@ -30,7 +30,8 @@ from mmctl.core.riccati import care, dare
 from mmctl.core.settings import MPCSettings
 from mmctl.errors import DesignError
 
-STATUSES = ("solved", "softened", "fallback", "failed")
+# every sample status (status_counts and the run line list them in this order; docs/status.md)
+STATUSES = ("solved", "softened", "retried", "fallback", "failed")
 
 
 @dataclass(frozen=True)
@@ -154,9 +155,10 @@ class ControllerStep:
         V(mu°), its duality gap certificate and iteration count.
     status
         ``solved`` (QP solved, every slack <= slack_tol), ``softened`` (QP solved with state
-        constraints relaxed), ``fallback`` (the first solve failed; a rung of the ladder gave
-        the move: a retried solve or the shifted previous plan) or ``failed`` (no plan: the
-        last input is held).
+        constraints relaxed), ``retried`` (the first solve failed and the retry, the first rung
+        of the ladder, solved: a plan as good as a solved one; its slack is in ``slack``),
+        ``fallback`` (both solves failed; the shifted previous plan gave the move) or
+        ``failed`` (no plan: the last input is held).
     rung
         Which rung of the fallback ladder gave the move: "" (none needed), "retry",
         "shifted_plan" or "hold".
@@ -303,7 +305,7 @@ class MinMaxMPC:
             U = np.clip(sol.x[: self.nu], cons.u_lower, cons.u_upper)
             eps = sol.x[self.nu :]
             slack = float(eps.max()) if eps.size else 0.0
-            status = "fallback" if rung else ("softened" if slack > st.slack_tol else "solved")
+            status = "retried" if rung else ("softened" if slack > st.slack_tol else "solved")
             self._plan_age = 0
         else:
             U, rung = self._fallback_plan()

@@ -130,7 +130,7 @@ class ExactMinMaxMPC(MinMaxMPC):
             z = np.asarray(sol.z, dtype=float)[self._n_lin :].reshape(N, nu + 2)
             mu = np.clip(z[:, 0] + z[:, -1], 0.0, None)
             mu = mu / mu.sum() if mu.sum() > 0 else np.full(N, 1.0 / N)
-            step_status = "fallback" if rung else ("softened" if slack > st.slack_tol else "solved")
+            step_status = "retried" if rung else ("softened" if slack > st.slack_tol else "solved")
             self._plan_age = 0
             value = float(xs[-1]) * sigma**2
         else:

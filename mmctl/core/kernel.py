@@ -58,6 +58,8 @@ class Limits(NamedTuple):
     uhi: np.ndarray
     slim: float  # max |s_i| above which the sliding mode counts as lost
     bound: float  # divergence bound on |x_k|
+    v0: np.ndarray  # (N, n) how far x0 itself is outside each model's box (>= 0)
+    settle2: float  # (settle ||x0||)^2: settling_time's threshold on ||x||^2
 
 
 class DisturbanceArgs(NamedTuple):
@@ -108,15 +110,18 @@ def empty_buffers(rows: int, n: int, m: int, ne: int, nd: int) -> Buffers:
 
 # the entries of the metric accumulator ``acc`` (float64 array of length N_ACC)
 (ACC_ISE, ACC_MAX_S, ACC_VIOL, ACC_VIOL_ALL, ACC_EFFORT, ACC_EFFORT_U0, ACC_UVIOL, ACC_LOST,
- ACC_PHI_SUP, ACC_A2, ACC_CLIPPED) = range(11)
-N_ACC = 11
+ ACC_PHI_SUP, ACC_A2, ACC_CLIPPED, ACC_EXCESS, ACC_EXCESS_T, ACC_OUT_T) = range(14)
+N_ACC = 14
 
 
 def new_accumulator() -> np.ndarray:
-    """``acc`` before the first step: zeros, no step lost (-1), A2 margin -inf."""
+    """``acc`` before the first step: zeros, no step lost (-1), A2 margin -inf, no box excess
+    (time -1), no step above the settling threshold (time -1)."""
     acc = np.zeros(N_ACC)
     acc[ACC_LOST] = -1.0
     acc[ACC_A2] = -np.inf
+    acc[ACC_EXCESS_T] = -1.0
+    acc[ACC_OUT_T] = -1.0
     return acc
 
 
@@ -143,7 +148,11 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     ``slim`` (sliding mode lost; checked only when the maximum grows), left as it is when it
     was set before this call (>= 0) or no step exceeds it (-1); acc[ACC_PHI_SUP] = max
     ||phi||^2 of the applied phi, acc[ACC_A2] = max of ||phi|| - (gamma ||x|| + delta) (Assumption A2
-    holds at every step iff it is <= 0), acc[ACC_CLIPPED] += 1 per step whose phi was clipped.
+    holds at every step iff it is <= 0), acc[ACC_CLIPPED] += 1 per step whose phi was clipped,
+    acc[ACC_EXCESS] = max over components of the active model's box violation beyond x0's own
+    (x_k outside [lo, hi] of model alpha by more than ``lim.v0[alpha, k]``) and
+    acc[ACC_EXCESS_T] the time of that maximum (-1: none above 0), acc[ACC_OUT_T] = the time
+    of the last step whose ||x||^2 exceeds ``lim.settle2`` (-1: none).
 
     Returns -1, or the index of the first step whose state is not finite or exceeds
     ``lim.bound`` in absolute value (the loop stops there, before recording that step).
@@ -171,6 +180,8 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     uhi = lim.uhi
     slim = lim.slim
     bound = lim.bound
+    v0 = lim.v0
+    settle2 = lim.settle2
     ops = dist.ops
     consts = dist.consts
     phi_prog = dist.phi_prog
@@ -202,6 +213,9 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     ppmax = acc[ACC_PHI_SUP]  # max ||phi||^2 (sqrt is monotone: its root is max ||phi||)
     a2max = acc[ACC_A2]
     clipped = acc[ACC_CLIPPED]
+    excess = acc[ACC_EXCESS]
+    excess_t = acc[ACC_EXCESS_T]
+    out_t = acc[ACC_OUT_T]
     r = 0
     countdown = j0  # steps until the next recorded one
     stop = -1
@@ -225,10 +239,15 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
             viol = max(xk - hi[a, k], lo[a, k] - xk)
             if viol > vmax:
                 vmax = viol
+            if viol - v0[a, k] > excess:
+                excess = viol - v0[a, k]
+                excess_t = t[j]
             viol = max(xk - hi_all[k], lo_all[k] - xk)
             if viol > vmax_all:
                 vmax_all = viol
         ise += xx * tau
+        if xx > settle2:
+            out_t = t[j]
         # the matched disturbance of the step: expression (precomputed or run here) + noise,
         # clipped onto ||phi|| <= gamma ||x|| + delta when asked (Assumption A2)
         pp = 0.0
@@ -315,6 +334,9 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
         a2max = phisup - delta
     acc[ACC_A2] = a2max
     acc[ACC_CLIPPED] = clipped
+    acc[ACC_EXCESS] = excess
+    acc[ACC_EXCESS_T] = excess_t
+    acc[ACC_OUT_T] = out_t
     return stop
 
 

@@ -256,7 +256,7 @@ class MultistageMPC(MinMaxMPC):
             P = self.plans(v)
             eps = np.zeros(cons.lower.shape) if inside else out.eps  # the QP's slacks
             slack = float(eps.max()) if eps.size else 0.0
-            status = "fallback" if rung else ("softened" if slack > st.slack_tol else "solved")
+            status = "retried" if rung else ("softened" if slack > st.slack_tol else "solved")
             self._plan_age = 0
             U = mu @ P  # the plan recorded (and shifted by the fallback): mu-weighted
             U[: self._ks] = v[: self._ks]  # exactly the shared moves

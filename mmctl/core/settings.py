@@ -88,17 +88,43 @@ class MPCSettings:
 
 
 @dataclass(frozen=True)
+class RegulationSettings:
+    """What counts as regulating, for the run status and the regulation metrics
+    (docs/status.md); the configuration's ``simulation.regulation`` keys.
+
+    Attributes
+    ----------
+    fraction
+        The run is ``not_regulated`` (status ``degraded``) when ||x(T)|| > fraction ||x0||
+        at the end of the run.
+    settle
+        ``settling_time`` is the first time after which ||x|| stays at or below
+        settle ||x0|| up to the end of the run (checked at every fine step).
+    box_tol
+        The state leaves its box (``state_constraints_violated``, status ``degraded``) when,
+        at some fine step, a component is outside the active model's box by more than this
+        (state units) beyond what x0 itself violated that model's box by.
+    """
+
+    fraction: float = 0.5
+    settle: float = 0.05
+    box_tol: float = 1e-6
+
+
+@dataclass(frozen=True)
 class SimulationSettings:
     """Duration (s), fine step tau_i (s), recording stride and sampling time Ts (s).
 
     The one definition of these settings: the configuration's ``simulation:`` keys of the same
-    names take their defaults from here (Ts is the MPC's)."""
+    names take their defaults from here (Ts is the MPC's; ``regulation`` is the section
+    ``simulation.regulation``)."""
 
     duration: float
     step: float
     Ts: float
     record_every: int = 1
     divergence_bound: float = 1e6
+    regulation: RegulationSettings = RegulationSettings()
 
     @property
     def steps_per_sample(self) -> int:

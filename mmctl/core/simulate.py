@@ -35,9 +35,12 @@ from mmctl.core.kernel import (
     ACC_CLIPPED,
     ACC_EFFORT,
     ACC_EFFORT_U0,
+    ACC_EXCESS,
+    ACC_EXCESS_T,
     ACC_ISE,
     ACC_LOST,
     ACC_MAX_S,
+    ACC_OUT_T,
     ACC_PHI_SUP,
     ACC_UVIOL,
     ACC_VIOL,
@@ -119,6 +122,14 @@ class SimulationResult:
     max_norm_phi: float = 0.0  # max ||phi|| of the applied phi over every fine step
     a2_margin: float = -np.inf  # max of ||phi|| - (gamma ||x|| + delta) over every fine step
     clipped_steps: int = 0  # fine steps whose phi was clipped to the A2 bound
+    # beyond x0's own violation: max over every fine step of how far x is outside the active
+    # model's box (per component, less what x0 violated that box by), and when (None: never)
+    max_box_excess: float = 0.0
+    box_excess_at: float | None = None
+    # the first time after which ||x|| <= settle ||x0|| up to the end (every fine step and
+    # the final state; None: not settled, or x0 = 0); ||x0||
+    settling_time: float | None = None
+    norm_x0: float = 0.0
     extra: dict = field(default_factory=dict)
 
 
@@ -146,7 +157,13 @@ def simulate(
     """Run the closed loop and stream the trace to ``recorder``.
 
     ``x_lower``/``x_upper`` (N, n) are only used for the violation metrics: ``max_violation``
-    against the box of the active model, ``max_violation_all`` against every model's box.
+    against the box of the active model, ``max_violation_all`` against every model's box,
+    ``max_box_excess`` against the active model's box beyond what x0 itself violated it by
+    (``box_excess_at``: when). ``settling_time``: the first time after which ||x|| stays at or
+    below ``settings.regulation.settle`` ||x0|| to the end, over every fine step (the state
+    at the start of each step, and the final state): the recorded rows may skip steps
+    (``record_every``) and the samples every Ts would miss an excursion between them, so the
+    kernel keeps the time of the last step above the threshold.
     ``stop`` is polled before every sample; when it returns a reason, :class:`Interrupted` is
     raised there, so that the recorder is never interrupted half-way through a write.
     ``plant``: simulate this nonlinear four-tank process (or any
@@ -185,6 +202,10 @@ def simulate(
     lo = np.ascontiguousarray(x_lower, dtype=float)
     hi = np.ascontiguousarray(x_upper, dtype=float)
     div_bound = float(settings.divergence_bound)
+    # how far x0 itself is outside each model's box, per component (0 inside)
+    v0 = np.ascontiguousarray(np.maximum(np.maximum(x0 - hi, lo - x0), 0.0))
+    norm_x0 = float(np.linalg.norm(x0))
+    settle = settings.regulation.settle * norm_x0
     lim = Limits(
         lo=lo, hi=hi,
         lo_all=np.ascontiguousarray(lo.max(axis=0)),  # the intersection of all boxes
@@ -192,6 +213,7 @@ def simulate(
         ulo=np.full(m, -np.inf) if u_lower is None else np.ascontiguousarray(u_lower, dtype=float),
         uhi=np.full(m, np.inf) if u_upper is None else np.ascontiguousarray(u_upper, dtype=float),
         slim=float(sliding_loss_threshold(ism, tau)), bound=div_bound,
+        v0=v0, settle2=settle * settle if norm_x0 > 0 else np.inf,
     )
     iargs = ISMArgs(np.ascontiguousarray(ism.Bplus, dtype=float), x0, float(ism.gain),
                     float(ism.offset), float(ism.beta_max), bool(ism.enabled))
@@ -285,6 +307,9 @@ def simulate(
             break
     if status == "complete" and not np.all(np.abs(x) <= div_bound):  # the state after the last step
         status, diverged_at = "diverged", total * tau
+    settling = None
+    if status == "complete" and norm_x0 > 0 and float(x @ x) <= settle * settle:
+        settling = 0.0 if acc[ACC_OUT_T] < 0 else float(acc[ACC_OUT_T]) + tau
     return SimulationResult(
         x_final=x, ise=float(acc[ACC_ISE]), input_effort=float(acc[ACC_EFFORT]),
         input_effort_u0=float(acc[ACC_EFFORT_U0]), max_abs_s=float(acc[ACC_MAX_S]),
@@ -294,8 +319,10 @@ def simulate(
         controller_time=ctrl_time, fine_time=fine_time, status=status, diverged_at=diverged_at,
         max_input_violation=float(acc[ACC_UVIOL]), sliding_lost_at=lost_at,
         max_norm_phi=float(np.sqrt(acc[ACC_PHI_SUP])), a2_margin=float(acc[ACC_A2]),
-        clipped_steps=int(acc[ACC_CLIPPED]),
-        extra={"kernel": kernel_name, "jit_time": jit_time},
+        clipped_steps=int(acc[ACC_CLIPPED]), max_box_excess=float(acc[ACC_EXCESS]),
+        box_excess_at=float(acc[ACC_EXCESS_T]) if acc[ACC_EXCESS_T] >= 0 else None,
+        settling_time=settling, norm_x0=norm_x0,
+        extra={"kernel": kernel_name, "jit_time": jit_time, "ism": bool(ism.enabled)},
     )
 
 
