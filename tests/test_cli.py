@@ -86,7 +86,11 @@ def test_set_overrides(tmp_path, small_paper):
     res = runner.invoke(app, ["run", str(small_paper), "--out", str(out), "--no-plots",
                               "--set", "mpc.Np=3", "--set", "ism.enabled=false",
                               "-s", "switching.models=[2, 2, 2, 2, 2]"])
-    assert res.exit_code == 0, res.output
+    # without the ISM the paper's disturbance pushes the state out of model 2's box (x0 is
+    # inside it): a true state_constraints_violated, so degraded (docs/status.md)
+    assert res.exit_code == 4, res.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status_reasons"] == ["state_constraints_violated"]
     cfg = yaml.safe_load((out / "config.yaml").read_text())
     assert cfg["mpc"]["Np"] == 3 and cfg["ism"]["enabled"] is False
     with h5py.File(out / "traces.h5") as f:
