@@ -439,7 +439,8 @@ def sweep(
     --seeds.
 
     Exit code 0 when every run is ok, 1 when any is degraded, diverged, failed or not run
-    (docs/status.md); 2 for bad input, among it --seeds on a config without a random element.
+    (docs/status.md); 2 for bad input. --seeds on a config without a random element warns
+    (its runs are identical).
     """
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.errors import ConfigError
@@ -477,8 +478,6 @@ def sweep(
         grid = add_seeds(grid, seed_list)
     if not grid and random is None:
         raise ConfigError("-p", "at least one -p KEY=V1,V2, --seeds or a --sweep-file", None)
-    if seed_list is not None:
-        _require_random_element(base_cfg, grid, random, len(seed_list))
     spec = build_sweep(base, grid, random)
     if dry_run:
         for r in spec.runs:
@@ -486,6 +485,8 @@ def sweep(
             typer.echo(f"{r.index:4d}  {r.run_id}  {r.name}{note}")
         typer.echo(f"{len(spec.runs)} runs, fingerprint {spec.fingerprint}")
         return
+    if seed_list is not None:  # (after the checks of the sweep, before any run)
+        _warn_without_random_element(base_cfg, grid, random, len(seed_list))
     if out is None:
         from mmctl.rundir import fresh_run_dir
 
@@ -515,12 +516,12 @@ def sweep(
         raise typer.Exit(1)
 
 
-def _require_random_element(base_cfg, grid: dict, random: dict | None, k: int) -> None:
-    """--seeds on a config whose runs draw nothing from the seed is refused (exit 2): the K
-    runs would be identical. A swept key inside (or above) a random element's section
-    (disturbance.noise, switching.random, plant.mismatch) may add one, so it counts."""
+def _warn_without_random_element(base_cfg, grid: dict, random: dict | None, k: int) -> None:
+    """--seeds on a config whose runs draw nothing from the seed: one warning line (stderr),
+    the K runs of each grid point are identical (docs/status.md). A swept key inside (or
+    above) a random element's section (disturbance.noise, switching.random, plant.mismatch)
+    may add one, so it counts as one."""
     from mmctl.config import Config
-    from mmctl.errors import ConfigError
 
     if base_cfg.random_elements():
         return
@@ -529,9 +530,9 @@ def _require_random_element(base_cfg, grid: dict, random: dict | None, k: int) -
         for rk in Config.RANDOM_KEYS:
             if key == rk or key.startswith(rk + ".") or rk.startswith(key + "."):
                 return
-    raise ConfigError("--seeds", "a configuration with a random element (disturbance.noise, "
-                      "switching.random or plant.mismatch) drawn from the seed",
-                      f"none in {base_cfg.name}: the {k} runs would be identical")
+    typer.echo(f"mmctl: warning: --seeds: {base_cfg.name} has no random element "
+               "(disturbance.noise, switching.random or plant.mismatch) drawn from the seed: "
+               f"the {k} runs of each grid point are identical", err=True)
 
 
 @app.command()

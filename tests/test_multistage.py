@@ -292,7 +292,7 @@ def test_the_fallback_ladder_of_the_scenario_mpc(paper_raw, monkeypatch, cost):
 
     monkeypatch.setattr(ms, "solve_qp", fail_first)
     s = ctrl.step(x0)
-    assert s.status == "fallback" and s.rung == "retry" and calls
+    assert s.status == "retried" and s.rung == "retry" and calls
     assert np.allclose(s.u0, first.u0, atol=1e-6)
 
     def fail(qp, settings, sparse=False):

@@ -45,9 +45,10 @@ def test_solver_failure_forced_by_a_setting_is_retried(paper_raw):
     # "unconstrained"); every sample that calls it fails at 1 iteration and is retried
     solver = [s.qp_status != "unconstrained" for _, _, s in rec.samples]
     assert solver[0]  # x0 violates two boxes: the QP is needed
-    assert all(s == (("fallback", "retry") if used else ("solved", ""))
+    # a retry that solved is `retried` (issue 18), not `fallback`
+    assert all(s == (("retried", "retry") if used else ("solved", ""))
                for s, used in zip(st, solver, strict=True))
-    assert res.status_counts["fallback"] == sum(solver)
+    assert res.status_counts["retried"] == sum(solver) and res.status_counts["fallback"] == 0
     # the retried solves are real solves: same moves as an unconstrained-iteration run
     _, rec_ok, _ = simulate(short_paper(paper_raw, 60.0, 0.01))
     for (_, _, a), (_, _, b) in zip(rec.samples, rec_ok.samples, strict=True):
@@ -96,7 +97,7 @@ def test_infeasible_hard_constraints_are_handled(paper_raw):
     assert first.qp_status == "primal_infeasible"
     assert (first.status, first.rung) == ("failed", "hold")
     assert res.status == "complete"
-    assert all(s.status in ("solved", "fallback", "failed") for _, _, s in rec.samples)
+    assert all(s.status in ("solved", "retried", "fallback", "failed") for _, _, s in rec.samples)
 
 
 @pytest.mark.parametrize(("expr", "bound"), [("log(t - 1)", 1e6), ("exp(t)", 1e3)])

@@ -319,33 +319,36 @@ def test_compare_exits_1_and_says_why(tmp_path):
 
 
 # ------------------------------------------------------------------ item 9: --seeds
-def test_seeds_without_a_random_element_is_exit_2(tmp_path):
-    res = runner.invoke(app, ["sweep", str(write(tmp_path, TINY)), "-o", str(tmp_path / "s"),
-                              "--seeds", "3", "--dry-run"])
-    assert res.exit_code == 2, res.output
-    line = res.output.strip().splitlines()[-1]
-    assert line.startswith("mmctl: config error: --seeds") and "identical" in line
-    assert not (tmp_path / "s").exists()
+def test_seeds_without_a_random_element_warns(tmp_path):
+    """The K runs would be identical: a warning line (the sweep still runs: ensembles of a
+    deterministic config are allowed, e.g. to time the runs)."""
+    d = copy.deepcopy(TINY)
+    d["simulation"]["duration"] = 0.4
+    res = runner.invoke(app, ["sweep", str(write(tmp_path, d)), "-o", str(tmp_path / "s"),
+                              "--seeds", "2", "--no-plots"])
+    assert res.exit_code in (0, 1), res.output  # (0.4 s: not regulated yet, not ok)
+    warn = [ln for ln in res.output.splitlines() if ln.startswith("mmctl: warning: --seeds")]
+    assert len(warn) == 1 and "identical" in warn[0] and "2 runs" in warn[0]
+    res = runner.invoke(app, ["sweep", str(write(tmp_path, d)), "-o", str(tmp_path / "t"),
+                              "-p", "mpc.Np=3,4", "--no-plots"])
+    assert "warning: --seeds" not in res.output  # no --seeds: no warning
 
 
-@pytest.mark.parametrize("extra", [
-    {},  # the base has noise
-    {"-p": "disturbance.noise.std=0.01,0.02"},
+@pytest.mark.parametrize(("noise", "grid", "warns"), [
+    (False, {}, True),
+    (True, {}, False),  # the base has noise
+    (False, {"disturbance.noise.std": [0.01]}, False),  # a swept key inside a random element
+    (False, {"plant.mismatch.relative": [0.01]}, False),
+    (False, {"disturbance": [{}]}, False),  # a section above one
+    (False, {"mpc.Np": [3, 4]}, True),
 ])
-def test_seeds_with_a_random_element_run(tmp_path, extra):
+def test_which_seeded_sweeps_warn(capsys, noise, grid, warns):
+    from mmctl.cli import _warn_without_random_element
+
     d = copy.deepcopy(TINY)
     d["seed"] = 0
-    d["disturbance"]["noise"] = {"kind": "white", "std": 0.01, "clip_to_delta": True}
-    args = [x for kv in extra.items() for x in kv]
-    res = runner.invoke(app, ["sweep", str(write(tmp_path, d)), "-o", str(tmp_path / "s"),
-                              "--seeds", "2", "--dry-run", *args])
-    assert res.exit_code == 0, res.output
-
-
-def test_seeds_with_a_swept_random_element_is_accepted(tmp_path):
-    d = copy.deepcopy(TINY)
-    d["seed"] = 0
-    res = runner.invoke(app, ["sweep", str(write(tmp_path, d)), "-o", str(tmp_path / "s"),
-                              "--seeds", "2", "--dry-run", "-p",
-                              "plant.mismatch.relative=0.01,0.02"])
-    assert res.exit_code == 0, res.output
+    if noise:
+        d["disturbance"]["noise"] = {"kind": "white", "std": 0.01, "clip_to_delta": True}
+    _warn_without_random_element(validate(d), grid, None, 4)
+    err = capsys.readouterr().err
+    assert ("the 4 runs of each grid point are identical" in err) == warns, err
