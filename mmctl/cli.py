@@ -442,7 +442,9 @@ def sweep(
     """Run a parameter study: the grid product of the -p lists (and/or a sweep file), times
     --seeds.
 
-    Exit code 0 when every run is ok, 1 when any is degraded, diverged, failed or not run.
+    Exit code 0 when every run is ok, 1 when any is degraded, diverged, failed or not run
+    (docs/status.md); 2 for bad input. --seeds on a config without a random element warns
+    (its runs are identical).
     """
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.errors import ConfigError
@@ -487,6 +489,8 @@ def sweep(
             typer.echo(f"{r.index:4d}  {r.run_id}  {r.name}{note}")
         typer.echo(f"{len(spec.runs)} runs, fingerprint {spec.fingerprint}")
         return
+    if seed_list is not None:  # (after the checks of the sweep, before any run)
+        _warn_without_random_element(base_cfg, grid, random, len(seed_list))
     if out is None:
         from mmctl.rundir import fresh_run_dir
 
@@ -510,9 +514,29 @@ def sweep(
     typer.echo(f"sweep written to {res.out}: {len(res.rows) - len(bad)} ok, {len(bad)} not ok "
                f"({res.ran} run now, {res.skipped} already done{damaged})")
     for r in bad[:10]:
-        typer.echo(f"  {r['name']}: {r['status']}")
+        why = f" ({r['why'].replace(',', ', ')})" if r.get("why") else ""
+        typer.echo(f"  {r['name']}: {r['status']}{why}")
     if bad:
         raise typer.Exit(1)
+
+
+def _warn_without_random_element(base_cfg, grid: dict, random: dict | None, k: int) -> None:
+    """--seeds on a config whose runs draw nothing from the seed: one warning line (stderr),
+    the K runs of each grid point are identical (docs/status.md). A swept key inside (or
+    above) a random element's section (disturbance.noise, switching.random, plant.mismatch)
+    may add one, so it counts as one."""
+    from mmctl.config import Config
+
+    if base_cfg.random_elements():
+        return
+    keys = [*grid, *((random or {}).get("params") or {})]
+    for key in keys:
+        for rk in Config.RANDOM_KEYS:
+            if key == rk or key.startswith(rk + ".") or rk.startswith(key + "."):
+                return
+    typer.echo(f"mmctl: warning: --seeds: {base_cfg.name} has no random element "
+               "(disturbance.noise, switching.random or plant.mismatch) drawn from the seed: "
+               f"the {k} runs of each grid point are identical", err=True)
 
 
 @app.command()

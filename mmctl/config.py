@@ -39,7 +39,13 @@ from pydantic import (
 from mmctl.core.disturbance import parse_expression
 from mmctl.core.ism import ISMLaw
 from mmctl.core.models import Dimensions, FourTankParameters, OperatingPoint
-from mmctl.core.settings import CostDiscretization, MPCSettings, SimulationSettings, Terminal
+from mmctl.core.settings import (
+    CostDiscretization,
+    MPCSettings,
+    RegulationSettings,
+    SimulationSettings,
+    Terminal,
+)
 from mmctl.core.uncertainty import (
     MAX_SWITCHES,
     Mismatch,
@@ -419,13 +425,33 @@ class MPCCfg(CoreSection):
 
 
 _SIM = core_defaults(SimulationSettings)
+_REG = core_defaults(RegulationSettings)
+
+
+class RegulationCfg(CoreSection):
+    """What counts as regulating (docs/status.md): a :class:`RegulationSettings`."""
+
+    core: ClassVar[type] = RegulationSettings
+
+    fraction: Positive = Field(default=_REG["fraction"], description=(
+        "A finished run whose ||x(T)|| exceeds fraction * ||x0|| is `degraded` "
+        "(`not_regulated`)."))
+    settle: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = Field(
+        default=_REG["settle"], description=(
+            "The metric `settling_time` is the first time after which ||x|| stays at most "
+            "settle * ||x0|| (checked at every fine step)."))
+    box_tol: NonNeg = Field(default=_REG["box_tol"], description=(
+        "A state beyond its active model's box by more than this (in state units), beyond "
+        "x0's own violation of that box, makes the run `degraded` "
+        "(`state_constraints_violated`)."))
 
 
 class SimulationCfg(CoreSection):
     """The closed-loop simulation: a :class:`SimulationSettings`."""
 
     core: ClassVar[type] = SimulationSettings
-    derived: ClassVar[dict[str, str]] = {"Ts": "mpc.Ts"}
+    derived: ClassVar[dict[str, str]] = {"Ts": "mpc.Ts",
+                                         "regulation": "simulation.regulation (RegulationCfg)"}
 
     duration: Positive = Field(description="Length of the simulation (s).")
     step: Positive = Field(description=(
@@ -435,6 +461,14 @@ class SimulationCfg(CoreSection):
     divergence_bound: Positive = Field(default=_SIM["divergence_bound"], description=(
         "A state or input that is not finite or exceeds this stops the run with status "
         "`diverged` (the trace up to that point is kept)."))
+    regulation: RegulationCfg = Field(default_factory=RegulationCfg, description=(
+        "When a finished run is not `ok`: the state must end within `fraction` of |x0| and "
+        "stay within `box_tol` of its box beyond x0's own violation (docs/status.md)."))
+
+    def to_core(self, **values: Any) -> Any:
+        """The :class:`SimulationSettings`; ``regulation`` from its own section unless given."""
+        values.setdefault("regulation", self.regulation.to_core())
+        return super().to_core(**values)
 
 
 ControllerKind = Literal["ism_minmax", "ism_minmax_full", "ism_minmax_exact", "minmax",
