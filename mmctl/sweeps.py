@@ -31,7 +31,7 @@ import yaml
 from mmctl.ensemble_stats import has_results
 from mmctl.errors import ConfigError, MmctlError, RunError
 from mmctl.metrics import RUN_METRICS
-from mmctl.sweepspec import RunSpec, SweepSpec, format_value
+from mmctl.sweepspec import RunSpec, SweepChangedError, SweepSpec, format_value, grow
 
 METRICS = (
     *(m.name for m in RUN_METRICS),
@@ -614,7 +614,9 @@ def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
     elif summary.get("status") in ("ok", "degraded"):
         row["status"] = summary["status"]
     elif summary.get("status") == "diverged":
-        row["status"] = f"diverged at t = {summary.get('diverged_at')}"
+        t = summary.get("diverged_at")
+        row["status"] = f"diverged at t = {t:g}" if isinstance(t, (int, float)) else \
+            f"diverged at t = {t}"
     else:
         row["status"] = f"failed: {summary.get('error', 'unknown error')}"
     s = summary or {}
@@ -727,10 +729,19 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
             raise RunError(f"{out} already holds a sweep: add --resume to complete it, or choose "
                            "another --out")
         old = read_sweep_yaml(sweep_file)
-        if old.get("fingerprint") != spec.fingerprint:
-            raise RunError(f"the sweep definition changed since {out} was started (fingerprint "
-                           f"{old.get('fingerprint')} there, {spec.fingerprint} now): --resume "
-                           "only completes the same sweep; choose another --out")
+        if old.get("fingerprint") == spec.fingerprint:
+            # the same sweep: its runs keep the folders sweep.yaml lists (a grown sweep's
+            # are not all those build_sweep names)
+            with contextlib.suppress(SweepChangedError):
+                spec = grow(spec, old)
+        else:
+            try:  # a sweep that only grows (more seeds, more values) keeps its runs
+                spec = grow(spec, old)
+            except SweepChangedError as exc:
+                raise RunError(f"the sweep definition changed since {out} was started (fingerprint "
+                               f"{old.get('fingerprint')} there, {spec.fingerprint} now: {exc}): "
+                               "--resume only completes the same sweep or grows it (adds runs, "
+                               "keeps every run's resolved config); choose another --out") from None
     elif out.exists() and any(p.name not in (".locks", ".logs") for p in out.iterdir()):
         raise RunError(f"{out} exists, is not empty and holds no sweep.yaml: choose another --out")
     created = [p for p in (out, out / ".locks") if not p.exists()]
@@ -962,3 +973,38 @@ def load_rows(sweep_dir: Path) -> list[dict]:
             raise ConfigError(str(path), f"{len(header)} cells in every row", f"{len(cells)} in line {line}")
         out.append(dict(zip(header, cells, strict=True)))
     return out
+
+
+def load_sweeps(sweep_dirs: list[Path]) -> tuple[list[dict], bool]:
+    """The summary.csv rows of several sweep folders merged
+    (:func:`mmctl.ensemble_stats.merge_rows`: a column ``sweep`` names each run's folder, by
+    its name, or by the path given when two names are the same; ``dir`` is the run folder's
+    absolute path), and whether the folders were swept over the same base config (their
+    sweep.yaml ``base``: a grown ensemble split across folders is one ensemble).
+
+    Raises
+    ------
+    ConfigError
+        On ``SWEEP_DIR`` for a folder given twice, or one without a readable summary.csv.
+    """
+    from mmctl.ensemble_stats import merge_rows
+
+    dirs = [Path(d) for d in sweep_dirs]
+    seen: set[Path] = set()
+    for d in dirs:
+        if d.resolve() in seen:
+            raise ConfigError("SWEEP_DIR", "distinct sweep folders", str(d))
+        seen.add(d.resolve())
+    names = [d.resolve().name for d in dirs]
+    labels = [n if names.count(n) == 1 else str(d) for n, d in zip(names, dirs, strict=True)]
+    tables = []
+    bases = []
+    for label, d in zip(labels, dirs, strict=True):
+        rows = [{**r, "dir": str(d.absolute() / r.get("dir", ""))} for r in load_rows(d)]
+        tables.append((label, rows))
+        try:
+            bases.append(read_sweep_yaml(d / "sweep.yaml").get("base"))
+        except RunError:
+            bases.append(None)
+    same = bases[0] is not None and all(b == bases[0] for b in bases)
+    return merge_rows(tables), same

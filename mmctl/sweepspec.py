@@ -24,7 +24,7 @@ import itertools
 import json
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -375,6 +375,35 @@ def format_value(v: Any) -> str:
     return text.removesuffix("...").strip()
 
 
+SHORT_DIGITS = 4  # the fewest significant digits of a float in a run's name
+
+
+def _short(v: Any, digits: int) -> str:
+    """``v`` as :func:`format_value` writes it, but every float with ``digits`` significant
+    digits (``%g``): ``6.779554061750642`` -> ``6.78`` at 3 or 4 digits."""
+    if isinstance(v, (float, np.floating)) and not isinstance(v, bool):
+        return format(float(v), f".{digits}g")
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_short(x, digits) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k}: {_short(x, digits)}" for k, x in v.items()) + "}"
+    return format_value(v)
+
+
+def short_names(values: list[Any]) -> dict[str, str]:
+    """The text of each value of one swept key in run names: :func:`format_value` -> the
+    shortest ``%g`` form (at least :data:`SHORT_DIGITS` significant digits, at most 17) that
+    keeps the key's distinct values distinct; the full form when none does (``1`` and
+    ``1.0``). Values without floats keep their full form."""
+    full = list(dict.fromkeys(format_value(v) for v in values))
+    by_full = {format_value(v): v for v in values}
+    for digits in range(SHORT_DIGITS, 18):
+        texts = {f: _short(by_full[f], digits) for f in full}
+        if len(set(texts.values())) == len(full):
+            return texts
+    return {f: f for f in full}
+
+
 def config_hash(raw: dict) -> str:
     blob = json.dumps(_plain(raw), sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
@@ -398,6 +427,9 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
         if grid else [{}]
     draws = draw_samples(random) if random else [{}]
     spec = SweepSpec(base=base, grid=grid, random=random)
+    names = {k: short_names(list(v)) for k, v in grid.items()}
+    for k in (random["params"] if random else {}):
+        names[k] = short_names([d[k] for d in draws])
     seen: dict[str, int] = {}
     for i, (p, d) in enumerate(itertools.product(points, draws)):
         ov = {**p, **d}
@@ -410,7 +442,7 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
         except MmctlError as exc:
             resolved, error = raw, f"invalid config: {exc}"
         rid = config_hash(resolved)
-        name = ",".join(f"{k}={format_value(v)}" for k, v in ov.items()) or "base"
+        name = ",".join(f"{k}={names[k][format_value(v)]}" for k, v in ov.items()) or "base"
         if rid in seen:
             raise ConfigError("-p", "runs with different resolved configs (two runs are identical: "
                               f"{name} and run {seen[rid]})", None)
@@ -422,6 +454,51 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
                    sort_keys=True, default=str).encode()
     ).hexdigest()[:16]
     return spec
+
+
+class SweepChangedError(ValueError):
+    """A sweep folder's runs are not all runs of the new definition (:func:`grow`)."""
+
+
+def grow(spec: SweepSpec, old: dict) -> SweepSpec:
+    """``spec`` resuming the sweep recorded in ``old`` (its sweep.yaml) whose definition
+    differs: accepted when it only adds runs, i.e. every recorded run (its id, the hash of its
+    resolved config) is a run of ``spec`` (``--seeds 41`` on a 40-seed sweep, one more value
+    of a grid key, ...). The recorded runs keep their folders (the run index in a folder's
+    name may then differ from the run's index); a new run whose folder name is taken by a
+    recorded one gets 4 more digits of its id.
+
+    Raises
+    ------
+    SweepChangedError
+        When a recorded run is not in ``spec`` (a value or a seed removed, the base or an
+        override changed), or ``old`` does not list its runs as sweep.yaml does.
+    """
+    runs = old.get("runs")
+    if not isinstance(runs, list) or not all(
+            isinstance(r, dict) and isinstance(r.get("id"), str) and isinstance(r.get("dir"), str)
+            for r in runs):
+        raise SweepChangedError("its sweep.yaml does not list its runs (id, dir)")
+    ids = {r.run_id for r in spec.runs}
+    gone = [r for r in runs if r["id"] not in ids]
+    if gone:
+        raise SweepChangedError(f"{len(gone)} of its {len(runs)} runs are not runs of the new "
+                           f"definition (first: {gone[0].get('name', gone[0]['id'])})")
+    dirs = {r["id"]: r["dir"] for r in runs}
+    bad = [d for d in dirs.values() if d in ("", ".", "..") or "/" in d or "\\" in d or "\0" in d]
+    if bad or len(set(dirs.values())) != len(runs):
+        raise SweepChangedError(f"its sweep.yaml lists run folders that are not distinct folder "
+                           f"names ({(bad or ['a repeated one'])[0]!r})")
+    used = set(dirs.values())
+    out = []
+    for r in spec.runs:
+        if r.run_id in dirs:
+            out.append(replace(r, dirname=dirs[r.run_id]))
+            continue
+        d = r.dirname if r.dirname not in used else f"{r.dirname}-{r.run_id[8:12]}"
+        used.add(d)
+        out.append(replace(r, dirname=d))
+    return SweepSpec(spec.base, spec.grid, spec.random, out, spec.fingerprint)
 
 
 def _safe(name: str) -> str:

@@ -100,7 +100,8 @@ def test_resume_verifies_the_seed(tmp_path):
     assert "1 run now, 1 already done; 1 damaged, rerun" in res.stdout
     assert "seed = 9, the sweep 5" in res.stderr
     assert yaml.safe_load((run0 / "config.yaml").read_text())["seed"] == 5
-    res = subprocess.run([*cmd[:5], "--seeds", "5:8", *cmd[7:], "--resume"], capture_output=True,
+    # seed 5 left out: not a growth (5:8, one more seed, is: tests/test_failure_figures.py)
+    res = subprocess.run([*cmd[:5], "--seeds", "6:8", *cmd[7:], "--resume"], capture_output=True,
                          text=True, check=False)
     assert res.returncode == 2 and "definition changed" in res.stderr
 
