@@ -186,6 +186,10 @@ class Bands:
         (3, G) the 5, 50, 95 % quantiles over the runs of ||x|| and of max_i |s_i|.
     u0
         (3, G, m) the same of each u0 component.
+    u0_lower, u0_upper
+        (m,) the group's own box U0 of the MPC input (that of its first run; None when its
+        trace does not record it): with the ISM off, U0 is U, with it on, U shrunk by
+        beta_max.
     """
 
     label: str
@@ -194,13 +198,16 @@ class Bands:
     norm_x: np.ndarray
     u0: np.ndarray
     s: np.ndarray
+    u0_lower: np.ndarray | None = None
+    u0_upper: np.ndarray | None = None
 
 
 @dataclass
 class Ensemble:
     """The bands of every group of a sweep on one time grid ``t``, and what the figure shows
-    besides (the U0 box, the units); ``skipped``: (run, why) of the runs with results that
-    could not be drawn (a missing or unreadable trace)."""
+    besides (the U0 box of the first run, each group's in :class:`Bands`, the units);
+    ``skipped``: (run, why) of the runs with results that could not be drawn (a missing or
+    unreadable trace)."""
 
     t: np.ndarray
     groups: list[Bands]
@@ -273,18 +280,21 @@ def read_ensemble(sweep_dir: str | Path, rows: Sequence[dict], by: Sequence[str]
             skipped.append((d, f"{i['m']} inputs, not {m} as the first run"))
             del info[d]
     grid = common_grid((i["span"] for i in info.values()), points)
+
+    def vector(i: dict, name: str) -> np.ndarray | None:
+        v = i.get(name)
+        return None if v is None else np.asarray(v, dtype=float).ravel()
+
     groups = []
     for g in group_rows([r for r in rows if r.get("dir") in info], keys):
         runs = [resample(iter_blocks(sweep_dir / r["dir"] / "traces.h5", KEYS, block_rows), grid)
                 for r in g.rows]
         nx = np.stack([r.norm_x for r in runs])
+        own = info[g.rows[0]["dir"]]
         groups.append(Bands(g.label, len(runs), np.isfinite(nx).sum(axis=0), quantile_bands(nx),
                             quantile_bands(np.stack([r.u0 for r in runs])),
-                            quantile_bands(np.stack([r.s for r in runs]))))
+                            quantile_bands(np.stack([r.s for r in runs])),
+                            vector(own, "u0_lower"), vector(own, "u0_upper")))
 
-    def vector(name: str) -> np.ndarray | None:
-        v = first.get(name)
-        return None if v is None else np.asarray(v, dtype=float).ravel()
-
-    return Ensemble(grid, groups, keys, m, vector("u0_lower"), vector("u0_upper"),
+    return Ensemble(grid, groups, keys, m, vector(first, "u0_lower"), vector(first, "u0_upper"),
                     str(first.get("state_unit", "")), str(first.get("input_unit", "")), skipped)

@@ -385,46 +385,107 @@ def save_figures(trace: Trace, out: str | Path, figures=FIGURES, formats=("png",
     return written
 
 
-def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -> Figure:
-    """A metric of summary.csv against a swept key, one line per value of ``hue``."""
+# how metric_plot marks a run of each status class (mmctl.ensemble_stats.status_class)
+STATUS_MARKERS = {"ok": ("o", True), "degraded": ("D", False), "diverged": ("X", True),
+                  "failed": ("v", False), "not_run": ("v", False)}
 
-    def num(v: str) -> float:
+
+def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None,
+                ok_only: bool = False) -> Figure:
+    """A metric of summary.csv against a swept key, one line per value of ``hue``.
+
+    Every run is drawn, the runs that are not ``ok`` too (they show where a method breaks):
+    the marker says the status (filled circle ``ok``, open diamond ``degraded``, cross
+    ``diverged``, open triangle at the bottom edge ``failed`` / ``not run``), with a legend
+    entry per status and its count; a run without a value of ``metric`` (a failed run, an
+    empty cell) is drawn at the bottom edge with its status's marker. ``ok_only``: only the
+    ``ok`` runs (the title counts the others)."""
+    from matplotlib.lines import Line2D
+
+    from mmctl.ensemble_stats import status_class
+
+    def num(v: str | None) -> float:
         try:
-            return float(v)
-        except ValueError:
+            return float(v)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
             return float("nan")
 
-    ok = [r for r in rows if r.get("status") == "ok"]
+    shown = [r for r in rows if not ok_only or r.get("status") == "ok"]
     groups: dict[str, list[dict]] = {}
-    for r in ok:
+    for r in shown:
         groups.setdefault(r.get(hue, "") if hue else "", []).append(r)
     fig, ax = _subplots(figsize=(7, 4))
-    numeric_x = all(np.isfinite(num(r[x])) for r in ok)
-    cats = sorted({r[x] for r in ok}, key=lambda v: (num(v), v)) if not numeric_x else None
-    for label, rs in sorted(groups.items()):
+    numeric_x = all(np.isfinite(num(r[x])) for r in shown)
+    cats = sorted({r[x] for r in shown}, key=lambda v: (num(v), v)) if not numeric_x else None
+    from matplotlib import rcParams
+
+    colors = rcParams["axes.prop_cycle"].by_key()["color"]
+    counts: dict[str, int] = {}
+    missing: dict[str, int] = {}
+    for k, (label, rs) in enumerate(sorted(groups.items())):
+        c = colors[k % len(colors)]
         rs = sorted(rs, key=lambda r: (num(r[x]), r[x]))
-        xs = [num(r[x]) for r in rs] if numeric_x else [cats.index(r[x]) for r in rs]
-        ax.plot(xs, [num(r[metric]) for r in rs], "o-", label=f"{hue} = {label}" if hue else None)
+        xs = np.array([num(r[x]) for r in rs] if numeric_x else [cats.index(r[x]) for r in rs],
+                      dtype=float)
+        ys = np.array([num(r.get(metric)) for r in rs])
+        classes = [status_class(r.get("status", "")) for r in rs]
+        has = np.isfinite(ys)
+        ax.plot(xs[has], ys[has], "-", color=c, lw=1.2, label=f"{hue} = {label}" if hue else None)
+        for cls, (marker, filled) in STATUS_MARKERS.items():
+            sel = np.array([cl == cls for cl in classes], dtype=bool)
+            if not sel.any():
+                continue
+            counts[cls] = counts.get(cls, 0) + int(sel.sum())
+            kw = dict(marker=marker, ls="none", ms=7 if cls != "ok" else 5, mew=1.4,
+                      mec=c, mfc=c if filled else "none", zorder=3)
+            ax.plot(xs[sel & has], ys[sel & has], **kw)
+            if (sel & ~has).any():  # no value: on the bottom edge (x in data, y in axes)
+                missing[cls] = missing.get(cls, 0) + int((sel & ~has).sum())
+                ax.plot(xs[sel & ~has], np.full(int((sel & ~has).sum()), 0.02), clip_on=False,
+                        transform=ax.get_xaxis_transform(), **kw)
     if cats is not None:
         ax.set_xticks(range(len(cats)), cats)
-    ys = [num(r[metric]) for r in ok]
+    ys = [v for r in shown if np.isfinite(v := num(r.get(metric)))]
     if ys and all(y > 0 for y in ys) and max(ys) / min(ys) > 100:
         _log_y(ax)
     ax.set_xlabel(x)
     ax.set_ylabel(metric)
-    failed = len(rows) - len(ok)
-    ax.set_title(f"{metric} against {x}" + (f" ({failed} runs not ok, not shown)" if failed else ""))
-    if hue:
-        ax.legend(fontsize="small")
+    hidden = len(rows) - len(shown)
+    ax.set_title(f"{metric} against {x}" + (f" ({hidden} runs not ok, not shown)" if hidden else ""))
+    handles, labels = ax.get_legend_handles_labels()
+    if set(counts) - {"ok"}:  # a legend entry per status (markers in the neutral colour)
+        for cls, (marker, filled) in STATUS_MARKERS.items():
+            if cls not in counts:
+                continue
+            n = counts[cls]
+            handles.append(Line2D([], [], marker=marker, ls="none", ms=7, mew=1.4, color="0.25",
+                                  mfc="0.25" if filled else "none"))
+            k = missing.get(cls, 0)
+            note = "" if not k else "; no value: on the bottom edge" if k == n else \
+                f"; {k} without a value: on the bottom edge"
+            labels.append(f"{cls.replace('_', ' ')} ({n}{note})")
+    if handles:
+        ax.legend(handles, labels, fontsize="small")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
 
 
+def _same_box(a: tuple, b: tuple) -> bool:
+    """Whether two (lower, upper) boxes are the same (None, NaN and values compared as such)."""
+    for x, y in zip(a, b, strict=True):
+        if (x is None) != (y is None):
+            return False
+        if x is not None and not np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True):
+            return False
+    return True
+
+
 def ensemble_plot(ens: Ensemble) -> Figure:
     """The bands of an ensemble (:func:`mmctl.ensemble.read_ensemble`): per group the median
     (line) and the 5-95 % band over the runs (filled) of ||x(t)|| (log scale), of each u0
-    component (dashed red: U0) and of max_i |s_i(t)| (log scale), on the common grid."""
+    component (dashed: each group's own U0, one red line when they are all the same) and
+    of max_i |s_i(t)| (log scale), on the common grid."""
     m = ens.m
     panels = m + 2
     fig, axes = _subplots(panels, 1, figsize=(WIDTH, 1.6 * panels + 0.9), sharex=True)
@@ -450,10 +511,16 @@ def ensemble_plot(ens: Ensemble) -> Figure:
         data = data[np.isfinite(data) & (data > 0)]
         if data.size and data.max() > 100 * data.min():
             _log_y(ax, nonpositive="mask")
+    # each group's own U0 (with the ISM off, U0 is U): one red line when every group has the
+    # same box, else a line in each group's colour
+    boxes = [(g.u0_lower, g.u0_upper) for g in ens.groups]
+    same = all(_same_box(b, boxes[0]) for b in boxes)
     for j in range(m):
-        for b in (ens.u0_lower, ens.u0_upper):
-            if b is not None and j < len(b) and np.isfinite(b[j]):
-                axes[1 + j].axhline(b[j], color="r", ls="--", lw=0.9)
+        for k, (lower, upper) in enumerate(boxes[:1] if same else boxes):
+            for b in (lower, upper):
+                if b is not None and j < len(b) and np.isfinite(b[j]):
+                    axes[1 + j].axhline(b[j], color="r" if same else colors[k % len(colors)],
+                                        ls="--", lw=0.9 if same else 1.1)
         axes[1 + j].set_ylabel(sub("u", f"0,{j + 1}") + uu)
     axes[0].set_ylabel(f"‖x‖{xu}")
     axes[-1].set_ylabel("maxᵢ |sᵢ|")
@@ -472,8 +539,9 @@ def ensemble_plot(ens: Ensemble) -> Figure:
     fig.set_size_inches(w, h + 0.2 * legend_rows)
     _layout(fig, top=top)
     h = fig.get_size_inches()[1]
+    box = "dashed red: U₀" if same else "dashed: each group's U₀"
     fig.suptitle(f"Ensemble of {runs} run{'s' * (runs != 1)}: median (line) and 5-95 % band over "
-                 "the runs (dashed red: U₀)", y=1 - 0.08 / h, va="top", fontsize="large")
+                 f"the runs ({box})", y=1 - 0.08 / h, va="top", fontsize="large")
     fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=ncol,
                fontsize="small", frameon=False, bbox_to_anchor=(0.5, 1 - 0.36 / h))
     return fig
