@@ -205,8 +205,8 @@ def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path,
     return _csv(res.out / "summary.csv")
 
 
-def stats(sweep_dir: str | Path, by: list[str] | str | None = None,
-          write: bool = True) -> pandas.DataFrame | list[dict]:
+def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
+          write: bool = True, out: str | Path | None = None) -> pandas.DataFrame | list[dict]:
     """The statistics of an ensemble, as ``mmctl summarize SWEEP --stats``: summary.csv's runs
     grouped by ``by`` (swept keys; default: every swept key but ``seed``), per group and
     metric ``count, mean, std`` (ddof = 1), ``min, q05, q50, q95`` (numpy's linear
@@ -216,11 +216,15 @@ def stats(sweep_dir: str | Path, by: list[str] | str | None = None,
     Parameters
     ----------
     sweep_dir
-        A sweep folder (with summary.csv).
+        A sweep folder (with summary.csv), or a list of them: merged as by
+        :func:`sweep_rows` (a column ``sweep`` names each run's folder).
     by
         Grouping keys (a list, or comma-separated text).
     write
-        Also write ``stats.csv`` and ``stats.md`` in the sweep folder (as the command does).
+        Also write ``stats.csv`` and ``stats.md`` in the sweep folder (as the command does),
+        or in ``out``.
+    out
+        Where to write them (needed for several folders).
 
     Returns
     -------
@@ -233,15 +237,25 @@ def stats(sweep_dir: str | Path, by: list[str] | str | None = None,
         A folder without a readable summary.csv, or a ``by`` key that is not swept.
     """
     from mmctl.ensemble_stats import ensemble_stats, stats_markdown
-    from mmctl.sweeps import load_rows, write_csv, write_text
+    from mmctl.sweeps import write_csv, write_text
 
-    sweep_dir = Path(sweep_dir)
-    rows = ensemble_stats(load_rows(sweep_dir), by)
+    several = isinstance(sweep_dir, (list, tuple)) and len(sweep_dir) > 1
+    table, by = sweep_rows(sweep_dir, by)
+    rows = ensemble_stats(table, by)
     if write:
+        dest = Path(out) if out is not None else Path(
+            sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
+        if several and out is None:
+            from mmctl.errors import ConfigError
+
+            raise ConfigError("--out", "an output folder for the statistics of several sweep "
+                              "folders", None)
+        dest.mkdir(parents=True, exist_ok=True)
+        what = ", ".join(Path(d).resolve().name for d in sweep_dir) if several else \
+            dest.resolve().name
         if rows:
-            write_csv(sweep_dir / "stats.csv", rows)
-        write_text(sweep_dir / "stats.md", stats_markdown(rows, f"Ensemble statistics of "
-                                                          f"{sweep_dir.resolve().name}"))
+            write_csv(dest / "stats.csv", rows)
+        write_text(dest / "stats.md", stats_markdown(rows, f"Ensemble statistics of {what}"))
     try:
         import pandas as pd
     except ImportError:
@@ -249,17 +263,38 @@ def stats(sweep_dir: str | Path, by: list[str] | str | None = None,
     return pd.DataFrame(rows)
 
 
-def ensemble_bands(sweep_dir: str | Path, by: list[str] | str | None = None,
+def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
                    points: int = 1500) -> Ensemble:
     """The bands of ``mmctl plot SWEEP --ensemble`` (a :class:`mmctl.ensemble.Ensemble`):
     per group of runs (``by``, as in :func:`stats`), the 5/50/95 % quantiles over the runs
     of ||x||, u0 and max |s_i| on a common grid of ``points`` times, read from the traces in
     blocks; ``mmctl.plots.ensemble_plot(ens)`` draws them (see :mod:`mmctl.ensemble` for the
-    resampling)."""
+    resampling). A list of sweep folders is one ensemble (see :func:`sweep_rows`)."""
     from mmctl.ensemble import read_ensemble
-    from mmctl.sweeps import load_rows
 
-    return read_ensemble(Path(sweep_dir), load_rows(Path(sweep_dir)), by=by, points=points)
+    rows, by = sweep_rows(sweep_dir, by)
+    first = Path(sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
+    return read_ensemble(first, rows, by=by, points=points)
+
+
+def sweep_rows(sweep_dir: str | Path | list[str | Path],
+               by: list[str] | str | None = None) -> tuple[list[dict], list[str] | str | None]:
+    """(summary.csv's rows, the grouping keys) of a sweep folder, or of several merged
+    (:func:`mmctl.sweeps.load_sweeps`: a column ``sweep`` names each run's folder). The
+    folders of one ensemble (the same base config, sweep.yaml ``base``) are grouped as one
+    sweep; folders of different base configs are grouped by folder too (``by`` None: the
+    swept keys but ``seed``, and ``sweep``)."""
+    from mmctl.ensemble_stats import SWEEP_KEY, default_by, swept_keys
+    from mmctl.sweeps import load_rows, load_sweeps
+
+    if not isinstance(sweep_dir, (list, tuple)):
+        return load_rows(Path(sweep_dir)), by
+    if len(sweep_dir) == 1:
+        return load_rows(Path(sweep_dir[0])), by
+    rows, same = load_sweeps([Path(d) for d in sweep_dir])
+    if by is None and not same and rows:
+        by = [SWEEP_KEY, *default_by(swept_keys(list(rows[0])))]
+    return rows, by
 
 
 def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, workers: int = 1,

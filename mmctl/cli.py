@@ -553,24 +553,32 @@ def plot(
                         "group, the median and 5-95 % band over the runs of ||x||, u0 and "
                         "|s|.")] = False,
     by: ByOpt = None,
+    ok_only: Annotated[bool, typer.Option("--ok-only", help="With --x/--metric: draw only the "
+                       "runs that are ok (by default every run is drawn, its status marked).")] = False,
 ) -> None:
-    """Redraw figures from traces (no simulation), plot sweep metrics, draw an ensemble, or
-    compare runs."""
+    """Redraw figures from traces (no simulation), plot sweep metrics, draw an ensemble (of
+    one or several sweep folders, merged), or compare runs."""
     from mmctl.errors import ConfigError
 
     formats = _csv_list(format_, "--format", {"png", "pdf", "svg"}) or ["png"]
     if by is not None and not ensemble:
         raise ConfigError("--by", "--ensemble (it groups the runs of an ensemble)", by)
+    if ok_only and not (x or metric):
+        raise ConfigError("--ok-only", "--x and --metric (it filters a sweep's metric plot)",
+                          "--ok-only")
     if ensemble:
         others = [o for o, v in (("--compare", compare), ("--x", x), ("--metric", metric),
                                  ("--hue", hue), ("--fig", fig)) if v]
-        if others or len(paths) != 1:
-            raise ConfigError("--ensemble", "one sweep folder and none of --compare, --x, "
-                              "--metric, --hue, --fig", others[0] if others else len(paths))
+        if others:
+            raise ConfigError("--ensemble", "sweep folders and none of --compare, --x, "
+                              "--metric, --hue, --fig", others[0])
+        if len(paths) > 1 and out is None:
+            raise ConfigError("--out", "an output folder for the ensemble of several sweep "
+                              "folders", None)
         from mmctl.api import ensemble_bands
         from mmctl.plots import ensemble_plot, save
 
-        ens = ensemble_bands(paths[0], by=by)
+        ens = ensemble_bands(paths if len(paths) > 1 else paths[0], by=by)
         for name, why in ens.skipped:
             typer.echo(f"mmctl: note: {name} is not drawn ({why})", err=True)
         dest = out or paths[0]
@@ -604,7 +612,8 @@ def plot(
         dest = out or path
         dest.mkdir(parents=True, exist_ok=True)
         stem = f"{metric}_vs_{x}" + (f"_by_{hue}" if hue else "")
-        for p in save(metric_plot(rows, x, metric, hue), dest / stem.replace("/", "_"), formats):
+        for p in save(metric_plot(rows, x, metric, hue, ok_only=ok_only),
+                      dest / stem.replace("/", "_"), formats):
             typer.echo(str(p))
         return
     from mmctl.plots import FIGURES, save_figures
@@ -634,48 +643,106 @@ def _open_trace(path: Path):
         raise TraceError(f"PATH: {p} is not a readable mmctl trace ({reason})") from None
 
 
+# the columns of summarize's compact table after name, status and why: the metrics a reader
+# looks at first (those summary.csv has), then the swept keys
+# (and the regulation metrics: a column whose name starts with settling or holds ratio)
+KEY_METRICS = ("ise", "final_norm_x", "max_state_violation", "max_abs_s")
+
+
+def summary_columns(header: list[str], columns: str | None = None, all_: bool = False) -> list[str]:
+    """The columns ``summarize`` prints of a summary.csv with ``header``: ``--all`` every
+    column but ``dir``; ``--columns a,b`` those (each checked); by default a compact table:
+    ``sweep`` (merged folders), ``name``, ``status``, ``why`` (when summary.csv has it), the
+    :data:`KEY_METRICS` it has, the swept keys.
+
+    Raises
+    ------
+    ConfigError
+        On ``--columns`` for a column summary.csv does not have, or with ``--all``.
+    """
+    from mmctl.ensemble_stats import SWEEP_KEY, swept_keys
+    from mmctl.errors import ConfigError
+
+    if columns is not None:
+        if all_:
+            raise ConfigError("--columns", "either --columns or --all", "--all")
+        cols = _csv_list(columns, "--columns")
+        for c in cols:
+            if c not in header:
+                raise ConfigError("--columns", f"columns of summary.csv ({', '.join(header)})", c)
+        if not cols:
+            raise ConfigError("--columns", "a comma-separated list of columns", columns)
+        return list(dict.fromkeys(cols))
+    if all_:
+        return [c for c in header if c != "dir"]
+    keys = swept_keys(header)
+    lead = [c for c in (SWEEP_KEY, "name", "status", "why") if c in header]
+    metrics = [m for m in KEY_METRICS if m in header] + [
+        c for c in header[header.index("status") + 1 if "status" in header else len(header):]
+        if c.startswith("settling") or "ratio" in c]
+    return list(dict.fromkeys([*lead, *metrics, *(k for k in keys if k != SWEEP_KEY)]))
+
+
 @app.command()
 @_clean_errors
 def summarize(
-    sweep_dir: Annotated[Path, typer.Argument(help="Sweep folder.")],
+    sweep_dirs: Annotated[list[Path], typer.Argument(help="Sweep folder(s): several are merged "
+                          "into one table (a column sweep names each run's folder).")],
     sort: Annotated[str | None, typer.Option("--sort", help="Sort by this column.")] = None,
     only_changed: Annotated[bool, typer.Option("--only-changed", help="Hide columns that are "
                             "the same in every row.")] = False,
+    columns: Annotated[str | None, typer.Option("--columns", help="The columns to print "
+                       "(comma-separated summary.csv columns; default: name, status, why, the "
+                       "key metrics and the swept keys).")] = None,
+    all_: Annotated[bool, typer.Option("--all", help="Print every column of summary.csv.")] = False,
     stats: Annotated[bool, typer.Option("--stats", help="Write stats.csv and stats.md in the "
                      "sweep folder: per group (see --by) and metric count, mean, std, min, max, "
                      "5/50/95 % quantiles, and the fractions of runs per status.")] = False,
     by: ByOpt = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="With --stats: the folder of "
+                   "stats.csv and stats.md (default: the sweep folder; needed for several).")] = None,
 ) -> None:
-    """Print a sweep's summary.csv as a table, or (--stats) the statistics of an ensemble."""
+    """Print a sweep's summary.csv as a table (compact by default: --columns, --all), or
+    (--stats) the statistics of an ensemble. Several sweep folders are merged."""
     from rich.console import Console
     from rich.table import Table
 
     from mmctl.errors import ConfigError
-    from mmctl.sweeps import load_rows
 
     if by is not None and not stats:
         raise ConfigError("--by", "--stats (it groups the runs of an ensemble)", by)
+    if out is not None and not stats:
+        raise ConfigError("--out", "--stats (the run table is printed, not written)", str(out))
     if stats:
-        if sort or only_changed:
-            raise ConfigError("--stats", "no --sort or --only-changed (they shape the run table, "
-                              "which --stats does not print)", "--sort" if sort else "--only-changed")
+        bad = [o for o, v in (("--sort", sort), ("--only-changed", only_changed),
+                              ("--columns", columns), ("--all", all_)) if v]
+        if bad:
+            raise ConfigError("--stats", "no --sort, --only-changed, --columns or --all (they "
+                              "shape the run table, which --stats does not print)", bad[0])
         from mmctl.api import stats as ensemble_stats
 
-        if not len(ensemble_stats(sweep_dir, by=by, write=True)):
+        if len(sweep_dirs) > 1 and out is None:
+            raise ConfigError("--out", "an output folder for the statistics of several sweep "
+                              "folders", None)
+        dest = out or sweep_dirs[0]
+        if not len(ensemble_stats(sweep_dirs, by=by, write=True, out=out)):
             typer.echo("no runs")
             return
-        typer.echo((sweep_dir / "stats.md").read_text(encoding="utf-8"), nl=False)
-        typer.echo(str(sweep_dir / "stats.csv"))
-        typer.echo(str(sweep_dir / "stats.md"))
+        typer.echo((dest / "stats.md").read_text(encoding="utf-8"), nl=False)
+        typer.echo(str(dest / "stats.csv"))
+        typer.echo(str(dest / "stats.md"))
         return
-    rows = load_rows(sweep_dir)
+    from mmctl.api import sweep_rows
+
+    rows, _ = sweep_rows(sweep_dirs)
     if not rows:
         typer.echo("no runs")
         return
-    cols = [c for c in rows[0] if c != "dir"]
+    header = list(rows[0])
+    cols = summary_columns(header, columns, all_)
     if sort:
         if sort not in rows[0]:
-            raise ConfigError("--sort", f"a column of summary.csv ({', '.join(cols)})", sort)
+            raise ConfigError("--sort", f"a column of summary.csv ({', '.join(header)})", sort)
 
         def key(r: dict) -> tuple:
             try:
@@ -689,9 +756,17 @@ def summarize(
     table = Table(show_lines=False)
     for c in cols:
         table.add_column(c, overflow="fold")
-    for r in rows:
-        table.add_row(*[_fmt(r[c]) for c in cols])
-    Console(width=max(100, 14 * len(cols))).print(table)
+    cells = [[_fmt(r[c]) for c in cols] for r in rows]
+    for line in cells:
+        table.add_row(*line)
+    # a terminal: its width; a pipe or a file: as wide as the columns need (a cell folds
+    # beyond 120 characters)
+    console = Console()
+    if not console.is_terminal:
+        need = sum(min(max([len(c), *(len(line[i]) for line in cells)]), 120) + 3
+                   for i, c in enumerate(cols))
+        console = Console(width=max(80, need + 1))
+    console.print(table)
 
 
 def _fmt(v: str) -> str:

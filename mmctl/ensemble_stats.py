@@ -32,6 +32,7 @@ QUANTILES = (0.05, 0.5, 0.95)
 STAT_COLUMNS = ("count", "mean", "std", "min", "q05", "q50", "q95", "max")
 STATUS_CLASSES = ("ok", "degraded", "diverged", "failed", "not_run")
 FIXED = ("run_id", "name", "dir")  # summary.csv's first columns; the swept keys follow them
+SWEEP_KEY = "sweep"  # the column naming each run's sweep folder when several are merged
 
 
 def status_class(status: str) -> str:
@@ -67,8 +68,26 @@ def metric_columns(header: Sequence[str]) -> list[str]:
 
 
 def default_by(keys: Sequence[str]) -> list[str]:
-    """The grouping keys of an ensemble: every swept key but ``seed``."""
-    return [k for k in keys if k != SEED_KEY]
+    """The grouping keys of an ensemble: every swept key but ``seed`` (and but ``sweep``, the
+    folder of merged sweeps: :func:`merge_rows`)."""
+    return [k for k in keys if k not in (SEED_KEY, SWEEP_KEY)]
+
+
+def merge_rows(tables: Sequence[tuple[str, Sequence[dict]]]) -> list[dict]:
+    """The rows of several summary.csv tables (``(label, rows)`` per sweep folder) as one
+    table: a column ``sweep`` (the label) after ``dir``, so that it is a swept key
+    (``--by sweep``), then the union of the swept keys, ``status`` and the union of the other
+    columns, each in order of first appearance; a cell a table lacks is empty."""
+    heads = [list(rows[0]) if rows else [] for _, rows in tables]
+    swept = list(dict.fromkeys(k for h in heads for k in swept_keys(h) if k != SWEEP_KEY))
+    rest = list(dict.fromkeys(k for h in heads for k in h[h.index("status") + 1 if "status" in h
+                                                          else len(h):]))
+    cols = [*FIXED, SWEEP_KEY, *swept, "status", *rest]
+    out = []
+    for label, rows in tables:
+        for r in rows:
+            out.append({c: (label if c == SWEEP_KEY else str(r.get(c, ""))) for c in cols})
+    return out
 
 
 def check_by(by: Sequence[str] | str | None, keys: Sequence[str], option: str = "--by") -> list[str]:
