@@ -259,14 +259,23 @@ def fig1(trace: Trace) -> Figure:
         # disturbance; the zoom evaluates the configured expressions on a fine grid instead
         from mmctl.core.disturbance import Disturbance
 
+        # (in axes of its own below the panels: an inset would hide part of the record)
         tf = np.linspace(span[0], span[0] + 2.0, 2001)
         phf = Disturbance(exprs, phi.shape[1])(tf)
-        ins = ax.inset_axes([0.68, 0.2, 0.3, 0.72])
+        w, h = fig.get_size_inches()
+        zoom, room = 1.1, 0.95  # inches: the zoom's axes, the room above them (the phi
+        # panel's tick labels and x label, the zoom's title)
+        fig.set_size_inches(w, h + zoom + room)
+        _layout(fig, bottom=0.5 + zoom + room)
+        H = h + zoom + room
+        ins = fig.add_axes((0.9 / w, 0.5 / H, 1 - 1.1 / w, zoom / H))
         for j in range(phf.shape[1]):
             ins.plot(tf, phf[:, j], lw=0.8)
-        ins.text(0.02, 0.98, "first 2 s (from the config)", transform=ins.transAxes,
-                 fontsize="xx-small", va="top")
-        ins.tick_params(labelsize="xx-small")
+        ins.set_title("φₘ over the first 2 s, from the config (the record above is sampled every "
+                      "record_every fine steps)", fontsize="small", y=1.0)
+        ins.set_ylabel(sub("φ", "m"))
+        ins.set_xlabel("t [s]")
+        return fig
     _layout(fig)
     return fig
 
@@ -289,6 +298,9 @@ def fig2(trace: Trace) -> Figure:
     ax = axes[-1]
     for j in range(ser["s"][1].shape[1]):
         _line(ax, ser["s"], j, lw=0.6, label=sub("s", j + 1))
+    # s is of the order of the fine step: ticks as mantissas and a 1e-k offset above the axis
+    # (labels such as -0.00025 do not fit the left margin and clip the axis label)
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
     ax.set_ylabel("s")
     ax.set_xlabel("t [s]")
     ax.legend(loc="upper right", fontsize="small")
@@ -549,8 +561,8 @@ def ensemble_plot(ens: Ensemble) -> Figure:
 
 _SIGNAL_LABELS = {
     "x": ("x", "", "state x (deviation)"),
-    "u0": ("u", "0,", "MPC input u0"),
-    "u": ("u", "", "total input u = u0 + u1 (recorded steps)"),
+    "u0": ("u", "0,", "MPC input u₀"),
+    "u": ("u", "", "total input u = u₀ + u₁ (MPC plus ISM term; recorded steps)"),
     "s": ("s", "", "sliding variable s"),
     "h": ("h", "", "levels h [m]"),
     "q": ("q", "", "pump flows q"),
@@ -560,6 +572,7 @@ _SIGNAL_LABELS = {
 def _overlay_axes(axes, traces: list[Trace], labels: list[str], key: str) -> None:
     """Draw signal ``key`` of every trace, one component per axis."""
     sym, prefix, _ = _SIGNAL_LABELS[key]
+    peaks: list[list[float]] = [[] for _ in axes]
     for tr, label in zip(traces, labels, strict=True):
         if key not in tr.data:
             continue
@@ -569,8 +582,49 @@ def _overlay_axes(axes, traces: list[Trace], labels: list[str], key: str) -> Non
                 axes[i].step(tr["t"], y[:, i], where="post", lw=1.1, label=label)
             else:
                 axes[i].plot(tr["t"], y[:, i], lw=0.6 if key in ("u", "s") else 1.1, label=label)
+            finite = np.abs(y[:, i][np.isfinite(y[:, i])])
+            peaks[i].append(float(finite.max()) if finite.size else float("nan"))
     for i, ax in enumerate(axes):
-        ax.set_ylabel(sub(sym, f"{prefix}{i + 1}"))
+        # component i of the total input u = u0 + u1 (u1: the ISM term, not a component)
+        ax.set_ylabel(sub("u", f"0,{i + 1}") + " + " + sub("u", f"1,{i + 1}") if key == "u"
+                      else sub(sym, f"{prefix}{i + 1}"))
+        _robust_y(ax, peaks[i])
+
+
+def robust_linthresh(peaks: list[float], ratio: float = 100.0) -> float | None:
+    """The linear range of a symlog axis for runs whose peaks |y| are ``peaks``, or None when
+    a linear axis shows them all: the peaks sorted, the largest gap between two consecutive
+    ones above ``ratio`` (a diverging run beside bounded ones) gives the peak below it."""
+    p = np.sort([v for v in peaks if np.isfinite(v) and v > 0])
+    if len(p) < 2:
+        return None
+    gaps = p[1:] / p[:-1]
+    k = int(np.argmax(gaps))
+    return float(p[k]) if gaps[k] > ratio else None
+
+
+def _symlog_label(value: float, pos: int | None = None) -> str:
+    if value == 0:
+        return "0"
+    text = _pow10(abs(value))
+    return ("−" + text if value < 0 else text) if text else ""
+
+
+def _robust_y(ax, peaks: list[float]) -> None:
+    """A symlog y axis, linear within the bounded runs' range, when one run's peak is more
+    than 100 times the others' (:func:`robust_linthresh`): a diverging run would otherwise
+    flatten the rest to a line at 0."""
+    lin = robust_linthresh(peaks)
+    if lin is None:
+        return
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    ax.set_yscale("symlog", linthresh=lin, linscale=1.0)
+    ax.yaxis.set_major_formatter(FuncFormatter(_symlog_label))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    ax.text(0.995, 0.03, f"symlog: linear within ±{lin:.3g}", transform=ax.transAxes,
+            ha="right", va="bottom", fontsize="x-small", color="0.35",
+            bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 1.0})
 
 
 def _legend_columns(labels: list[str]) -> int:
