@@ -259,14 +259,23 @@ def fig1(trace: Trace) -> Figure:
         # disturbance; the zoom evaluates the configured expressions on a fine grid instead
         from mmctl.core.disturbance import Disturbance
 
+        # (in axes of its own below the panels: an inset would hide part of the record)
         tf = np.linspace(span[0], span[0] + 2.0, 2001)
         phf = Disturbance(exprs, phi.shape[1])(tf)
-        ins = ax.inset_axes([0.68, 0.2, 0.3, 0.72])
+        w, h = fig.get_size_inches()
+        zoom, room = 1.1, 0.95  # inches: the zoom's axes, the room above them (the phi
+        # panel's tick labels and x label, the zoom's title)
+        fig.set_size_inches(w, h + zoom + room)
+        _layout(fig, bottom=0.5 + zoom + room)
+        H = h + zoom + room
+        ins = fig.add_axes((0.9 / w, 0.5 / H, 1 - 1.1 / w, zoom / H))
         for j in range(phf.shape[1]):
             ins.plot(tf, phf[:, j], lw=0.8)
-        ins.text(0.02, 0.98, "first 2 s (from the config)", transform=ins.transAxes,
-                 fontsize="xx-small", va="top")
-        ins.tick_params(labelsize="xx-small")
+        ins.set_title("φₘ over the first 2 s, from the config (the record above is sampled every "
+                      "record_every fine steps)", fontsize="small", y=1.0)
+        ins.set_ylabel(sub("φ", "m"))
+        ins.set_xlabel("t [s]")
+        return fig
     _layout(fig)
     return fig
 
@@ -289,6 +298,9 @@ def fig2(trace: Trace) -> Figure:
     ax = axes[-1]
     for j in range(ser["s"][1].shape[1]):
         _line(ax, ser["s"], j, lw=0.6, label=sub("s", j + 1))
+    # s is of the order of the fine step: ticks as mantissas and a 1e-k offset above the axis
+    # (labels such as -0.00025 do not fit the left margin and clip the axis label)
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
     ax.set_ylabel("s")
     ax.set_xlabel("t [s]")
     ax.legend(loc="upper right", fontsize="small")
@@ -385,46 +397,107 @@ def save_figures(trace: Trace, out: str | Path, figures=FIGURES, formats=("png",
     return written
 
 
-def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None) -> Figure:
-    """A metric of summary.csv against a swept key, one line per value of ``hue``."""
+# how metric_plot marks a run of each status class (mmctl.ensemble_stats.status_class)
+STATUS_MARKERS = {"ok": ("o", True), "degraded": ("D", False), "diverged": ("X", True),
+                  "failed": ("v", False), "not_run": ("v", False)}
 
-    def num(v: str) -> float:
+
+def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None,
+                ok_only: bool = False) -> Figure:
+    """A metric of summary.csv against a swept key, one line per value of ``hue``.
+
+    Every run is drawn, the runs that are not ``ok`` too (they show where a method breaks):
+    the marker says the status (filled circle ``ok``, open diamond ``degraded``, cross
+    ``diverged``, open triangle at the bottom edge ``failed`` / ``not run``), with a legend
+    entry per status and its count; a run without a value of ``metric`` (a failed run, an
+    empty cell) is drawn at the bottom edge with its status's marker. ``ok_only``: only the
+    ``ok`` runs (the title counts the others)."""
+    from matplotlib.lines import Line2D
+
+    from mmctl.ensemble_stats import status_class
+
+    def num(v: str | None) -> float:
         try:
-            return float(v)
-        except ValueError:
+            return float(v)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
             return float("nan")
 
-    ok = [r for r in rows if r.get("status") == "ok"]
+    shown = [r for r in rows if not ok_only or r.get("status") == "ok"]
     groups: dict[str, list[dict]] = {}
-    for r in ok:
+    for r in shown:
         groups.setdefault(r.get(hue, "") if hue else "", []).append(r)
     fig, ax = _subplots(figsize=(7, 4))
-    numeric_x = all(np.isfinite(num(r[x])) for r in ok)
-    cats = sorted({r[x] for r in ok}, key=lambda v: (num(v), v)) if not numeric_x else None
-    for label, rs in sorted(groups.items()):
+    numeric_x = all(np.isfinite(num(r[x])) for r in shown)
+    cats = sorted({r[x] for r in shown}, key=lambda v: (num(v), v)) if not numeric_x else None
+    from matplotlib import rcParams
+
+    colors = rcParams["axes.prop_cycle"].by_key()["color"]
+    counts: dict[str, int] = {}
+    missing: dict[str, int] = {}
+    for k, (label, rs) in enumerate(sorted(groups.items())):
+        c = colors[k % len(colors)]
         rs = sorted(rs, key=lambda r: (num(r[x]), r[x]))
-        xs = [num(r[x]) for r in rs] if numeric_x else [cats.index(r[x]) for r in rs]
-        ax.plot(xs, [num(r[metric]) for r in rs], "o-", label=f"{hue} = {label}" if hue else None)
+        xs = np.array([num(r[x]) for r in rs] if numeric_x else [cats.index(r[x]) for r in rs],
+                      dtype=float)
+        ys = np.array([num(r.get(metric)) for r in rs])
+        classes = [status_class(r.get("status", "")) for r in rs]
+        has = np.isfinite(ys)
+        ax.plot(xs[has], ys[has], "-", color=c, lw=1.2, label=f"{hue} = {label}" if hue else None)
+        for cls, (marker, filled) in STATUS_MARKERS.items():
+            sel = np.array([cl == cls for cl in classes], dtype=bool)
+            if not sel.any():
+                continue
+            counts[cls] = counts.get(cls, 0) + int(sel.sum())
+            kw = dict(marker=marker, ls="none", ms=7 if cls != "ok" else 5, mew=1.4,
+                      mec=c, mfc=c if filled else "none", zorder=3)
+            ax.plot(xs[sel & has], ys[sel & has], **kw)
+            if (sel & ~has).any():  # no value: on the bottom edge (x in data, y in axes)
+                missing[cls] = missing.get(cls, 0) + int((sel & ~has).sum())
+                ax.plot(xs[sel & ~has], np.full(int((sel & ~has).sum()), 0.02), clip_on=False,
+                        transform=ax.get_xaxis_transform(), **kw)
     if cats is not None:
         ax.set_xticks(range(len(cats)), cats)
-    ys = [num(r[metric]) for r in ok]
+    ys = [v for r in shown if np.isfinite(v := num(r.get(metric)))]
     if ys and all(y > 0 for y in ys) and max(ys) / min(ys) > 100:
         _log_y(ax)
     ax.set_xlabel(x)
     ax.set_ylabel(metric)
-    failed = len(rows) - len(ok)
-    ax.set_title(f"{metric} against {x}" + (f" ({failed} runs not ok, not shown)" if failed else ""))
-    if hue:
-        ax.legend(fontsize="small")
+    hidden = len(rows) - len(shown)
+    ax.set_title(f"{metric} against {x}" + (f" ({hidden} runs not ok, not shown)" if hidden else ""))
+    handles, labels = ax.get_legend_handles_labels()
+    if set(counts) - {"ok"}:  # a legend entry per status (markers in the neutral colour)
+        for cls, (marker, filled) in STATUS_MARKERS.items():
+            if cls not in counts:
+                continue
+            n = counts[cls]
+            handles.append(Line2D([], [], marker=marker, ls="none", ms=7, mew=1.4, color="0.25",
+                                  mfc="0.25" if filled else "none"))
+            k = missing.get(cls, 0)
+            note = "" if not k else "; no value: on the bottom edge" if k == n else \
+                f"; {k} without a value: on the bottom edge"
+            labels.append(f"{cls.replace('_', ' ')} ({n}{note})")
+    if handles:
+        ax.legend(handles, labels, fontsize="small")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
 
 
+def _same_box(a: tuple, b: tuple) -> bool:
+    """Whether two (lower, upper) boxes are the same (None, NaN and values compared as such)."""
+    for x, y in zip(a, b, strict=True):
+        if (x is None) != (y is None):
+            return False
+        if x is not None and not np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True):
+            return False
+    return True
+
+
 def ensemble_plot(ens: Ensemble) -> Figure:
     """The bands of an ensemble (:func:`mmctl.ensemble.read_ensemble`): per group the median
     (line) and the 5-95 % band over the runs (filled) of ||x(t)|| (log scale), of each u0
-    component (dashed red: U0) and of max_i |s_i(t)| (log scale), on the common grid."""
+    component (dashed: each group's own U0, one red line when they are all the same) and
+    of max_i |s_i(t)| (log scale), on the common grid."""
     m = ens.m
     panels = m + 2
     fig, axes = _subplots(panels, 1, figsize=(WIDTH, 1.6 * panels + 0.9), sharex=True)
@@ -450,10 +523,16 @@ def ensemble_plot(ens: Ensemble) -> Figure:
         data = data[np.isfinite(data) & (data > 0)]
         if data.size and data.max() > 100 * data.min():
             _log_y(ax, nonpositive="mask")
+    # each group's own U0 (with the ISM off, U0 is U): one red line when every group has the
+    # same box, else a line in each group's colour
+    boxes = [(g.u0_lower, g.u0_upper) for g in ens.groups]
+    same = all(_same_box(b, boxes[0]) for b in boxes)
     for j in range(m):
-        for b in (ens.u0_lower, ens.u0_upper):
-            if b is not None and j < len(b) and np.isfinite(b[j]):
-                axes[1 + j].axhline(b[j], color="r", ls="--", lw=0.9)
+        for k, (lower, upper) in enumerate(boxes[:1] if same else boxes):
+            for b in (lower, upper):
+                if b is not None and j < len(b) and np.isfinite(b[j]):
+                    axes[1 + j].axhline(b[j], color="r" if same else colors[k % len(colors)],
+                                        ls="--", lw=0.9 if same else 1.1)
         axes[1 + j].set_ylabel(sub("u", f"0,{j + 1}") + uu)
     axes[0].set_ylabel(f"‖x‖{xu}")
     axes[-1].set_ylabel("maxᵢ |sᵢ|")
@@ -472,8 +551,9 @@ def ensemble_plot(ens: Ensemble) -> Figure:
     fig.set_size_inches(w, h + 0.2 * legend_rows)
     _layout(fig, top=top)
     h = fig.get_size_inches()[1]
+    box = "dashed red: U₀" if same else "dashed: each group's U₀"
     fig.suptitle(f"Ensemble of {runs} run{'s' * (runs != 1)}: median (line) and 5-95 % band over "
-                 "the runs (dashed red: U₀)", y=1 - 0.08 / h, va="top", fontsize="large")
+                 f"the runs ({box})", y=1 - 0.08 / h, va="top", fontsize="large")
     fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=ncol,
                fontsize="small", frameon=False, bbox_to_anchor=(0.5, 1 - 0.36 / h))
     return fig
@@ -481,8 +561,8 @@ def ensemble_plot(ens: Ensemble) -> Figure:
 
 _SIGNAL_LABELS = {
     "x": ("x", "", "state x (deviation)"),
-    "u0": ("u", "0,", "MPC input u0"),
-    "u": ("u", "", "total input u = u0 + u1 (recorded steps)"),
+    "u0": ("u", "0,", "MPC input u₀"),
+    "u": ("u", "", "total input u = u₀ + u₁ (MPC plus ISM term; recorded steps)"),
     "s": ("s", "", "sliding variable s"),
     "h": ("h", "", "levels h [m]"),
     "q": ("q", "", "pump flows q"),
@@ -492,6 +572,7 @@ _SIGNAL_LABELS = {
 def _overlay_axes(axes, traces: list[Trace], labels: list[str], key: str) -> None:
     """Draw signal ``key`` of every trace, one component per axis."""
     sym, prefix, _ = _SIGNAL_LABELS[key]
+    peaks: list[list[float]] = [[] for _ in axes]
     for tr, label in zip(traces, labels, strict=True):
         if key not in tr.data:
             continue
@@ -501,8 +582,49 @@ def _overlay_axes(axes, traces: list[Trace], labels: list[str], key: str) -> Non
                 axes[i].step(tr["t"], y[:, i], where="post", lw=1.1, label=label)
             else:
                 axes[i].plot(tr["t"], y[:, i], lw=0.6 if key in ("u", "s") else 1.1, label=label)
+            finite = np.abs(y[:, i][np.isfinite(y[:, i])])
+            peaks[i].append(float(finite.max()) if finite.size else float("nan"))
     for i, ax in enumerate(axes):
-        ax.set_ylabel(sub(sym, f"{prefix}{i + 1}"))
+        # component i of the total input u = u0 + u1 (u1: the ISM term, not a component)
+        ax.set_ylabel(sub("u", f"0,{i + 1}") + " + " + sub("u", f"1,{i + 1}") if key == "u"
+                      else sub(sym, f"{prefix}{i + 1}"))
+        _robust_y(ax, peaks[i])
+
+
+def robust_linthresh(peaks: list[float], ratio: float = 100.0) -> float | None:
+    """The linear range of a symlog axis for runs whose peaks |y| are ``peaks``, or None when
+    a linear axis shows them all: the peaks sorted, the largest gap between two consecutive
+    ones above ``ratio`` (a diverging run beside bounded ones) gives the peak below it."""
+    p = np.sort([v for v in peaks if np.isfinite(v) and v > 0])
+    if len(p) < 2:
+        return None
+    gaps = p[1:] / p[:-1]
+    k = int(np.argmax(gaps))
+    return float(p[k]) if gaps[k] > ratio else None
+
+
+def _symlog_label(value: float, pos: int | None = None) -> str:
+    if value == 0:
+        return "0"
+    text = _pow10(abs(value))
+    return ("−" + text if value < 0 else text) if text else ""
+
+
+def _robust_y(ax, peaks: list[float]) -> None:
+    """A symlog y axis, linear within the bounded runs' range, when one run's peak is more
+    than 100 times the others' (:func:`robust_linthresh`): a diverging run would otherwise
+    flatten the rest to a line at 0."""
+    lin = robust_linthresh(peaks)
+    if lin is None:
+        return
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    ax.set_yscale("symlog", linthresh=lin, linscale=1.0)
+    ax.yaxis.set_major_formatter(FuncFormatter(_symlog_label))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    ax.text(0.995, 0.03, f"symlog: linear within ±{lin:.3g}", transform=ax.transAxes,
+            ha="right", va="bottom", fontsize="x-small", color="0.35",
+            bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 1.0})
 
 
 def _legend_columns(labels: list[str]) -> int:
