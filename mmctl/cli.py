@@ -693,9 +693,10 @@ def _open_trace(path: Path):
 
 
 # the columns of summarize's compact table after name, status and why: the metrics a reader
-# looks at first (those summary.csv has), then the swept keys
-# (and the regulation metrics: a column whose name starts with settling or holds ratio)
-KEY_METRICS = ("ise", "final_norm_x", "max_state_violation", "max_abs_s")
+# looks at first (those summary.csv has: the regulation metrics of docs/status.md among them),
+# then the swept keys
+KEY_METRICS = ("ise", "final_to_initial", "settling_time", "max_state_violation",
+               "max_abs_s")
 
 
 def summary_columns(header: list[str], columns: str | None = None, all_: bool = False) -> list[str]:
@@ -726,9 +727,7 @@ def summary_columns(header: list[str], columns: str | None = None, all_: bool = 
         return [c for c in header if c != "dir"]
     keys = swept_keys(header)
     lead = [c for c in (SWEEP_KEY, "name", "status", "why") if c in header]
-    metrics = [m for m in KEY_METRICS if m in header] + [
-        c for c in header[header.index("status") + 1 if "status" in header else len(header):]
-        if c.startswith("settling") or "ratio" in c]
+    metrics = [m for m in KEY_METRICS if m in header]
     return list(dict.fromkeys([*lead, *metrics, *(k for k in keys if k != SWEEP_KEY)]))
 
 

@@ -196,7 +196,7 @@ def test_summarize_compact_columns_all(tiny, tmp_path):
     res = runner.invoke(app, ["summarize", str(out)])
     assert res.exit_code == 0, res.output
     head = _header(res.output)
-    assert head[:3] == ["name", "status", "ise"] and head[-2:] == ["mpc.Np", "seed"]
+    assert head[:4] == ["name", "status", "why", "ise"] and head[-2:] == ["mpc.Np", "seed"]
     assert "wall_time" not in head and "run_id" not in head and len(head) <= 10
     assert max(map(len, res.output.splitlines())) <= 140  # readable, one line per run
     assert len([ln for ln in res.output.splitlines() if "mpc.Np=" in ln]) == 4
