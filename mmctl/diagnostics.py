@@ -8,10 +8,10 @@ configuration) or ``warning`` (it runs, but an assumption of the paper does not 
 The design check calls the same code ``mmctl run`` calls (``experiment.build(cfg).controller()``),
 so ``mmctl validate`` refuses exactly what ``run`` refuses, then names the model.
 
-:func:`input_matrix_finding` (numpy only) is also called by :func:`mmctl.config.validate`, so
-that an unusable B is refused when any command loads the configuration, before any
-factorisation can fail. This module imports numpy only at import time; scipy and the solvers
-are imported by :func:`diagnose`.
+The check of B (:func:`mmctl.core.checks.input_matrix_problem`) is also called by
+:func:`mmctl.config.validate`, so that an unusable B is refused when any command loads the
+configuration, before any factorisation can fail. This module imports numpy only at import
+time; scipy and the solvers are imported by :func:`diagnose`.
 """
 
 from __future__ import annotations
@@ -22,16 +22,13 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from mmctl.core.checks import B_MAX_CONDITION, B_MAX_SINGULAR, B_MIN_SINGULAR, input_matrix_problem
+
 if TYPE_CHECKING:
     from mmctl.config import Config
 
 Severity = Literal["error", "warning"]
 
-#: largest accepted condition number of B: B+ = (B^T B)^{-1} B^T squares it (1e16 ~ 1/eps)
-B_MAX_CONDITION = 1e8
-#: singular values of B outside [B_MIN_SINGULAR, B_MAX_SINGULAR] make B^T B under/overflow
-B_MIN_SINGULAR = 1e-150
-B_MAX_SINGULAR = 1e150
 #: relative tolerance under which two prediction matrices count as equal
 SAME_DYNAMICS_RTOL = 1e-9
 
@@ -227,44 +224,11 @@ class Diagnostics:
 
 # ------------------------------------------------------------------------------------------
 def input_matrix_finding(B: np.ndarray) -> Finding | None:
-    """Rank, conditioning and scale of B (numpy only): an error Finding on ``plant.B`` or None.
-
-    B+ = (B^T B)^{-1} B^T squares the condition number of B and its singular values, so a
-    condition number above :data:`B_MAX_CONDITION`, or singular values outside
-    [:data:`B_MIN_SINGULAR`, :data:`B_MAX_SINGULAR`], leave no usable left inverse.
-    """
-    n, m = B.shape
-    with np.errstate(all="ignore"):
-        try:
-            sv = np.linalg.svd(B, compute_uv=False)
-        except np.linalg.LinAlgError:
-            return Finding("b-rank", "plant.B", "expected a matrix whose singular values can be "
-                           "computed, got an SVD that does not converge", "error")
-    shown = np.array2string(sv, precision=3)
-    if m > n or sv.size < m or sv[-1] == 0 or not np.all(np.isfinite(sv)) or \
-            sv[-1] <= sv[0] * max(n, m) * np.finfo(float).eps:
-        return Finding("b-rank", "plant.B", f"expected full column rank m = {m} (Assumption A3), "
-                       f"got singular values {shown}", "error")
-    cond = float(sv[0] / sv[-1])
-    if cond > B_MAX_CONDITION:
-        return Finding("b-condition", "plant.B", f"expected a condition number <= "
-                       f"{B_MAX_CONDITION:g} (B+ = (B^T B)^-1 B^T squares it), got {cond:.3g} "
-                       f"(singular values {shown})", "error")
-    if sv[-1] < B_MIN_SINGULAR or sv[0] > B_MAX_SINGULAR:
-        return Finding("b-scale", "plant.B", f"expected singular values in [{B_MIN_SINGULAR:g}, "
-                       f"{B_MAX_SINGULAR:g}] (B^T B must not under- or overflow), got {shown}",
-                       "error")
-    return None
-
-
-def require_usable_input_matrix(B: np.ndarray) -> None:
-    """Raise :class:`~mmctl.errors.ConfigError` on ``plant.B`` when B has no usable left inverse."""
-    f = input_matrix_finding(B)
-    if f is not None:
-        from mmctl.errors import ConfigError
-
-        expected, _, got = f.message.removeprefix("expected ").partition(", got ")
-        raise ConfigError(f.key, f"{expected} [{f.code}]", got or None)
+    """Rank, conditioning and scale of B (:func:`mmctl.core.checks.input_matrix_problem`): an
+    error Finding on ``plant.B`` or None."""
+    p = input_matrix_problem(B)
+    return None if p is None else Finding(p.code, "plant.B", f"expected {p.expected}, got {p.got}",
+                                          "error")
 
 
 # ------------------------------------------------------------------------------------------
@@ -363,7 +327,7 @@ def prop2_gain_bounds(A: np.ndarray, Bplus: np.ndarray, gamma: float) -> tuple[f
 # ------------------------------------------------------------------------------------------
 def diagnose(cfg: Config) -> Diagnostics:
     """Derived values and findings of a configuration validated by :func:`mmctl.config.validate`."""
-    from mmctl.config import uses_ism
+    from mmctl.config import require_usable_input_matrix, uses_ism
     from mmctl.core.ism import left_inverse, projected_dynamics
     from mmctl.core.models import four_tank_time_constants
     from mmctl.experiment import build, sup_disturbance_norm

@@ -290,13 +290,13 @@ def sweep_file_sections(data: Any) -> tuple[dict[str, list[Any]], dict | None, l
 def _sweep_loader() -> type:
     """The config loader, but a YAML 1.1 base-60 number (``10:20``, which PyYAML reads as the
     integer 620) stays a string: ``seeds: 10:20`` is the range 10..19, as on the command line."""
-    from mmctl.config import _UniqueKeyLoader
+    from mmctl.config.files import UniqueKeyLoader
 
-    class SweepLoader(_UniqueKeyLoader):
+    class SweepLoader(UniqueKeyLoader):
         pass
 
     sexagesimal = re.compile(r"^[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+(?:\.[0-9_]*)?$")
-    resolvers = {k: list(v) for k, v in _UniqueKeyLoader.yaml_implicit_resolvers.items()}
+    resolvers = {k: list(v) for k, v in UniqueKeyLoader.yaml_implicit_resolvers.items()}
     for ch in "-+0123456789":
         resolvers.setdefault(ch, []).insert(0, ("tag:yaml.org,2002:str", sexagesimal))
     SweepLoader.yaml_implicit_resolvers = resolvers

@@ -20,7 +20,8 @@ from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 from test_sweep import TINY
 
-from mmctl.config import (
+from mmctl.config import validate
+from mmctl.config.schema import (
     CONTROLLER_KINDS,
     ControllerCfg,
     CoreSection,
@@ -30,7 +31,6 @@ from mmctl.config import (
     RawConfig,
     SimulationCfg,
     SwitchingCfg,
-    validate,
 )
 from mmctl.core.simulate import SimulationSettings
 from mmctl.experiment import build

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mmctl.core.checks import input_matrix_problem
 from mmctl.core.ism import left_inverse
 from mmctl.errors import DesignError
 
@@ -55,8 +56,9 @@ class MultiModel(Dimensions):
             raise DesignError(f"A must have shape (N, n, n), got {A.shape}")
         if B.ndim != 2 or B.shape[0] != A.shape[1]:
             raise DesignError(f"B must have shape (n, m) with n = {A.shape[1]}, got {B.shape}")
-        if np.linalg.matrix_rank(B) != B.shape[1]:
-            raise DesignError("B must have full column rank (Assumption A3)")
+        problem = input_matrix_problem(B)
+        if problem is not None:
+            raise DesignError(f"B: expected {problem.expected}, got {problem.got}")
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "B", B)
 

@@ -1,0 +1,481 @@
+"""A validated configuration and the arrays derived from it (:class:`Config`)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mmctl.config.arrays import as_array, as_boxes, as_vector, as_weights
+from mmctl.config.files import to_yaml
+from mmctl.config.schema import (
+    MAX_FINE_STEPS,
+    MAX_MODELS,
+    MAX_PREDICTION_ROWS,
+    MAX_SCENARIO_VARIABLES,
+    MAX_STATES,
+    SCENARIO_KINDS,
+    NoiseCfg,
+    RandomSwitchingCfg,
+    RawConfig,
+    uses_ism,
+)
+from mmctl.core.checks import input_matrix_problem
+from mmctl.core.disturbance import parse_expression
+from mmctl.core.models import (
+    Dimensions,
+    FourTankParameters,
+    NonlinearFourTank,
+    OperatingPoint,
+    four_tank_equilibrium,
+    four_tank_multimodel,
+)
+from mmctl.core.uncertainty import (
+    MAX_SWITCHES,
+    NoiseSpec,
+    perturbed_models,
+    random_schedule,
+    relative_norms,
+    stream,
+)
+from mmctl.errors import ConfigError, ExpressionError
+
+
+class Config(Dimensions):
+    """A validated configuration: the raw mapping, the schema object and derived arrays.
+
+    Attributes
+    ----------
+    raw
+        The resolved mapping (defaults filled in), as written to ``config.yaml``.
+    A, B
+        (N, n, n) and (n, m) multi-model.
+    x0
+        (n,) initial state.
+    Q, R
+        (N, n, n), (N, m, m).
+    x_lower, x_upper
+        (N, n) per-model state boxes.
+    u_lower, u_upper, u0_lower, u0_upper
+        (m,) boxes of u and of u0.
+    switch_times, switch_models
+        Schedule of alpha(t), models 0-based (drawn from the seed with switching.random).
+    switching_random
+        Whether that schedule was drawn (switching.random).
+    A_true
+        (N, n, n) the simulated models when they differ from A (plant.mismatch, plant.true_A),
+        else None; ``mismatch_relative`` (N,) their ||A_true^a - A^a||_2 / ||A^a||_2.
+    noise
+        The :class:`~mmctl.core.uncertainty.NoiseSpec` of disturbance.noise (std and
+        amplitude as m-tuples), or None.
+    expr, unmatched
+        The matched (m) and unmatched (n or none) disturbance expressions;
+        ``state_dependent``: whether any of them uses the state.
+    """
+
+    def __init__(self, cfg: RawConfig) -> None:
+        self.cfg = cfg
+        self.raw = cfg.model_dump(mode="python")
+        self._derive()
+
+    @property
+    def name(self) -> str:
+        return self.cfg.name
+
+    @property
+    def yaml(self) -> str:
+        """The resolved configuration as written to config.yaml."""
+        return to_yaml(self.raw)
+
+    # ----------------------------------------------------------------------------------
+    def _derive(self) -> None:
+        c = self.cfg
+        self._plant()
+        N, n, m = self.N, self.n, self.m
+        self.x0 = as_vector(c.x0, n, "x0")
+        if self.tank is not None and np.any(self.tank.h_ref + self.x0 < 0):
+            raise ConfigError("x0", "initial levels h_ref + x0 >= 0 (plant.simulate: nonlinear, "
+                              f"h_ref = {np.round(self.tank.h_ref, 4).tolist()} m)", c.x0)
+        self._disturbance()
+        self._switching(N)
+        self._mismatch()
+        if c.controller.nominal_model > N:
+            raise ConfigError("controller.nominal_model", f"a model index in 1..{N}",
+                              c.controller.nominal_model)
+        self._ism()
+        mp = c.mpc
+        self.Q = as_weights(mp.Q, N, n, "mpc.Q", definite=False)
+        self.R = as_weights(mp.R, N, m, "mpc.R", definite=True)
+        self.x_lower, self.x_upper = as_boxes(mp.x_bounds, N, n, "mpc.x_bounds")
+        ul, uu = as_boxes(mp.u_bounds, 1, m, "mpc.u_bounds", per_model=False)
+        self.u_lower, self.u_upper = ul[0], uu[0]
+        if mp.u0_bounds is None:
+            with_ism = c.ism.enabled and uses_ism(c.controller.kind)
+            shrink = c.ism.beta_max if with_ism else 0.0
+            self.u0_lower = self.u_lower + shrink
+            self.u0_upper = self.u_upper - shrink
+            self.u0_source = "derived from mpc.u_bounds by (11)"
+            key = "mpc.u_bounds"
+            if shrink > 0 and np.any(self.u0_lower >= self.u0_upper):  # a point: u0 cannot move
+                raise ConfigError(key, f"a box U wider than 2 ism.beta_max = {2 * shrink:g} in "
+                                  "every component (U0 = U shrunk by beta_max, (11), must not be "
+                                  "empty or a point); or give mpc.u0_bounds",
+                                  f"lower {self.u0_lower.tolist()} upper {self.u0_upper.tolist()}")
+        else:
+            lo, hi = as_boxes(mp.u0_bounds, N, m, "mpc.u0_bounds")
+            self.u0_lower, self.u0_upper = lo.max(axis=0), hi.min(axis=0)
+            self.u0_source = "mpc.u0_bounds (intersection over the boxes given)"
+            key = "mpc.u0_bounds"
+        if np.any(self.u0_lower > self.u0_upper):
+            raise ConfigError(key, "a non-empty U0 box (lower <= upper after (11) or after "
+                              "intersecting per-model boxes)",
+                              f"lower {self.u0_lower.tolist()} upper {self.u0_upper.tolist()}")
+        if self.tank is not None:  # the MPC must not plan flows the pumps cannot deliver
+            lo_q, hi_q = -self.tank.q_ref, self.tank.q_max - self.tank.q_ref
+            if np.any(self.u0_lower < lo_q - 1e-12) or np.any(self.u0_upper > hi_q + 1e-12):
+                raise ConfigError(key, "a U0 box inside the pump range [-q_ref, q_max - q_ref] = "
+                                  f"[{np.round(lo_q, 4).tolist()}, {np.round(hi_q, 4).tolist()}] "
+                                  "(plant.q_max)", f"U0 = [{np.round(self.u0_lower, 4).tolist()}, "
+                                  f"{np.round(self.u0_upper, 4).tolist()}]")
+        sim = c.simulation
+        if sim.step >= mp.Ts:
+            raise ConfigError("simulation.step", f"a fine step smaller than mpc.Ts = {mp.Ts:g}",
+                              sim.step)
+        ratio = mp.Ts / sim.step
+        if ratio > MAX_FINE_STEPS:  # e.g. Ts = 1e300: no design or simulation can use it
+            raise ConfigError("mpc.Ts", f"at most {MAX_FINE_STEPS} fine steps per sample "
+                              f"(mpc.Ts / simulation.step, simulation.step = {sim.step:g})", mp.Ts)
+        if abs(ratio - round(ratio)) > 1e-6 * ratio:
+            raise ConfigError("simulation.step", f"a step that divides mpc.Ts = {mp.Ts:g} "
+                              "into a whole number of fine steps", sim.step)
+        steps = sim.duration / sim.step
+        if abs(steps - round(steps)) > 1e-6 * max(steps, 1.0):
+            raise ConfigError("simulation.duration", "a whole number of fine steps "
+                              f"(simulation.step = {sim.step:g})", sim.duration)
+        if steps > MAX_FINE_STEPS:
+            raise ConfigError("simulation.duration", f"at most {MAX_FINE_STEPS} fine steps",
+                              f"{steps:.3g} steps")
+        rows = self.n * self.N * mp.Np
+        if rows > MAX_PREDICTION_ROWS:
+            raise ConfigError("mpc.Np", f"n * N * mpc.Np <= {MAX_PREDICTION_ROWS} (the size of "
+                              f"the condensed design; n = {self.n} states, N = {self.N} models)",
+                              f"{self.n} * {self.N} * {mp.Np} = {rows}")
+        if c.controller.kind in SCENARIO_KINDS:
+            nv = self.m + self.N * self.m * (mp.Np - 1)
+            if nv > MAX_SCENARIO_VARIABLES:
+                raise ConfigError("mpc.Np", f"m + N m (mpc.Np - 1) <= {MAX_SCENARIO_VARIABLES} "
+                                  f"for controller.kind {c.controller.kind} (the scenario QP's "
+                                  "moves: the shared first move and every scenario's own; its "
+                                  f"dense Hessian; m = {self.m}, N = {self.N})",
+                                  f"{self.m} + {self.N} * {self.m} * {mp.Np - 1} = {nv}")
+
+    def trace_bytes(self) -> int:
+        """The estimated size of traces.h5: 8 bytes a value (alpha 2) of each recorded fine
+        step (t, x, u, u0, u1, s, phi, alpha, d of an unmatched disturbance, and h, q, q_out
+        of the nonlinear plant) plus
+        the mpc rows (t, x, u0, U, mu, J_models and 14 scalar fields, text ones counted 16
+        bytes). Within a factor 1.5 of the file (tests/test_bounded.py)."""
+        sim, mp = self.cfg.simulation, self.cfg.mpc
+        n, m, N = self.n, self.m, self.N
+        steps = round(sim.duration / sim.step)
+        fine_row = 8 * (1 + n + 5 * m) + 2 + (8 * (2 * n + m) if self.tank is not None else 0)
+        fine_row += 8 * n if self.unmatched else 0  # d
+        mpc_row = 8 * (1 + n + m + mp.Np * m + 2 * N + 10) + 3 * 16
+        samples = steps * sim.step / mp.Ts + 1
+        rows = steps // sim.record_every
+
+        def chunked(k: float, chunk: int) -> float:  # HDF5 allocates whole chunks
+            return -(-k // chunk) * chunk
+
+        # 8192 and 256: the rows of a chunk of TraceWriter; 64 kB of attributes and scales
+        return int(fine_row * chunked(rows, 8192) + mpc_row * chunked(samples, 256) + 65536)
+
+    # ---- uncertainty ---------------------------------------------------------------------
+    RANDOM_KEYS = ("disturbance.noise", "switching.random", "plant.mismatch")
+
+    def random_elements(self) -> list[str]:
+        """The keys of the random elements of this configuration (each drawn from ``seed``)."""
+        c = self.cfg
+        out = []
+        if c.disturbance is not None and c.disturbance.noise is not None:
+            out.append("disturbance.noise")
+        if c.switching is not None and c.switching.random is not None:
+            out.append("switching.random")
+        if c.plant.mismatch is not None:
+            out.append("plant.mismatch")
+        return out
+
+    def _seed(self) -> int:
+        """The seed the random elements are drawn from: ``seed``, required with any of them."""
+        seed = self.cfg.seed
+        if seed is None:
+            raise ConfigError("seed", "an integer seed (0..2**64 - 1): "
+                              f"{', '.join(self.random_elements())} draw from it, and a run must "
+                              "be reproducible", None)
+        return seed
+
+    def _disturbance(self) -> None:
+        """The expressions of phi (m, in t and x1..xn) and d (n), and the noise."""
+        d = self.cfg.disturbance
+        n, m = self.n, self.m
+        self.expr = list(d.expr) if d is not None else []
+        self.unmatched = list(d.unmatched) if d is not None else []
+        self.noise = None
+        state = []
+        for key, exprs, size, what in (("disturbance.expr", self.expr, m, "m"),
+                                       ("disturbance.unmatched", self.unmatched, n, "n")):
+            if exprs and len(exprs) != size:
+                raise ConfigError(key, f"a list of {what} = {size} expressions",
+                                  f"{len(exprs)} expressions")
+            for i, e in enumerate(exprs):
+                try:
+                    state.append(parse_expression(e, n).uses_state)
+                except ExpressionError as exc:
+                    raise ConfigError(f"{key}[{i}]", f"a safe expression in t and the state "
+                                      f"x1..x{n} ({exc})", e) from None
+        self.state_dependent = any(state)
+        if d is not None and d.noise is not None:
+            self.noise = self._noise(d.noise)
+
+    def _noise(self, nz: NoiseCfg) -> NoiseSpec:
+        m = self.m
+        key = "disturbance.noise"
+        takes = {"white": ("std",), "band_limited": ("std", "bandwidth"),
+                 "random_steps": ("amplitude", "dwell")}[nz.kind]
+        for k in ("std", "amplitude", "bandwidth", "dwell"):
+            given = getattr(nz, k) is not None
+            if k in takes and not given:
+                raise ConfigError(f"{key}.{k}", f"a value (required by kind {nz.kind}: it takes "
+                                  f"{' and '.join(takes)})", None)
+            if k not in takes and given:
+                raise ConfigError(f"{key}.{k}", f"no {k} with kind {nz.kind} (it takes "
+                                  f"{' and '.join(takes)})", getattr(nz, k))
+        step = self.cfg.simulation.step
+        if nz.dwell is not None and nz.dwell < step:
+            raise ConfigError(f"{key}.dwell", f"a hold of at least one fine step "
+                              f"(simulation.step = {step:g} s)", nz.dwell)
+        values = {}
+        for k in ("std", "amplitude"):
+            v = getattr(nz, k)
+            if v is None:
+                continue
+            what = f"a positive number, or a list of m = {m} positive numbers (one per input)"
+            items = v if isinstance(v, list) else [v]
+            if isinstance(v, list) and len(v) != m:
+                raise ConfigError(f"{key}.{k}", what, f"a list of {len(v)}")
+            for i, a in enumerate(items):
+                sub = f"{key}.{k}[{i}]" if isinstance(v, list) else f"{key}.{k}"
+                if isinstance(a, bool) or not isinstance(a, (int, float)) or \
+                        not (math.isfinite(a) and a > 0):
+                    raise ConfigError(sub, what, a)
+            values[k] = tuple(float(a) for a in np.broadcast_to(np.asarray(items, dtype=float), (m,)))
+        self._seed()
+        return nz.to_core(**values)
+
+    def _mismatch(self) -> None:
+        """plant.mismatch or plant.true_A: the simulated models A_true (the controller keeps A)."""
+        p = self.cfg.plant
+        self.A_true = None
+        self.mismatch_relative = None
+        if p.mismatch is not None and p.true_A is not None:
+            raise ConfigError("plant.true_A", "either plant.mismatch or plant.true_A, not both",
+                              "both")
+        key = "plant.mismatch" if p.mismatch is not None else "plant.true_A"
+        if (p.mismatch is not None or p.true_A is not None) and self.tank is not None:
+            raise ConfigError(key, "no model mismatch with plant.simulate: nonlinear (the "
+                              "physical plant is simulated, not the models: its mismatch is its "
+                              "nonlinearity); use plant.simulate: linear", "a mismatch")
+        if p.mismatch is not None:
+            rng = stream(self._seed(), "mismatch")
+            self.A_true, self.mismatch_relative = perturbed_models(self.A, p.mismatch.relative, rng)
+        elif p.true_A is not None:
+            A = as_array(p.true_A, "plant.true_A")
+            if A.ndim == 2 and self.N == 1:
+                A = A[None]
+            if A.shape != self.A.shape:
+                raise ConfigError("plant.true_A", f"a list of N = {self.N} matrices of "
+                                  f"{self.n} x {self.n} (the simulated models)", f"shape {A.shape}")
+            self.A_true = A
+            self.mismatch_relative = relative_norms(A, self.A)
+
+    def _ism(self) -> None:
+        """An ISM controller needs an ``ism:`` section, and an enabled ISM its three numbers."""
+        c = self.cfg
+        kind = c.controller.kind
+        if "ism" not in c.model_fields_set and uses_ism(kind):
+            default = "" if "controller" in c.model_fields_set and "kind" in \
+                c.controller.model_fields_set else " (the default)"
+            raise ConfigError("ism", f"an ism: section (enabled, gain, offset, beta_max): "
+                              f"controller.kind {kind}{default} needs an ism: section; or use "
+                              "controller.kind: minmax (MPC without ISM)", "no ism section")
+        if c.ism.enabled:
+            for key in ("gain", "offset", "beta_max"):
+                if getattr(c.ism, key) is None:
+                    raise ConfigError(f"ism.{key}", "a value (required when ism.enabled is true: "
+                                      "beta(x) = min(gain |x| + offset, beta_max), and U0 is U "
+                                      "shrunk by beta_max)", None)
+            if c.ism.beta_max <= 0:
+                raise ConfigError("ism.beta_max", "a positive bound (ism.enabled is true; "
+                                  "ism.enabled: false for no ISM)", c.ism.beta_max)
+
+    def _plant(self) -> None:
+        p = self.cfg.plant
+        if p.kind == "linear":
+            for key in ("S", "a", "gamma", "operating_points"):
+                if getattr(p, key) is not None:
+                    raise ConfigError(f"plant.{key}", "no four-tank parameter with plant.kind: "
+                                      "linear", getattr(p, key))
+            if p.A is None:
+                raise ConfigError("plant.A", "a list of N n x n matrices", None)
+            if p.B is None:
+                raise ConfigError("plant.B", "an n x m matrix", None)
+            A = as_array(p.A, "plant.A")
+            if A.ndim == 2:
+                A = A[None]
+            if A.ndim != 3 or A.shape[1] != A.shape[2] or A.shape[1] == 0:
+                raise ConfigError("plant.A", "a list of N square n x n matrices",
+                                  f"shape {A.shape}")
+            if A.shape[0] > MAX_MODELS or A.shape[1] > MAX_STATES:
+                raise ConfigError("plant.A", f"at most {MAX_MODELS} models of at most "
+                                  f"{MAX_STATES} states", f"shape {A.shape}")
+            B = as_array(p.B, "plant.B")
+            if B.ndim != 2 or B.shape[0] != A.shape[1]:
+                raise ConfigError("plant.B", f"an n x m matrix with n = {A.shape[1]}",
+                                  f"shape {B.shape}")
+            self.operating_points = None
+            for key in ("reference", "reference_levels", "q_max"):
+                if getattr(p, key) is not None:
+                    raise ConfigError(f"plant.{key}", "no nonlinear-plant key with plant.kind: "
+                                      "linear", getattr(p, key))
+            if p.simulate != "linear":
+                raise ConfigError("plant.simulate", "linear (a nonlinear plant exists only for "
+                                  "plant.kind: four_tank)", p.simulate)
+        else:
+            for key in ("A", "B"):
+                if getattr(p, key) is not None:
+                    raise ConfigError(f"plant.{key}", "no matrix with plant.kind: four_tank "
+                                      "(A and B are built from the operating points)",
+                                      getattr(p, key))
+            for key in ("S", "a", "gamma", "operating_points"):
+                if getattr(p, key) is None:
+                    raise ConfigError(f"plant.{key}", "a value (required for four_tank)", None)
+            mm = four_tank_multimodel(self.four_tank_parameters(), self.four_tank_points())
+            A, B = mm.A, mm.B
+            self.operating_points = self.four_tank_points()
+        if B.shape[1] == 0:
+            raise ConfigError("plant.B", "at least one input column (m >= 1)", f"shape {B.shape}")
+        require_usable_input_matrix(B)  # rank (Assumption A3), conditioning, scale
+        self.A, self.B = A, B
+        self.tank = self._nonlinear_tank() if p.kind == "four_tank" else None
+
+    def _nonlinear_tank(self):
+        """The physical four-tank plant for ``plant.simulate: nonlinear``, else None."""
+        p = self.cfg.plant
+        if p.simulate == "linear":
+            for key in ("reference", "reference_levels", "q_max"):
+                if getattr(p, key) is not None:
+                    raise ConfigError(f"plant.{key}", "plant.simulate: nonlinear (this key is "
+                                      "only used by the nonlinear plant)", getattr(p, key))
+            return None
+        if self.cfg.switching is not None:
+            raise ConfigError("switching", "no switching signal with plant.simulate: nonlinear "
+                              "(one physical plant; its linearisation follows its levels): remove "
+                              "the key", "a schedule")
+        N = len(p.operating_points)
+        if p.reference is None:
+            raise ConfigError("plant.reference", f"the operating point 1..{N} whose levels and "
+                              "flows the deviations x, u are taken from (required for plant."
+                              "simulate: nonlinear)", None)
+        if p.reference > N:
+            raise ConfigError("plant.reference", f"an operating point in 1..{N}", p.reference)
+        if p.q_max is None:
+            raise ConfigError("plant.q_max", "the two pump limits (flows are saturated to "
+                              "[0, q_max]; required for plant.simulate: nonlinear)", None)
+        op = p.operating_points[p.reference - 1]
+        params = self.four_tank_parameters()
+        q_ref = np.array(op.q_s, dtype=float)
+        q_max = np.array(p.q_max, dtype=float)
+        if np.any(q_ref < 0) or np.any(q_ref > q_max):
+            raise ConfigError("plant.q_max", f"pump limits above the reference flows q_s = "
+                              f"{q_ref.tolist()}", p.q_max)
+        if p.reference_levels in (None, "table"):
+            h_ref = np.array(op.h_s, dtype=float)
+        else:
+            h_ref = four_tank_equilibrium(params, q_ref)
+        return NonlinearFourTank(params, h_ref, q_ref, q_max)
+
+    def four_tank_parameters(self) -> FourTankParameters:
+        p = self.cfg.plant
+        return p.to_core(gamma_a=p.gamma[0], gamma_b=p.gamma[1],
+                         flow_scale=1.0 / 3600.0 if p.flow_unit == "m3/h" else 1.0)
+
+    def four_tank_points(self) -> list[OperatingPoint]:
+        return [o.to_core() for o in self.cfg.plant.operating_points]
+
+    def _switching(self, N: int) -> None:
+        sw = self.cfg.switching
+        self.switching_random = False
+        if sw is None:
+            self.switch_times = np.array([0.0])
+            self.switch_models = np.array([0])
+            return
+        if sw.random is not None:
+            for k in ("times", "models"):
+                if getattr(sw, k) is not None:
+                    raise ConfigError(f"switching.{k}", "no switching.times/models with "
+                                      "switching.random (one or the other)", getattr(sw, k))
+            self._random_switching(sw.random, N)
+            return
+        for k in ("times", "models"):
+            if getattr(sw, k) is None:
+                raise ConfigError(f"switching.{k}", "a value (switching takes times and models, "
+                                  "or random)", None)
+        if len(sw.times) != len(sw.models):
+            raise ConfigError("switching.models", f"as many entries as switching.times "
+                              f"({len(sw.times)})", f"{len(sw.models)} entries")
+        if sw.times[0] != 0:
+            raise ConfigError("switching.times[0]", "0 (the schedule starts at t = 0)",
+                              sw.times[0])
+        for i in range(1, len(sw.times)):
+            if sw.times[i] <= sw.times[i - 1]:
+                raise ConfigError(f"switching.times[{i}]", "strictly increasing times",
+                                  sw.times[i])
+        for i, a in enumerate(sw.models):
+            if not 1 <= a <= N:
+                raise ConfigError(f"switching.models[{i}]", f"a model index in 1..{N} "
+                                  "(1-based, as in the paper)", a)
+        self.switch_times = np.array(sw.times, dtype=float)
+        self.switch_models = np.array(sw.models, dtype=int) - 1
+
+    def _random_switching(self, rs: RandomSwitchingCfg, N: int) -> None:
+        key = "switching.random"
+        lo, hi = rs.dwell
+        if lo > hi:
+            raise ConfigError(f"{key}.dwell", "[min, max] with 0 < min <= max (s)", rs.dwell)
+        duration = self.cfg.simulation.duration
+        if duration / lo > MAX_SWITCHES:
+            raise ConfigError(f"{key}.dwell", f"a min dwell of at least duration / "
+                              f"{MAX_SWITCHES} = {duration / MAX_SWITCHES:g} s (at most "
+                              f"{MAX_SWITCHES} switches)", rs.dwell)
+        models = rs.models if rs.models is not None else list(range(1, N + 1))
+        for i, a in enumerate(models):
+            if not 1 <= a <= N:
+                raise ConfigError(f"{key}.models[{i}]", f"a model index in 1..{N} (1-based)", a)
+        if len(set(models)) != len(models):
+            raise ConfigError(f"{key}.models", "distinct model indices", rs.models)
+        if len(models) < 2:
+            raise ConfigError(f"{key}.models", "at least two models to switch among", models)
+        if rs.first is not None and not 1 <= rs.first <= N:
+            raise ConfigError(f"{key}.first", f"a model index in 1..{N} (1-based)", rs.first)
+        spec = rs.to_core()
+        rng = stream(self._seed(), "switching")
+        self.switch_times, self.switch_models = random_schedule(spec, duration, N, rng)
+        self.switching_random = True
+
+
+def require_usable_input_matrix(B: np.ndarray) -> None:
+    """Raise :class:`~mmctl.errors.ConfigError` on ``plant.B`` when B has no usable left
+    inverse (:func:`mmctl.core.checks.input_matrix_problem`: rank, conditioning, scale)."""
+    p = input_matrix_problem(B)
+    if p is not None:
+        raise ConfigError("plant.B", f"{p.expected} [{p.code}]", p.got)
