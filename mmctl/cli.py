@@ -17,6 +17,7 @@ from typing import Annotated
 import typer
 
 from mmctl._version import __version__
+from mmctl.core.controllers import CONTROLLERS
 from mmctl.errors import MmctlError
 
 os.environ.setdefault("MPLBACKEND", "Agg")  # the CLI only saves figures, never shows them
@@ -544,9 +545,8 @@ def _warn_without_random_element(base_cfg, grid: dict, random: dict | None, k: i
 def compare(
     config: ConfigArg,
     controllers: Annotated[str, typer.Option("--controllers", "-c", help="Comma-separated "
-                           "controller kinds: ism_minmax, ism_minmax_full, ism_minmax_exact, "
-                           "minmax, ism_nominal, nominal, multistage, "
-                           "ism_multistage.")] = "ism_minmax,minmax,ism_nominal,nominal",
+                           f"controller kinds: {', '.join(CONTROLLERS)}.")]
+                           = "ism_minmax,minmax,ism_nominal,nominal",
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Comparison folder (default: "
                    "a new folder under runs/).")] = None,
     set_: SetOpt = None,

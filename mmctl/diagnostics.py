@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from mmctl.core.checks import B_MAX_CONDITION, B_MAX_SINGULAR, B_MIN_SINGULAR, input_matrix_problem
+from mmctl.core.controllers import CONTROLLERS
 
 if TYPE_CHECKING:
     from mmctl.config import Config
@@ -439,7 +440,7 @@ def diagnose(cfg: Config) -> Diagnostics:
     ref = float(max(np.linalg.norm(Ai) for Ai in Apred))
     spread = float(max(np.linalg.norm(Ai - Apred[0]) for Ai in Apred))
     same = N > 1 and spread <= SAME_DYNAMICS_RTOL * ref
-    if same and kind not in ("ism_nominal", "nominal"):
+    if same and "nominal_model" not in CONTROLLERS[kind].options:  # (one model: none to compare)
         what = "Abar^a = (I - B B+) A^a" if uses_ism(kind) else "A^a"
         weights_same = (np.allclose(cfg.Q, cfg.Q[0]) and np.allclose(cfg.R, cfg.R[0])
                         and np.array_equal(cfg.x_lower, cfg.x_lower[[0] * N])
@@ -707,7 +708,7 @@ def _per_model_design(cfg: Config, exp) -> list[Finding]:
     B = cfg.B
     Bplus = left_inverse(B)
     sliding = st.dynamics == "sliding"
-    if c.controller.kind in ("ism_nominal", "nominal"):
+    if "nominal_model" in CONTROLLERS[c.controller.kind].options:  # one model of the N
         models = [c.controller.nominal_model - 1]
     else:
         models = list(range(cfg.N))

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from mmctl.config import SCENARIO_KINDS, Config, uses_ism
-from mmctl.core.controller import MinMaxMPC, MPCSettings, SubsetController, design
+from mmctl.config import Config
+from mmctl.core.controller import MPCSettings
+from mmctl.core.controllers import CONTROLLERS, ControllerOptions
 from mmctl.core.disturbance import Disturbance
 from mmctl.core.ism import ISMLaw, left_inverse
 from mmctl.core.models import MultiModel
 from mmctl.core.simulate import (
+    Controller,
     Recorder,
     Schedule,
     SimulationResult,
@@ -44,36 +46,14 @@ class Experiment:
         rng = stream(self.config.cfg.seed, "noise")
         return NoiseGenerator(self.noise, self.model.m, self.sim.step, rng)
 
-    def controller(self) -> MinMaxMPC | SubsetController:
-        """Design the controller (CARE, discretisation, condensing) and return it.
+    def controller(self) -> Controller:
+        """Design the controller of ``controller.kind`` (CARE, discretisation, condensing) and
+        return it: the kind's entry in :data:`mmctl.core.controllers.CONTROLLERS` makes it."""
+        c = self.config.cfg.controller
+        options = ControllerOptions(nominal_model=c.nominal_model, scenario_cost=c.scenario_cost)
+        return CONTROLLERS[c.kind].make(self.model, self.mpc, options)
 
-        ``controller.kind``: ism_minmax (the paper), ism_minmax_full (the same on the nN
-        extended system), ism_minmax_exact (the exact constrained min-max, a Clarabel SOCP per
-        sample, its multipliers as mu), minmax (min-max MPC on the plant models, no ISM), ism_nominal (ISM +
-        MPC on one nominal model), nominal (plain MPC on one model, no ISM), multistage and
-        ism_multistage (scenario MPC, robust horizon 1, over the plant models A^a or the sliding
-        dynamics Abar^a; ``controller.scenario_cost`` mean or max; core/multistage.py).
-        """
-        kind = self.config.cfg.controller.kind
-        if kind in ("ism_nominal", "nominal"):
-            k = self.config.cfg.controller.nominal_model - 1
-            sub = MultiModel(self.model.A[k : k + 1], self.model.B)
-            st = replace(self.mpc, Q=self.mpc.Q[k : k + 1], R=self.mpc.R[k : k + 1],
-                         x_lower=self.mpc.x_lower[k : k + 1], x_upper=self.mpc.x_upper[k : k + 1])
-            return SubsetController(MinMaxMPC(design(sub, st, labels=(k + 1,))), [k],
-                                    self.model.N)
-        if kind == "ism_minmax_exact":
-            from mmctl.core.exact import ExactMinMaxMPC
-
-            return ExactMinMaxMPC(design(self.model, self.mpc))
-        if kind in SCENARIO_KINDS:  # multistage (plant models), ism_multistage (sliding)
-            from mmctl.core.multistage import MultistageMPC
-
-            return MultistageMPC(design(self.model, self.mpc),
-                                 self.config.cfg.controller.scenario_cost)
-        return MinMaxMPC(design(self.model, self.mpc))
-
-    def run(self, recorder: Recorder, controller: MinMaxMPC | None = None,
+    def run(self, recorder: Recorder, controller: Controller | None = None,
             stop=None) -> SimulationResult:
         ctrl = controller or self.controller()
         plant = self.config.tank if self.config.tank is not None else self.plant_model
@@ -90,16 +70,16 @@ class Experiment:
 def build(cfg: Config) -> Experiment:
     """The core objects of ``cfg``: each settings dataclass from its config section
     (:meth:`~mmctl.config.CoreSection.to_core`), given the derived fields and what the
-    controller kind decides: without ISM (minmax, nominal) the ISM law is off, the MPC predicts
-    with the plant dynamics and the full formulation; ism_minmax_full forces the full one."""
+    controller kind decides (its registry entry): without ISM (minmax, nominal, multistage) the
+    ISM law is off, the MPC predicts with the plant dynamics and the full formulation;
+    ism_minmax_full forces the full one."""
     c = cfg.cfg
-    kind = c.controller.kind
-    with_ism = uses_ism(kind)
+    kind = CONTROLLERS[c.controller.kind]
+    with_ism = kind.uses_ism
     model = MultiModel(cfg.A, cfg.B)
     ism = c.ism.to_core(Bplus=left_inverse(cfg.B), enabled=c.ism.enabled and with_ism)
-    formulation = c.mpc.formulation
-    if kind == "ism_minmax_full" or not with_ism:
-        formulation = "full"
+    # without ISM there are no sliding dynamics to reduce (15): the full formulation
+    formulation = (kind.formulation or c.mpc.formulation) if with_ism else "full"
     settings = c.mpc.to_core(
         Q=cfg.Q, R=cfg.R, x_lower=cfg.x_lower, x_upper=cfg.x_upper,
         u0_lower=cfg.u0_lower, u0_upper=cfg.u0_upper,

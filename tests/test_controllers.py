@@ -129,3 +129,44 @@ def test_exact_minmax_is_never_worse_in_the_worst_case_with_constraints(seed):
     if se.status != "solved" or sp_.status != "solved":
         pytest.skip("an active soft constraint: the worst-case costs are not comparable")
     assert se.J_models.max() <= sp_.J_models.max() * (1 + 1e-6) + 1e-12
+
+
+# ---------------------------------------------------------------- the controller registry
+@pytest.mark.parametrize("kind", CONTROLLER_KINDS)
+def test_the_registry_entry_decides_the_ism_and_the_formulation(linear_raw_cfg, kind):
+    """What a kind's registry line says is what build makes: the ISM on exactly for the kinds
+    that use it (U0 shrunk by beta_max (11), sliding dynamics), the full formulation without
+    ISM or where the kind forces it, and the options it declares read."""
+    from mmctl.core.controllers import CONTROLLERS
+
+    entry = CONTROLLERS[kind]
+    d = copy.deepcopy(linear_raw_cfg)
+    d["ism"] = {"gain": 3.0, "offset": 0.3, "beta_max": 1.0}
+    d["controller"] = {"kind": kind, "nominal_model": 2, "scenario_cost": "mean"}
+    d["mpc"]["formulation"] = "reduced"
+    cfg = validate(d)
+    exp = build(cfg)
+    assert exp.ism.enabled is entry.uses_ism
+    assert exp.mpc.dynamics == ("sliding" if entry.uses_ism else "plant")
+    shrink = 1.0 if entry.uses_ism else 0.0
+    assert np.allclose(cfg.u0_upper, 6 - shrink) and np.allclose(cfg.u0_lower, -6 + shrink)
+    want = "full" if not entry.uses_ism else (entry.formulation or "reduced")
+    assert exp.mpc.formulation == want
+    ctrl = exp.controller()
+    first = ctrl.step(np.asarray(d["x0"], dtype=float))
+    assert np.all(first.u0 >= cfg.u0_lower - 1e-9) and np.all(first.u0 <= cfg.u0_upper + 1e-9)
+    if "nominal_model" in entry.options:  # one model of the N: the second, as asked
+        assert ctrl.models == [1]
+
+
+def test_the_schema_takes_exactly_the_registry_kinds(linear_raw_cfg):
+    from mmctl.core.controllers import CONTROLLERS
+    from mmctl.errors import ConfigError
+
+    assert tuple(CONTROLLERS) == CONTROLLER_KINDS
+    d = copy.deepcopy(linear_raw_cfg)
+    d["controller"] = {"kind": "ism_minmax_typo"}
+    with pytest.raises(ConfigError) as exc:
+        validate(d)
+    assert exc.value.key == "controller.kind"
+    assert all(k in str(exc.value) for k in CONTROLLERS)
