@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mmctl import config as config_mod
+from mmctl.config import resolved as config_mod  # where Config checks the caps
 from mmctl import plots
 from mmctl.config import MAX_HORIZON, TRACE_KEYS, load
 from mmctl.errors import ConfigError
