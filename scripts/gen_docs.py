@@ -32,7 +32,7 @@ from pydantic.fields import FieldInfo
 ROOT = Path(__file__).resolve().parents[1]
 REGENERATE = "python scripts/gen_docs.py"
 
-# What each size limit of mmctl/config.py bounds (a new MAX_* constant needs a line here).
+# What each size limit of mmctl/config/ bounds (a new MAX_* constant needs a line here).
 LIMITS: dict[str, str] = {
     "MAX_STATES": "states n of a model",
     "MAX_MODELS": "models N",
@@ -211,7 +211,7 @@ def _walk(model: type[BaseModel], prefix: str, out: list[str]) -> None:
             nested.append((sub, sub_key))
         if not f.description:
             raise SystemExit(f"gen_docs: the config key {key} has no description: add "
-                             f"Field(description=...) to it in mmctl/config.py")
+                             f"Field(description=...) to it in mmctl/config/schema.py")
         rows.append(f"| `{key}` | {_cell(tp)} | {_cell(_default(f))} | {_cell(f.description)} |")
     out += [f"### {prefix[:-1]}" if prefix else "### Top level", ""]
     out += ["| key | type | default | meaning |", "|---|---|---|---|", *rows, ""]
@@ -220,16 +220,17 @@ def _walk(model: type[BaseModel], prefix: str, out: list[str]) -> None:
 
 
 def configuration_block() -> str:
-    import mmctl.config as config
+    from mmctl.config import files, resolved, schema
 
     out: list[str] = []
-    _walk(config.RawConfig, "", out)
-    limits = {k: v for k, v in vars(config).items() if k.startswith("MAX_")}
+    _walk(schema.RawConfig, "", out)
+    limits = {k: v for mod in (schema, files, resolved) for k, v in vars(mod).items()
+              if k.startswith("MAX_")}
     missing = sorted(set(limits) - set(LIMITS))
     if missing:
         raise SystemExit(f"gen_docs: describe {', '.join(missing)} in LIMITS of scripts/gen_docs.py")
     out += ["### Limits", "",
-            "Refused with exit 2 and one line naming the key (`mmctl/config.py`):", "",
+            "Refused with exit 2 and one line naming the key (`mmctl/config/`):", "",
             "| limit | value | bounds |", "|---|---|---|"]
     out += [f"| `{k}` | {limits[k]:,} | {_cell(LIMITS[k])} |" for k in LIMITS if k in limits]
     return "\n".join(out).rstrip() + "\n"
