@@ -1,4 +1,4 @@
-"""Run the seeded battery of random well-posed systems (mmctl.battery) and report, per system
+"""Run the seeded battery of random well-posed systems (mmctl.core.battery) and report, per system
 and overall, sample statuses and per-sample times (median, mean, max; mu° and QP apart).
 
     python benchmarks/bench_battery.py [--seed 0] [--size K] [--samples 60] [--json out.json]
@@ -13,10 +13,10 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from mmctl.battery import battery, random_config
+from mmctl.build import build
 from mmctl.config import validate
+from mmctl.core.battery import battery, random_config
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.experiment import build
 
 
 def run_one(spec, samples: int) -> dict:

@@ -1,5 +1,5 @@
 """Controller per sample (mu° + QP + bookkeeping) against a bare solve of the same QP, on the
-paper example and on the seeded battery of random systems (mmctl.battery); QP solvers compared.
+paper example and on the seeded battery of random systems (mmctl.core.battery); QP solvers compared.
 
     python benchmarks/bench_controller.py [--repeats 5] [--battery 40] [--no-dompc]
 
@@ -91,9 +91,9 @@ def main() -> None:
     ap.add_argument("--battery", type=int, default=40, help="systems of the battery (0: none)")
     ap.add_argument("--no-dompc", action="store_true")
     args = ap.parse_args()
-    from mmctl.battery import battery, random_config
+    from mmctl.build import build
     from mmctl.config import load, validate
-    from mmctl.experiment import build
+    from mmctl.core.battery import battery, random_config
 
     us = lambda v: f"{1e6 * v:7.1f} us"  # noqa: E731
     with threadpool_limits(1):

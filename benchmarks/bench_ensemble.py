@@ -8,7 +8,7 @@ The same R runs (the config as it is, seeds 0..R-1, no figures) through:
 * ``limit``: a sequential in-process loop of ``mmctl.simulate`` after one warm-up run: the
   pure compute (design, controller, fine steps, disturbance; no files), the limit of one core;
 * ``in-process + files``: the same loop writing each run folder (``mmctl.run``, no figures);
-* ``pool, 1 worker`` and ``pool, 2 workers``: ``mmctl.sweeps.run_sweep`` with the local process
+* ``pool, 1 worker`` and ``pool, 2 workers``: ``mmctl.study.sweep.run_sweep`` with the local process
   pool, pool start-up included (what a user waits for);
 * ``dask, 2 workers``: the same on a Dask LocalCluster (if dask is installed), cluster start-up
   included;
@@ -46,7 +46,7 @@ t0 = time.perf_counter()
 from pathlib import Path
 import mmctl
 from mmctl.config import load
-from mmctl.rundir import run
+from mmctl.runs.directory import run
 cfg = load(sys.argv[1])
 t_load = time.perf_counter() - t0
 out = []
@@ -107,8 +107,8 @@ def main() -> None:
 
     import mmctl
     from mmctl.config import read_yaml, validate
-    from mmctl.sweeps import run_sweep
-    from mmctl.sweepspec import build_sweep
+    from mmctl.study.spec import build_sweep
+    from mmctl.study.sweep import run_sweep
 
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, load average {load()}")
     print(f"{R} runs of {args.config.name} (seeds 0..{R - 1}), no figures, {args.repeats} round(s)")

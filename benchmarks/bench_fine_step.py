@@ -169,9 +169,9 @@ def inprocess_ns(config: Path, step: float, repeats: int, cpu: bool) -> float:
     controller replaying the moves of a first run."""
     import time
 
+    from mmctl.build import build
     from mmctl.config import load
     from mmctl.core.simulate import MemoryRecorder
-    from mmctl.experiment import build
 
     exp = build(load(config, [f"simulation.step={step}"]))
     first = MemoryRecorder()

@@ -1,5 +1,5 @@
 """Time per sample against the number of models N in closed loop (n = 6, m = 2, Np = 10):
-random well-posed systems of mmctl.battery run from x0 to the origin, ISM on and off, bounds
+random well-posed systems of mmctl.core.battery run from x0 to the origin, ISM on and off, bounds
 binding and not; per-sample median and mean for N = 4, 8, 16, 32 and the ratio to N = 4
 (goal: N = 32 costs <= 10x N = 4).
 
@@ -13,10 +13,10 @@ import argparse
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from mmctl.battery import SystemSpec, random_config
+from mmctl.build import build
 from mmctl.config import validate
+from mmctl.core.battery import SystemSpec, random_config
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.experiment import build
 
 
 def per_sample(spec: SystemSpec, samples: int) -> tuple[np.ndarray, dict]:

@@ -3,7 +3,7 @@ per sample, ratios side by side in one run:
 
     python benchmarks/bench_peers.py [--repeats 5]
 
-The problem is mmctl/peers.py's (the four-tank models, sampled cost x'Qx + u'Ru, terminal Q,
+The problem is mmctl/study/peers.py's (the four-tank models, sampled cost x'Qx + u'Ru, terminal Q,
 U0 on every move, no state bounds, n_robust = 1, four equally weighted scenarios): for
 ``multistage`` the plant models A^a, for ``ism_multistage`` the sliding dynamics Abar^a. The
 states are the 20 sampled states of an mmctl run of configs/four_tank.yaml with that design
@@ -30,9 +30,9 @@ sys.path.insert(0, str(ROOT))
 
 
 def measure(kind: str, repeats: int) -> list[dict]:
+    from mmctl.build import build
     from mmctl.config import validate
-    from mmctl.experiment import build
-    from mmctl.peers import (
+    from mmctl.study.peers import (
         box_states,
         comparable_controller,
         dompc_controller,

@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def measure(n, N, Np, form, steps, seed=0):
-    from mmctl.battery import random_multimodel
+    from mmctl.core.battery import random_multimodel
     from mmctl.core.controller import MinMaxMPC, MPCSettings, design
     from mmctl.core.minmax import project_simplex
     from mmctl.core.models import MultiModel

@@ -3,7 +3,7 @@
     python benchmarks/sweep_speedup.py [--runs 8] [--repeats 3] [--duration 1200] [--no-plots]
 
 Both sides run the same sweep (the paper example, --duration seconds, one run per
-value of mpc.Np) through the same code path (`mmctl.sweeps.run_sweep`, local process pool),
+value of mpc.Np) through the same code path (`mmctl.study.sweep.run_sweep`, local process pool),
 alternating 1 and 2 workers in each repeat, and report the median wall times and their ratio.
 Start-up of the pool (spawned workers importing numpy, scipy, piqp, h5py) is included: it is
 part of what a user waits for.
@@ -32,8 +32,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from mmctl.config import apply_overrides, read_yaml
-    from mmctl.sweeps import run_sweep
-    from mmctl.sweepspec import build_sweep
+    from mmctl.study.spec import build_sweep
+    from mmctl.study.sweep import run_sweep
 
     base = apply_overrides(read_yaml(ROOT / "configs" / "four_tank.yaml"),
                            [f"simulation.duration={args.duration}"])

@@ -26,7 +26,7 @@ from mmctl.errors import ConfigError
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
 
-    from mmctl.ensemble import Ensemble
+    from mmctl.study.ensemble import Ensemble
     from mmctl.trace import Trace
 
 ConfigSource = Config | str | Path | dict
@@ -127,9 +127,9 @@ def simulate(config: ConfigSource) -> Result:
     Returns a :class:`Result` whose ``summary`` is what summary.json would hold and whose
     ``trace`` holds every recorded signal.
     """
+    from mmctl.build import build
     from mmctl.core.simulate import MemoryRecorder
-    from mmctl.experiment import build
-    from mmctl.rundir import blas_threads, build_summary, provenance, strict
+    from mmctl.runs.directory import blas_threads, build_summary, provenance, strict
 
     cfg = load_config(config)
     t0 = time.perf_counter()
@@ -166,7 +166,7 @@ def run(config: ConfigSource, out: str | Path | None = None, plots: bool = True,
     runs/). Raises :class:`mmctl.RunError` when ``out`` is taken, a :class:`ConfigError`
     when the estimated trace exceeds the free disk or MAX_TRACE_BYTES (``force``: run
     anyway)."""
-    from mmctl.rundir import run as write_run
+    from mmctl.runs.directory import run as write_run
 
     cfg = load_config(config)
     outcome = write_run(cfg, None if out is None else Path(out), plots=plots, overwrite=overwrite,
@@ -192,8 +192,8 @@ def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path,
     over the config key ``seed``: ``10`` for seeds 0..9, ``"10:20"`` or ``range(10, 20)`` for
     10..19, as ``--seeds``). Writes ``out`` (sweep.yaml, one run directory per run,
     summary.csv) and returns summary.csv's table (one row per run)."""
-    from mmctl.sweeps import run_sweep
-    from mmctl.sweepspec import add_seeds, build_sweep, parse_seeds
+    from mmctl.study.spec import add_seeds, build_sweep, parse_seeds
+    from mmctl.study.sweep import run_sweep
 
     base = _base(config)
     grid = {str(k): list(v) for k, v in (params or {}).items()}
@@ -211,7 +211,7 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
     grouped by ``by`` (swept keys; default: every swept key but ``seed``), per group and
     metric ``count, mean, std`` (ddof = 1), ``min, q05, q50, q95`` (numpy's linear
     quantiles), ``max``, and the fractions of the group's runs per status (see
-    :mod:`mmctl.ensemble_stats`).
+    :mod:`mmctl.study.stats`).
 
     Parameters
     ----------
@@ -236,8 +236,8 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
     ConfigError
         A folder without a readable summary.csv, or a ``by`` key that is not swept.
     """
-    from mmctl.ensemble_stats import ensemble_stats, stats_markdown
-    from mmctl.sweeps import write_csv, write_text
+    from mmctl.study.stats import ensemble_stats, stats_markdown
+    from mmctl.study.sweep import write_csv, write_text
 
     several = isinstance(sweep_dir, (list, tuple)) and len(sweep_dir) > 1
     table, by = sweep_rows(sweep_dir, by)
@@ -265,12 +265,12 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
 
 def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
                    points: int = 1500) -> Ensemble:
-    """The bands of ``mmctl plot SWEEP --ensemble`` (a :class:`mmctl.ensemble.Ensemble`):
+    """The bands of ``mmctl plot SWEEP --ensemble`` (a :class:`mmctl.study.ensemble.Ensemble`):
     per group of runs (``by``, as in :func:`stats`), the 5/50/95 % quantiles over the runs
     of ||x||, u0 and max |s_i| on a common grid of ``points`` times, read from the traces in
-    blocks; ``mmctl.plots.ensemble_plot(ens)`` draws them (see :mod:`mmctl.ensemble` for the
+    blocks; ``mmctl.plots.ensemble_plot(ens)`` draws them (see :mod:`mmctl.study.ensemble` for the
     resampling). A list of sweep folders is one ensemble (see :func:`sweep_rows`)."""
-    from mmctl.ensemble import read_ensemble
+    from mmctl.study.ensemble import read_ensemble
 
     rows, by = sweep_rows(sweep_dir, by)
     first = Path(sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
@@ -280,12 +280,12 @@ def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str
 def sweep_rows(sweep_dir: str | Path | list[str | Path],
                by: list[str] | str | None = None) -> tuple[list[dict], list[str] | str | None]:
     """(summary.csv's rows, the grouping keys) of a sweep folder, or of several merged
-    (:func:`mmctl.sweeps.load_sweeps`: a column ``sweep`` names each run's folder). The
+    (:func:`mmctl.study.sweep.load_sweeps`: a column ``sweep`` names each run's folder). The
     folders of one ensemble (the same base config, sweep.yaml ``base``) are grouped as one
     sweep; folders of different base configs are grouped by folder too (``by`` None: the
     swept keys but ``seed``, and ``sweep``)."""
-    from mmctl.ensemble_stats import SWEEP_KEY, default_by, swept_keys
-    from mmctl.sweeps import load_rows, load_sweeps
+    from mmctl.study.stats import SWEEP_KEY, default_by, swept_keys
+    from mmctl.study.sweep import load_rows, load_sweeps
 
     if not isinstance(sweep_dir, (list, tuple)):
         return load_rows(Path(sweep_dir)), by
@@ -301,7 +301,7 @@ def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, wo
             resume: bool = False) -> pandas.DataFrame:
     """``mmctl compare``: the controller kinds on the same problem; writes ``out`` (runs,
     compare.md/csv, overlay figures) and returns the metrics table (one row per controller)."""
-    from mmctl.comparison import parse_kinds, run_compare
+    from mmctl.study.compare import parse_kinds, run_compare
 
     kinds = parse_kinds(",".join(controllers))
     res = run_compare(_base(config), kinds, Path(out), "<python>", workers=workers,

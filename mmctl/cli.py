@@ -153,7 +153,7 @@ def run(
     s = outcome.summary
     counts = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items())
     typer.echo(f"run written to {outcome.out}: {s['status']}")
-    from mmctl.metrics import RUN_METRICS
+    from mmctl.runs.metrics import RUN_METRICS
 
     typer.echo("  " + ", ".join(f"{m.cli} = {_num(s[m.name], m.cli_fmt)}" for m in RUN_METRICS
                                 if m.cli is not None))
@@ -171,7 +171,7 @@ def run(
 
 
 def _kept(exc: BaseException) -> str:
-    """What an interrupted run left, as :func:`mmctl.rundir.run` recorded it."""
+    """What an interrupted run left, as :func:`mmctl.runs.directory.run` recorded it."""
     if getattr(exc, "complete", False):
         return (f"the run is complete ({exc.kept}, summary.json) but its figures are missing; "
                 "redraw them with mmctl plot")
@@ -232,7 +232,7 @@ def _print_profile(s: dict, t_cmd: float) -> None:
 def _warn_provenance(run_dir: Path) -> None:
     import json
 
-    from mmctl.rundir import provenance
+    from mmctl.runs.directory import provenance
 
     try:
         old = json.loads((run_dir / "summary.json").read_text()).get("provenance") or {}
@@ -449,7 +449,7 @@ def sweep(
     """
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.errors import ConfigError
-    from mmctl.sweepspec import (
+    from mmctl.study.spec import (
         add_seeds,
         build_sweep,
         load_sweep_file,
@@ -493,11 +493,11 @@ def sweep(
     if seed_list is not None:  # (after the checks of the sweep, before any run)
         _warn_without_random_element(base_cfg, grid, random, len(seed_list))
     if out is None:
-        from mmctl.rundir import fresh_run_dir
+        from mmctl.runs.directory import fresh_run_dir
 
         out = fresh_run_dir(f"sweep-{base_cfg.name}")
     from mmctl.errors import Interrupted
-    from mmctl.sweeps import run_sweep
+    from mmctl.study.sweep import run_sweep
 
     try:
         res = run_sweep(spec, out, str(config), workers=workers, executor=executor,
@@ -562,15 +562,15 @@ def compare(
 
     Exit code 0 when every controller finished ok, 1 when one was degraded, diverged or failed.
     """
-    from mmctl.comparison import markdown_table, parse_kinds, run_compare
     from mmctl.config import apply_overrides, read_yaml, validate
+    from mmctl.study.compare import markdown_table, parse_kinds, run_compare
 
     kinds = parse_kinds(controllers)
     formats = _csv_list(format_, "--format", {"png", "pdf", "svg"}) or ["png"]
     base = apply_overrides(read_yaml(config), set_ or [])
     cfg = validate(base)
     if out is None:
-        from mmctl.rundir import fresh_run_dir
+        from mmctl.runs.directory import fresh_run_dir
 
         out = fresh_run_dir(f"compare-{cfg.name}")
     res = run_compare(base, kinds, out, str(config), workers=workers, resume=resume,
@@ -650,7 +650,7 @@ def plot(
     path = paths[0]
     if x or metric:
         from mmctl.plots import metric_plot, save
-        from mmctl.sweeps import load_rows
+        from mmctl.study.sweep import load_rows
 
         if not (x and metric):
             raise ConfigError("--x/--metric", "both --x KEY and --metric NAME", None)
@@ -710,8 +710,8 @@ def summary_columns(header: list[str], columns: str | None = None, all_: bool = 
     ConfigError
         On ``--columns`` for a column summary.csv does not have, or with ``--all``.
     """
-    from mmctl.ensemble_stats import SWEEP_KEY, swept_keys
     from mmctl.errors import ConfigError
+    from mmctl.study.stats import SWEEP_KEY, swept_keys
 
     if columns is not None:
         if all_:

@@ -328,10 +328,10 @@ def prop2_gain_bounds(A: np.ndarray, Bplus: np.ndarray, gamma: float) -> tuple[f
 # ------------------------------------------------------------------------------------------
 def diagnose(cfg: Config) -> Diagnostics:
     """Derived values and findings of a configuration validated by :func:`mmctl.config.validate`."""
+    from mmctl.build import build, sup_disturbance_norm
     from mmctl.config import require_usable_input_matrix, uses_ism
     from mmctl.core.ism import left_inverse, projected_dynamics
     from mmctl.core.models import four_tank_time_constants
-    from mmctl.experiment import build, sup_disturbance_norm
 
     require_usable_input_matrix(cfg.B)  # what validate refuses (a Config built by hand)
     c = cfg.cfg

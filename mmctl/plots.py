@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from mmctl.trace import Trace
 
 if TYPE_CHECKING:  # pragma: no cover
-    from mmctl.ensemble import Ensemble
+    from mmctl.study.ensemble import Ensemble
 
 FIGURES = (1, 2, 3, 4, 5)  # 5: levels and flows, only for the nonlinear plant
 DPI = 130  # of the saved figures
@@ -397,7 +397,7 @@ def save_figures(trace: Trace, out: str | Path, figures=FIGURES, formats=("png",
     return written
 
 
-# how metric_plot marks a run of each status class (mmctl.ensemble_stats.status_class)
+# how metric_plot marks a run of each status class (mmctl.status.classify)
 STATUS_MARKERS = {"ok": ("o", True), "degraded": ("D", False), "diverged": ("X", True),
                   "failed": ("v", False), "not_run": ("v", False)}
 
@@ -414,7 +414,7 @@ def metric_plot(rows: list[dict], x: str, metric: str, hue: str | None = None,
     ``ok`` runs (the title counts the others)."""
     from matplotlib.lines import Line2D
 
-    from mmctl.ensemble_stats import status_class
+    from mmctl.status import classify as status_class
 
     def num(v: str | None) -> float:
         try:
@@ -494,7 +494,7 @@ def _same_box(a: tuple, b: tuple) -> bool:
 
 
 def ensemble_plot(ens: Ensemble) -> Figure:
-    """The bands of an ensemble (:func:`mmctl.ensemble.read_ensemble`): per group the median
+    """The bands of an ensemble (:func:`mmctl.study.ensemble.read_ensemble`): per group the median
     (line) and the 5-95 % band over the runs (filled) of ||x(t)|| (log scale), of each u0
     component (dashed: each group's own U0, one red line when they are all the same) and
     of max_i |s_i(t)| (log scale), on the common grid."""

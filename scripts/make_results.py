@@ -30,9 +30,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mmctl import __version__  # noqa: E402
-from mmctl.comparison import markdown_table, run_compare  # noqa: E402
 from mmctl.config import read_yaml, uses_ism, validate  # noqa: E402
-from mmctl.rundir import _git_commit  # noqa: E402
+from mmctl.runs.directory import _git_commit  # noqa: E402
+from mmctl.study.compare import markdown_table, run_compare  # noqa: E402
 
 PAPER = ROOT / "configs" / "four_tank.yaml"
 NONLINEAR = ROOT / "configs" / "four_tank_nonlinear.yaml"
@@ -165,10 +165,10 @@ def section_exact(trace_path: Path, img: Path, quick: bool) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from mmctl.build import build
     from mmctl.core.controller import MinMaxMPC, MPCSettings, design
     from mmctl.core.exact import ExactMinMaxMPC
     from mmctl.core.models import MultiModel
-    from mmctl.experiment import build
     from mmctl.trace import read_trace
 
     # (a) the paper's example, at the states of its own closed loop
@@ -271,7 +271,7 @@ tolerance but in the move only to about its square root).
 # ------------------------------------------------------------------------ 3. linear vs nonlinear
 def section_nonlinear(work: Path, img: Path, quick: bool) -> str:
     from mmctl.plots import overlay_plot, save
-    from mmctl.rundir import run
+    from mmctl.runs.directory import run
     from mmctl.trace import read_trace
 
     lin = shorten(read_yaml(PAPER), quick)
@@ -476,7 +476,7 @@ controller steps through {steps} states x0 0.85^k (median times).
 
 # ------------------------------------------------------------------------ 5. scenario MPC
 def section_scenario(work: Path, img: Path, workers: int, quick: bool) -> str:
-    from mmctl.comparison import COLUMNS
+    from mmctl.study.compare import COLUMNS
 
     base = shorten(read_yaml(PAPER), quick)
     out = work / "compare_scenario"
@@ -578,13 +578,13 @@ are compared in section 6 ("The paper's controller against scenario MPC over the
 
 
 def _peer_line(quick: bool) -> str:
-    """do-mpc on the scenario problem (mmctl/peers.py), when it is installed."""
+    """do-mpc on the scenario problem (mmctl/study/peers.py), when it is installed."""
     try:
         import warnings
 
         warnings.filterwarnings("ignore")
-        from mmctl.experiment import build
-        from mmctl.peers import (
+        from mmctl.build import build
+        from mmctl.study.peers import (
             comparable_controller,
             dompc_controller,
             peer_config,
@@ -620,8 +620,8 @@ def _ensemble(work: Path, img: Path, workers: int, quick: bool, sweep_file: Path
     its stats and img/name.png; (runs, seconds, markdown table of ENSEMBLE_METRICS)."""
     from mmctl.api import ensemble_bands, stats
     from mmctl.plots import ensemble_plot, save
-    from mmctl.sweeps import run_sweep
-    from mmctl.sweepspec import add_seeds, build_sweep, load_sweep_file, sweep_file_sections
+    from mmctl.study.spec import add_seeds, build_sweep, load_sweep_file, sweep_file_sections
+    from mmctl.study.sweep import run_sweep
 
     grid, random, seeds = sweep_file_sections(load_sweep_file(sweep_file))
     if seeds is not None:

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mmctl.battery import random_multimodel
 from mmctl.config import load, read_yaml, validate
+from mmctl.core.battery import random_multimodel
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = ROOT / "configs" / "four_tank.yaml"
@@ -117,8 +117,8 @@ def wait_for(cond, timeout: float = 120.0, what: str = "a condition"):
 
 def simulate(raw: dict):
     """The closed loop of a raw config in memory: (experiment, MemoryRecorder, result)."""
+    from mmctl.build import build
     from mmctl.core.simulate import MemoryRecorder
-    from mmctl.experiment import build
 
     exp = build(validate(raw))
     rec = MemoryRecorder()

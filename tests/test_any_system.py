@@ -1,7 +1,7 @@
 """Any well-posed multi-model: every sample solved from |x| ~ 1e3 down to the origin, the
 screened QP equal to the full QP (independent solver), mu° within its cap with its certificate.
 
-The systems come from mmctl.battery (seeded, random, well-posed: n, m, N, Np, ISM on and off,
+The systems come from mmctl.core.battery (seeded, random, well-posed: n, m, N, Np, ISM on and off,
 bounds binding and not).
 """
 
@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from mmctl.battery import SystemSpec, battery, random_config
+from mmctl.build import build
 from mmctl.config import validate
+from mmctl.core.battery import SystemSpec, battery, random_config
 from mmctl.core.discretize import zoh
 from mmctl.core.minmax import MuSolver, model_costs, project_simplex, simplex_qp
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.experiment import build
 
 GOOD = ("solved", "softened")
 
@@ -254,7 +254,7 @@ def test_run_uses_one_blas_thread(monkeypatch, tmp_path, paper_cfg):
     """mmctl run limits every loaded BLAS/OpenMP pool to one thread (MMCTL_BLAS_THREADS)."""
     from threadpoolctl import threadpool_info
 
-    from mmctl import rundir
+    from mmctl.runs import directory as rundir
 
     seen = {}
 

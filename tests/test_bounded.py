@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mmctl.config import resolved as config_mod  # where Config checks the caps
 from mmctl import plots
 from mmctl.config import MAX_HORIZON, TRACE_KEYS, load
+from mmctl.config import resolved as config_mod  # where Config checks the caps
 from mmctl.errors import ConfigError
-from mmctl.rundir import check_trace_size
+from mmctl.runs.directory import check_trace_size
 from mmctl.trace import read_trace
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +45,7 @@ def test_envelope_is_the_per_column_min_and_max_whatever_the_blocks():
 
 
 def _long_trace(tmp_path) -> Path:
-    from mmctl.rundir import run
+    from mmctl.runs.directory import run
 
     cfg = load(PAPER, ["simulation.duration=60", "simulation.record_every=1"])
     run(cfg, tmp_path / "r", plots=False)

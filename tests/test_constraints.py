@@ -79,7 +79,7 @@ def test_infeasible_first_stage_is_reported_softened(rng):
 
 
 def test_paper_first_sample_is_softened(paper_cfg):
-    from mmctl.experiment import build
+    from mmctl.build import build
 
     exp = build(paper_cfg)
     step = exp.controller().step(paper_cfg.x0)

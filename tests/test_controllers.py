@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from conftest import linear_raw, random_multimodel, short_paper
 
+from mmctl.build import build
 from mmctl.config import CONTROLLER_KINDS, validate
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.experiment import build
 
 
 def run(raw, kind, nominal=1):

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from conftest import random_multimodel
 
+from mmctl.build import build
 from mmctl.config import CONTROLLER_KINDS, validate
 from mmctl.core.controller import MinMaxMPC, design
 from mmctl.core.discretize import zoh
@@ -17,7 +18,6 @@ from mmctl.core.ism import left_inverse, projected_dynamics
 from mmctl.core.minmax import model_costs
 from mmctl.core.models import MultiModel
 from mmctl.core.riccati import dare_residual, riccati_recursion
-from mmctl.experiment import build
 
 
 def _settings(n, m, N, **kw):

@@ -12,7 +12,7 @@ import subprocess
 import pytest
 from conftest import ROOT
 
-from mmctl import rundir
+from mmctl.runs import directory as rundir
 
 SCRIPT = ROOT / "scripts" / "docker_e2e.sh"
 

@@ -26,11 +26,13 @@ from typer.testing import CliRunner
 
 import mmctl
 from mmctl.cli import app
-from mmctl.ensemble import read_ensemble, resample
-from mmctl.ensemble_stats import STATUS_CLASSES, ensemble_stats, status_class
 from mmctl.errors import ConfigError
-from mmctl.sweeps import load_rows
-from mmctl.sweepspec import MAX_RUNS, parse_seeds, read_sweep_file
+from mmctl.status import STATUS_CLASSES
+from mmctl.status import classify as status_class
+from mmctl.study.ensemble import read_ensemble, resample
+from mmctl.study.spec import MAX_RUNS, parse_seeds, read_sweep_file
+from mmctl.study.stats import ensemble_stats
+from mmctl.study.sweep import load_rows
 
 PY = [sys.executable, "-m", "mmctl"]
 runner = CliRunner()
@@ -71,7 +73,7 @@ def test_seeds_cross_the_grid(ens):
         assert summary["provenance"]["seed"] == int(r["seed"])
     assert len({r["run_id"] for r in rs}) == 12  # the seed is part of each run's identity
     # the provenance, computed once by the sweep, is this checkout's in every run
-    from mmctl.rundir import static_provenance
+    from mmctl.runs.directory import static_provenance
 
     provs = [json.loads((ens / r["dir"] / "summary.json").read_text())["provenance"] for r in rs]
     assert all({k: v for k, v in p.items() if k != "seed"} == static_provenance() for p in provs)
@@ -201,7 +203,7 @@ def test_pool_workers_start_preloaded_and_compute_the_provenance_once(tmp_path, 
     commits = {json.loads((out / r["dir"] / "summary.json").read_text())["provenance"]["git_commit"]
                for r in rows(out)}
     assert len(commits) == 1 and None not in commits
-    probe = ("import sys, yaml; from mmctl.sweeps import preload; from mmctl.core import kernel; "
+    probe = ("import sys, yaml; from mmctl.study.sweep import preload; from mmctl.core import kernel; "
              f"preload(yaml.safe_load(open({str(tiny_cfg)!r}))); "
              "print(sorted(k for k, d in kernel._COMPILED.items() if d.signatures), "
              "all(m in sys.modules for m in ('h5py', 'piqp', 'scipy')), 'matplotlib' in sys.modules)")
@@ -213,8 +215,8 @@ def test_dask_ensemble_equals_the_local_one(ens, tmp_path):
     """The same ensemble on a real Dask LocalCluster: the same runs and metrics, and each
     Dask worker records this checkout's provenance (computed once per worker)."""
     pytest.importorskip("dask.distributed")
-    from mmctl.rundir import static_provenance
-    from mmctl.sweeps import TIMING
+    from mmctl.runs.directory import static_provenance
+    from mmctl.study.sweep import TIMING
 
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(yaml.safe_dump(TINY))

@@ -17,10 +17,10 @@ from typer.testing import CliRunner
 
 import mmctl
 from mmctl.cli import app
-from mmctl.ensemble import read_ensemble
 from mmctl.plots import ensemble_plot, metric_plot
-from mmctl.sweeps import row_for
-from mmctl.sweepspec import build_sweep, short_names
+from mmctl.study.ensemble import read_ensemble
+from mmctl.study.spec import build_sweep, short_names
+from mmctl.study.sweep import row_for
 
 runner = CliRunner()
 

@@ -19,7 +19,7 @@ from conftest import PAPER_CONFIG, mounted_tmpfs, short_paper, wait_for
 from typer.testing import CliRunner
 
 from mmctl.cli import app
-from mmctl.rundir import run_is_complete
+from mmctl.runs.directory import run_is_complete
 
 runner = CliRunner()
 BIG = "1" * 5000  # beyond Python's 4300-digit int-string limit

@@ -1,10 +1,10 @@
-"""The run metrics are defined once (mmctl.metrics) and everything else derives from them."""
+"""The run metrics are defined once (mmctl.runs.metrics) and everything else derives from them."""
 
 from __future__ import annotations
 
-from mmctl import comparison as compare
-from mmctl import sweeps as sweep
-from mmctl.metrics import RUN_METRICS
+from mmctl.runs.metrics import RUN_METRICS
+from mmctl.study import compare as compare
+from mmctl.study import sweep as sweep
 
 
 def test_one_list_of_metrics():

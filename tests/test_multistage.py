@@ -11,14 +11,14 @@ import pytest
 import scipy.sparse as sp
 from conftest import short_paper
 
-from mmctl.battery import battery, random_config
+from mmctl.build import build
 from mmctl.config import validate
+from mmctl.core.battery import battery, random_config
 from mmctl.core.controller import MinMaxMPC, design
 from mmctl.core.exact import ExactMinMaxMPC
 from mmctl.core.models import MultiModel
 from mmctl.core.multistage import MultistageMPC
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.experiment import build
 
 
 def reference(ctrl: MultistageMPC, x: np.ndarray, tol: float = 1e-10) -> dict:
@@ -149,7 +149,7 @@ def test_the_scenario_problem_matches_clarabel_on_the_battery(spec, cost):
 def _binding_design(seed: int, n=4, m=2, N=3, Np=5, box=0.45, ubox=0.8, **kw):
     from test_minmax import settings
 
-    from mmctl.battery import random_multimodel
+    from mmctl.core.battery import random_multimodel
 
     rng = np.random.default_rng(seed)
     A, B = random_multimodel(rng, n, m, N)

@@ -11,6 +11,7 @@ from conftest import ROOT, with_each_kernel
 from scipy.integrate import solve_ivp
 from typer.testing import CliRunner
 
+from mmctl.build import build
 from mmctl.cli import app
 from mmctl.config import read_yaml, validate
 from mmctl.core.controller import ControllerStep
@@ -22,7 +23,6 @@ from mmctl.core.models import (
     four_tank_equilibrium,
 )
 from mmctl.core.simulate import MemoryRecorder, Schedule, SimulationSettings, simulate
-from mmctl.experiment import build
 
 NL_CONFIG = ROOT / "configs" / "four_tank_nonlinear.yaml"
 EPS = np.finfo(float).eps

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from conftest import random_multimodel
 
+from mmctl.build import build, sup_disturbance_norm
 from mmctl.core.controller import cost_weights
 from mmctl.core.ism import left_inverse, projected_dynamics, proposition2_gain
 from mmctl.core.models import MultiModel
 from mmctl.core.reduction import reduced_model, transformation
-from mmctl.experiment import build, sup_disturbance_norm
 
 
 @pytest.mark.parametrize(("n", "m", "N"), [(4, 2, 4), (5, 1, 3), (6, 3, 2)])

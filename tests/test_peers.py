@@ -1,6 +1,6 @@
 """mmctl's scenario MPC against do-mpc's robust multi-stage MPC on the paper's four tanks.
 
-The same problem in both (mmctl/peers.py, docs/paper-notes.md "Scenario MPC"): the four
+The same problem in both (mmctl/study/peers.py, docs/paper-notes.md "Scenario MPC"): the four
 plant models A^a discretised by ZOH at Ts (do-mpc: a discrete-time model whose uncertain
 parameter takes the N model indices), the same B, stage cost x_k^T Q x_k + u_k^T R u_k at the
 samples, terminal cost x_Np^T Q x_Np (do-mpc's mterm; mmctl's ``terminal: stage``), the box U0
@@ -25,9 +25,9 @@ except ImportError as exc:  # pragma: no cover - the test extra installs it (mmc
     pytest.skip(f"do-mpc is not importable ({exc}); pip install -e '.[peers]'",
                 allow_module_level=True)
 
+from mmctl.build import build
 from mmctl.config import validate
-from mmctl.experiment import build
-from mmctl.peers import (
+from mmctl.study.peers import (
     box_states,
     comparable_controller,
     dompc_controller,

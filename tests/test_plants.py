@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from conftest import with_each_kernel
 
+from mmctl.build import build
 from mmctl.core.simulate import MemoryRecorder, simulate
 from mmctl.errors import DesignError
-from mmctl.experiment import build
 
 
 class EulerData(NamedTuple):

@@ -17,10 +17,10 @@ from conftest import short_paper
 from test_sweep import TINY
 from typer.testing import CliRunner
 
+from mmctl.build import build
 from mmctl.cli import app
 from mmctl.config import validate
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.experiment import build
 from mmctl.trace import read_trace
 
 runner = CliRunner()

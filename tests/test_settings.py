@@ -20,6 +20,7 @@ from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 from test_sweep import TINY
 
+from mmctl.build import build
 from mmctl.config import validate
 from mmctl.config.schema import (
     CONTROLLER_KINDS,
@@ -33,7 +34,6 @@ from mmctl.config.schema import (
     SwitchingCfg,
 )
 from mmctl.core.simulate import SimulationSettings
-from mmctl.experiment import build
 
 # sections that configure no core dataclass, on purpose (read by Config or experiment.build)
 NOT_CORE = {

@@ -43,11 +43,11 @@ import json, sys
 sys.path[:0] = sys.argv[1:3]
 import numpy as np
 from conftest import linear_raw
-from mmctl.battery import random_multimodel
+from mmctl.core.battery import random_multimodel
 from mmctl.config import validate
 from mmctl.core.kernel import get_kernel
 from mmctl.core.simulate import MemoryRecorder, simulate
-from mmctl.experiment import build
+from mmctl.build import build
 from probe_plant import EulerPlant
 
 A, B = random_multimodel(np.random.default_rng(0), 3, 1, 2)

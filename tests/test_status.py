@@ -16,11 +16,12 @@ from conftest import short_paper, with_each_kernel
 from test_sweep import TINY
 from typer.testing import CliRunner
 
+from mmctl.build import build
 from mmctl.cli import app
 from mmctl.config import validate
 from mmctl.core.simulate import MemoryRecorder, sliding_loss_threshold
-from mmctl.experiment import build
-from mmctl.rundir import assess, strict
+from mmctl.runs.directory import strict
+from mmctl.status import assess
 
 runner = CliRunner()
 
@@ -146,7 +147,7 @@ def test_diverged_exits_1_with_a_warning_and_strict_json(tmp_path):
 def test_interrupted_summary_has_a_warning(tmp_path, monkeypatch):
     import contextlib
 
-    import mmctl.rundir as rundir
+    import mmctl.runs.directory as rundir
 
     @contextlib.contextmanager
     def stop_now():

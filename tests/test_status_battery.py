@@ -1,4 +1,4 @@
-"""A seeded battery of random well-posed systems (mmctl.battery: n, m, N, Np, ISM on/off,
+"""A seeded battery of random well-posed systems (mmctl.core.battery: n, m, N, Np, ISM on/off,
 bounds binding or not), each as drawn and made hard to regulate (the spectrum shifted right,
 the input box tight): every run whose final |x| exceeds |x0| or whose state leaves its box
 (beyond x0's own violation and the tolerance, checked independently on the trace recorded at
@@ -12,11 +12,12 @@ import copy
 import numpy as np
 import pytest
 
-from mmctl.battery import SystemSpec, battery, random_config
+from mmctl.build import build
 from mmctl.config import validate
+from mmctl.core.battery import SystemSpec, battery, random_config
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.experiment import build
-from mmctl.rundir import DEGRADING, build_summary
+from mmctl.runs.directory import build_summary
+from mmctl.status import DEGRADING
 
 SAMPLES = 30
 

@@ -15,13 +15,14 @@ import yaml
 from test_sweep import TINY
 from typer.testing import CliRunner
 
+from mmctl.build import build
 from mmctl.cli import app
 from mmctl.config import validate
 from mmctl.core.controller import STATUSES
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.experiment import build
-from mmctl.rundir import DEGRADING, assess, build_summary, status_reasons
-from mmctl.sweeps import SAMPLE_STATUSES
+from mmctl.runs.directory import build_summary
+from mmctl.status import DEGRADING, assess, status_reasons
+from mmctl.study.sweep import SAMPLE_STATUSES
 
 runner = CliRunner()
 

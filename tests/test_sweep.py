@@ -17,8 +17,8 @@ from typer.testing import CliRunner
 
 from mmctl.cli import app
 from mmctl.errors import ConfigError
-from mmctl.sweeps import TIMING
-from mmctl.sweepspec import build_sweep, parse_param, parse_values, read_sweep_file, split_values
+from mmctl.study.spec import build_sweep, parse_param, parse_values, read_sweep_file, split_values
+from mmctl.study.sweep import TIMING
 
 runner = CliRunner()
 
@@ -266,7 +266,7 @@ def slow_sweep(tmp_path, np_values: str, duration: float = 20.0) -> tuple[list[s
 
 
 def test_sigkill_then_resume_completes_without_rerunning(tmp_path):
-    from mmctl.rundir import run_is_complete
+    from mmctl.runs.directory import run_is_complete
 
     cmd, out = slow_sweep(tmp_path, "2,3,4,5,6")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

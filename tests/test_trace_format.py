@@ -17,12 +17,12 @@ from conftest import ROOT, linear_raw, random_multimodel, short_paper
 from typer.testing import CliRunner
 
 from mmctl import plots
+from mmctl.build import build
 from mmctl.cli import app
 from mmctl.config import read_yaml, validate
 from mmctl.core.controller import ControllerStep
 from mmctl.core.simulate import MemoryRecorder
 from mmctl.errors import MissingExtra, MmctlError
-from mmctl.experiment import build
 from mmctl.trace import (
     FORMAT_VERSION,
     MPC_CHUNK,

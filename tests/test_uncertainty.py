@@ -17,6 +17,7 @@ from scipy.linalg import expm
 from typer.testing import CliRunner
 
 import mmctl.core.simulate as simulate_module
+from mmctl.build import build
 from mmctl.cli import app
 from mmctl.config import read_yaml, validate
 from mmctl.core import program as pm
@@ -30,8 +31,7 @@ from mmctl.core.uncertainty import (
     stream,
 )
 from mmctl.errors import ExpressionError
-from mmctl.experiment import build
-from mmctl.rundir import build_summary
+from mmctl.runs.directory import build_summary
 from mmctl.trace import read_trace
 
 UNCERTAIN = ROOT / "configs" / "four_tank_uncertain.yaml"

@@ -6,7 +6,7 @@ object (:class:`MPCCfg`, :class:`SimulationCfg`, :class:`ISMCfg`, :class:`PlantC
 :class:`OperatingPointCfg`) is a :class:`CoreSection` that names its core dataclass, takes its
 defaults from it (:func:`core_defaults`) and builds it with :meth:`CoreSection.to_core`, which
 copies the fields shared by name and requires the few ``derived`` ones (arrays computed by
-:class:`~mmctl.config.resolved.Config`, or what :func:`mmctl.experiment.build` decides from the
+:class:`~mmctl.config.resolved.Config`, or what :func:`mmctl.build.build` decides from the
 controller kind). The section's keys the core does not take are listed as ``config_only``;
 tests/test_settings.py checks that every field of the core dataclass has a source and that
 shared defaults agree.

@@ -19,119 +19,15 @@ import numpy as np
 
 from mmctl._version import __version__
 from mmctl.config import Config, to_yaml
-from mmctl.core.settings import RegulationSettings
 from mmctl.errors import Interrupted, RunError, StorageError
-from mmctl.metrics import metric_values
+from mmctl.runs.metrics import metric_values
+from mmctl.status import FINISHED, assess, status_reasons
 
 
 @dataclass
 class RunOutcome:
     out: Path
     summary: dict
-
-
-STATUSES = ("ok", "degraded", "diverged", "interrupted")  # of a run that produced results
-INPUT_TOL = 1e-6  # u = u0 + u1 may leave U by this much (solver tolerance) before it counts
-
-
-# the warning codes that make a finished run ``degraded`` (``diverged`` overrides them); every
-# other code only warns (docs/status.md)
-DEGRADING = ("samples_failed", "samples_fallback", "input_left_U", "sliding_mode_lost",
-             "state_constraints_violated", "not_regulated")
-
-
-def status_reasons(status: str, warnings: list[dict]) -> list[str]:
-    """The warning codes that made a run ``status`` (empty for ``ok``): ``diverged`` for a
-    diverged run, else the :data:`DEGRADING` codes among ``warnings``, in their order; for a
-    run that stopped (``interrupted``, ``failed``) its ``interrupted``/``run_failed`` code.
-    summary.csv's and compare's ``why`` column."""
-    codes = [w.get("code", "") for w in warnings if isinstance(w, dict)]
-    if status == "ok":
-        return []
-    if status == "diverged":
-        return ["diverged"]
-    if status == "degraded":
-        return [c for c in codes if c in DEGRADING]
-    return [c for c in codes if c in ("interrupted", "run_failed")] or [status]
-
-
-def assess(result, *, sliding_threshold: float, input_tol: float = INPUT_TOL,
-           regulation: RegulationSettings | None = None,
-           bound: tuple[float, float] = (0.0, 0.0)) -> tuple[str, list[dict]]:
-    """The truthful status of a finished (or diverged) simulation and its warnings.
-
-    ``diverged`` when the state or input left the divergence bound; otherwise ``degraded``
-    when any warning of :data:`DEGRADING` is raised: an MPC sample ``failed`` or ``fallback``;
-    u = u0 + u1 left U by more than ``input_tol`` at some fine step; the sliding mode was lost
-    (max |s_i| above ``sliding_threshold``); the state left the active model's box by more
-    than ``regulation.box_tol`` beyond x0's own violation of that box
-    (``state_constraints_violated``); ||x(T)|| > ``regulation.fraction`` ||x0||
-    (``not_regulated``). Else ``ok``. ``softened`` and ``retried`` samples and a violated
-    Assumption A2 (``bound`` = (gamma, delta) declared and a2_margin > 0) only warn. Each
-    warning is {"code": ..., "message": ...}; docs/status.md is the reference.
-    """
-    reg = regulation or RegulationSettings()
-    counts = result.status_counts
-    k = result.samples
-    warnings: list[dict] = []
-
-    def warn(code: str, message: str) -> None:
-        warnings.append({"code": code, "message": message})
-
-    diverged = result.status == "diverged"
-    if diverged:
-        warn("diverged", f"the run diverged at t = {result.diverged_at:g} s (state or input "
-             "beyond simulation.divergence_bound or not finite); the trace stops there")
-    if counts.get("failed", 0):
-        warn("samples_failed", f"{counts['failed']} of {k} MPC samples failed (no plan: the "
-             "last input was held; see mpc/status and mpc/rung in traces.h5)")
-    if counts.get("fallback", 0):
-        warn("samples_fallback", f"{counts['fallback']} of {k} MPC samples used the fallback "
-             "ladder (the shifted previous plan; see mpc/rung in traces.h5)")
-    if counts.get("retried", 0):
-        warn("samples_retried", f"{counts['retried']} of {k} MPC samples were solved by the "
-             "retry after a failed first solve (mpc/rung = retry in traces.h5)")
-    if counts.get("softened", 0):
-        warn("samples_softened", f"{counts['softened']} of {k} MPC samples were softened (the "
-             "state constraints were relaxed; the slack is in mpc/slack of traces.h5)")
-    viol = result.max_input_violation
-    if not viol <= input_tol:  # also NaN
-        warn("input_left_U", f"the applied input u = u0 + u1 left the box U (mpc.u_bounds) by "
-             f"up to {viol:.3g} (tolerance {input_tol:g})")
-    if result.sliding_lost_at is not None:
-        warn("sliding_mode_lost", f"the sliding mode was lost at t = {result.sliding_lost_at:g} "
-             f"s: max |s| = {result.max_abs_s:.3g} exceeds 10 x 2 beta_max tau = "
-             f"{sliding_threshold:.3g}")
-    excess = result.max_box_excess
-    if not excess <= reg.box_tol:  # also NaN
-        at = result.box_excess_at
-        when = f" at t = {at:g} s" if at is not None else ""
-        warn("state_constraints_violated", f"the state left the active model's box "
-             f"(mpc.x_bounds) by up to {excess:.3g}{when} beyond x0's own violation of that box "
-             f"(max state violation {result.max_violation:.3g}; tolerance "
-             f"simulation.regulation.box_tol = {reg.box_tol:g})")
-    ratio = final_to_initial(result)
-    if not diverged and ratio is not None and not ratio <= reg.fraction:
-        warn("not_regulated", f"the state was not regulated: ||x(T)|| = "
-             f"{float(np.linalg.norm(result.x_final)):.3g} is {ratio:.3g} x ||x0|| = "
-             f"{result.norm_x0:.3g}, above simulation.regulation.fraction = {reg.fraction:g}")
-    gamma, delta = bound
-    if (gamma > 0 or delta > 0) and result.a2_margin > 0:
-        warn("assumption_a2_violated", f"Assumption A2 did not hold: max over the fine steps of "
-             f"||phi|| - (gamma ||x|| + delta) = {result.a2_margin:.3g} > 0 (max ||phi|| = "
-             f"{result.max_norm_phi:.3g}; disturbance.gamma = {gamma:g}, disturbance.delta = "
-             f"{delta:g}); the ISM's guarantees assume it")
-    if diverged:
-        return "diverged", warnings
-    degraded = any(w["code"] in DEGRADING for w in warnings)
-    return ("degraded" if degraded else "ok"), warnings
-
-
-def final_to_initial(result) -> float | None:
-    """||x(T)|| / ||x0|| of a simulation result (None when x0 = 0)."""
-    if not result.norm_x0 > 0:
-        return None
-    return float(np.linalg.norm(result.x_final)) / result.norm_x0
 
 
 def safe_name(name: str, allowed: str = "A-Za-z0-9_.-", limit: int = 80) -> str:
@@ -153,7 +49,6 @@ def fresh_run_dir(name: str, root: Path = Path("runs")) -> Path:
 
 
 RUN_MARKERS = ("config.yaml", "summary.json", "traces.h5", "traces.h5.partial")
-COMPLETE = ("ok", "degraded", "diverged")  # summary statuses of a run that ended
 
 
 def run_is_complete(run_dir: str | Path) -> bool:
@@ -173,7 +68,7 @@ def run_is_complete(run_dir: str | Path) -> bool:
         s = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
-    return isinstance(s, dict) and s.get("status") in COMPLETE
+    return isinstance(s, dict) and s.get("status") in FINISHED
 
 
 @dataclass
@@ -381,7 +276,7 @@ def static_provenance() -> dict:
 def _git_commit() -> str | None:
     import subprocess
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]  # mmctl/runs/directory.py -> the checkout
     if not (root / ".git").exists():  # an installed copy: the commit it was built from, if given
         return os.environ.get("MMCTL_GIT_COMMIT") or None  # (the Docker image sets it)
     try:
@@ -410,7 +305,7 @@ def run(cfg: Config, out: Path | None = None, plots: bool = True, overwrite: boo
     """
     check_trace_size(cfg, out, force)
     wall0 = time.perf_counter()
-    import mmctl.experiment  # noqa: F401  (scipy, piqp: loaded before their threads are set)
+    import mmctl.build  # noqa: F401  (scipy, piqp: loaded before their threads are set)
     from mmctl.trace import TraceWriter  # noqa: F401  (h5py: counted in import_time)
 
     import_time = time.perf_counter() - wall0
@@ -457,7 +352,7 @@ def blas_threads():
 
 def _run(cfg: Config, out: Path | None, plots: bool, overwrite: bool, wall0: float,
          import_time: float, static: dict | None = None) -> RunOutcome:
-    from mmctl.experiment import build
+    from mmctl.build import build
 
     # everything that can fail on the configuration happens before the folder is touched, so
     # that a design error neither leaves a half run nor costs a previous one (--overwrite)

@@ -28,10 +28,10 @@ from typing import Any
 
 import yaml
 
-from mmctl.ensemble_stats import has_results
 from mmctl.errors import ConfigError, MmctlError, RunError
-from mmctl.metrics import RUN_METRICS
-from mmctl.sweepspec import RunSpec, SweepChangedError, SweepSpec, format_value, grow
+from mmctl.runs.metrics import RUN_METRICS
+from mmctl.status import FINISHED, has_results, status_reasons
+from mmctl.study.spec import RunSpec, SweepChangedError, SweepSpec, format_value, grow
 
 SAMPLE_STATUSES = ("solved", "softened", "retried", "fallback", "failed")  # controller.STATUSES
 METRICS = (
@@ -41,7 +41,6 @@ METRICS = (
 )
 TIMING = ("wall_time", "time_per_sample", "time_per_fine_step")
 FLUSH_EVERY = 1.0  # seconds: summary.csv is rewritten at most this often while runs finish
-FINISHED = ("ok", "degraded", "diverged")  # summary statuses of a run with results
 
 
 # ------------------------------------------------------------------------------ worker side
@@ -68,7 +67,7 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
     """
     from mmctl.config import set_path, validate
     from mmctl.errors import Interrupted
-    from mmctl.rundir import run
+    from mmctl.runs.directory import run
 
     t0 = time.perf_counter()
     out_p = Path(out)
@@ -95,12 +94,12 @@ _PROVENANCE: list[dict] = []  # the static provenance of this worker process (se
 
 
 def worker_provenance() -> dict:
-    """The static provenance (:func:`mmctl.rundir.static_provenance`: versions, platform, git
+    """The static provenance (:func:`mmctl.runs.directory.static_provenance`: versions, platform, git
     commit) of this worker process, computed at its first run, or inherited from the sweep
     process that preloaded it before forking: the code a worker runs is what it loaded then
     (a commit made during a sweep is not), and a run no longer starts two git processes."""
     if not _PROVENANCE:
-        from mmctl.rundir import static_provenance
+        from mmctl.runs.directory import static_provenance
 
         _PROVENANCE.append(static_provenance())
     return _PROVENANCE[0]
@@ -118,7 +117,7 @@ def _failed(out: str, message: str, t0: float | None = None) -> dict:
     summary: dict = {"status": "failed", "error": message}
     if t0 is not None:
         summary["wall_time"] = time.perf_counter() - t0
-    from mmctl.rundir import write_json
+    from mmctl.runs.directory import write_json
 
     p = Path(out)
     try:
@@ -151,10 +150,10 @@ def preload(base: dict) -> None:
     import copy
 
     with contextlib.suppress(Exception):
+        from mmctl.build import build
         from mmctl.config import validate
         from mmctl.core.simulate import MemoryRecorder
-        from mmctl.experiment import build
-        from mmctl.rundir import blas_threads, static_provenance
+        from mmctl.runs.directory import blas_threads, static_provenance
         from mmctl.trace import TraceWriter  # noqa: F401  (h5py)
 
         _PROVENANCE[:] = [static_provenance()]  # for the workers forked next (this sweep's)
@@ -479,7 +478,7 @@ def run_state(run_dir: Path) -> tuple[str, dict | None]:
     check of a run that ``--resume`` would skip."""
     if not run_dir.exists():
         return "missing", None
-    from mmctl.rundir import run_is_complete  # the one definition of the commit point
+    from mmctl.runs.directory import run_is_complete  # the one definition of the commit point
 
     s = read_summary(run_dir)
     if s is not None and run_is_complete(run_dir):
@@ -550,7 +549,7 @@ def verify_run(run_dir: Path, expected_overrides: dict[str, Any],
             return False, f"config.yaml has {key} = {format_value(got) if found else 'nothing'}, " \
                 f"the sweep {format_value(value)}"
     if run_id is not None:
-        from mmctl.sweepspec import config_hash
+        from mmctl.study.spec import config_hash
 
         if config_hash(on_disk) != run_id:
             return False, "config.yaml is not this run's resolved config (another config hash)"
@@ -634,8 +633,7 @@ def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
 def why_not_ok(summary: dict | None) -> list[str]:
     """The warning codes that made a run not ``ok`` (summary.csv's and compare's ``why``):
     summary.json's ``status_reasons``, or for a summary written before it existed the same
-    rule (:func:`mmctl.rundir.status_reasons`) applied to its warnings."""
-    from mmctl.rundir import status_reasons
+    rule (:func:`mmctl.runs.directory.status_reasons`) applied to its warnings."""
 
     s = summary or {}
     reasons = s.get("status_reasons")
@@ -646,9 +644,9 @@ def why_not_ok(summary: dict | None) -> list[str]:
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
-    """Strict CSV: every cell through :func:`mmctl.rundir.strict` (a non-finite number or None
+    """Strict CSV: every cell through :func:`mmctl.runs.directory.strict` (a non-finite number or None
     is an empty cell)."""
-    from mmctl.rundir import strict
+    from mmctl.runs.directory import strict
 
     if not rows:
         return
@@ -993,7 +991,7 @@ def load_rows(sweep_dir: Path) -> list[dict]:
 
 def load_sweeps(sweep_dirs: list[Path]) -> tuple[list[dict], bool]:
     """The summary.csv rows of several sweep folders merged
-    (:func:`mmctl.ensemble_stats.merge_rows`: a column ``sweep`` names each run's folder, by
+    (:func:`mmctl.study.stats.merge_rows`: a column ``sweep`` names each run's folder, by
     its name, or by the path given when two names are the same; ``dir`` is the run folder's
     absolute path), and whether the folders were swept over the same base config (their
     sweep.yaml ``base``: a grown ensemble split across folders is one ensemble).
@@ -1003,7 +1001,7 @@ def load_sweeps(sweep_dirs: list[Path]) -> tuple[list[dict], bool]:
     ConfigError
         On ``SWEEP_DIR`` for a folder given twice, or one without a readable summary.csv.
     """
-    from mmctl.ensemble_stats import merge_rows
+    from mmctl.study.stats import merge_rows
 
     dirs = [Path(d) for d in sweep_dirs]
     seen: set[Path] = set()

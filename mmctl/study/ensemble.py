@@ -30,8 +30,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from mmctl.ensemble_stats import QUANTILES, check_by, group_rows, has_results, swept_keys
 from mmctl.errors import ConfigError, TraceError
+from mmctl.status import has_results
+from mmctl.study.stats import QUANTILES, check_by, group_rows, swept_keys
 
 GRID_POINTS = 1500  # points of the common time grid (about one per pixel of the figure)
 BLOCK_ROWS = 1 << 16  # rows of a trace read at once
@@ -233,7 +234,7 @@ def read_ensemble(sweep_dir: str | Path, rows: Sequence[dict], by: Sequence[str]
     sweep_dir
         The sweep folder (the run folders are ``sweep_dir / row["dir"]``).
     rows
-        summary.csv's rows (:func:`mmctl.sweeps.load_rows`); the runs with results are drawn.
+        summary.csv's rows (:func:`mmctl.study.sweep.load_rows`); the runs with results are drawn.
     by
         The grouping keys (default: every swept key but ``seed``).
     points

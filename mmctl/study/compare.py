@@ -26,8 +26,9 @@ from typing import Any
 
 from mmctl.config import CONTROLLER_KINDS, set_path, uses_ism, validate
 from mmctl.errors import ConfigError
-from mmctl.metrics import RUN_METRICS
-from mmctl.sweeps import SAMPLE_STATUSES, has_results
+from mmctl.runs.metrics import RUN_METRICS
+from mmctl.status import has_results
+from mmctl.study.sweep import SAMPLE_STATUSES
 
 # (column, header, format) of the metrics table
 COLUMNS = (
@@ -68,8 +69,8 @@ def run_compare(base: dict, kinds: list[str], out: Path, config_path: str, *, wo
                 resume: bool = False, run_figures: bool = False, formats=("png",),
                 stream=None) -> CompareResult:
     """Run ``kinds`` on ``base`` into ``out`` (a sweep folder), then tabulate and overlay."""
-    from mmctl.sweeps import run_sweep
-    from mmctl.sweepspec import build_sweep
+    from mmctl.study.spec import build_sweep
+    from mmctl.study.sweep import run_sweep
 
     spec = build_sweep(base, {"controller.kind": list(kinds)}, None)  # validates every variant
     for r in spec.runs:  # every variant must be valid before anything runs: raise its error
@@ -121,7 +122,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def write_tables(out: Path, rows: list[dict[str, Any]]) -> None:
-    from mmctl.sweeps import write_csv, write_text
+    from mmctl.study.sweep import write_csv, write_text
 
     write_csv(out / "compare.csv", [{k: r.get(k, "") for k, _, _ in COLUMNS} | {"dir": r["dir"]}
                                     for r in rows])

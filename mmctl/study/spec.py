@@ -32,8 +32,8 @@ import numpy as np
 import yaml
 
 from mmctl._version import __version__
-from mmctl.ensemble_stats import SEED_KEY
 from mmctl.errors import ConfigError, MmctlError
+from mmctl.study.stats import SEED_KEY
 
 _FUNC = re.compile(r"^\s*(range|linspace)\s*\((.*)\)\s*$", re.S)
 MAX_RUNS = 100_000
@@ -502,6 +502,6 @@ def grow(spec: SweepSpec, old: dict) -> SweepSpec:
 
 
 def _safe(name: str) -> str:
-    from mmctl.rundir import safe_name
+    from mmctl.runs.directory import safe_name
 
     return safe_name(name, allowed="A-Za-z0-9_.=,+-", limit=90)

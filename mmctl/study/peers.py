@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from mmctl.build import Experiment, build
 from mmctl.config import Config, read_yaml, validate
 from mmctl.core.discretize import zoh
 from mmctl.core.multistage import MultistageMPC
-from mmctl.experiment import Experiment, build
 
-PAPER = Path(__file__).resolve().parents[1] / "configs" / "four_tank.yaml"
+PAPER = Path(__file__).resolve().parents[2] / "configs" / "four_tank.yaml"  # mmctl/study/peers.py
 
 
 def peer_config(raw: dict | None = None, kind: str = "multistage", samples: int = 20) -> dict:

@@ -26,30 +26,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mmctl.errors import ConfigError
+from mmctl.status import STATUS_CLASSES, has_results
+from mmctl.status import classify as status_class
 
 SEED_KEY = "seed"  # the config key an ensemble (--seeds) sweeps
 QUANTILES = (0.05, 0.5, 0.95)
 STAT_COLUMNS = ("count", "mean", "std", "min", "q05", "q50", "q95", "max")
-STATUS_CLASSES = ("ok", "degraded", "diverged", "failed", "not_run")
 FIXED = ("run_id", "name", "dir")  # summary.csv's first columns; the swept keys follow them
 SWEEP_KEY = "sweep"  # the column naming each run's sweep folder when several are merged
-
-
-def status_class(status: str) -> str:
-    """The class of a summary.csv status: ``ok``, ``degraded``, ``diverged`` (``diverged at t =
-    ...``), ``not_run`` (``not run``) or ``failed`` (``failed: ...``, ``invalid config: ...``)."""
-    if status in ("ok", "degraded"):
-        return status
-    if status.startswith("diverged"):
-        return "diverged"
-    if status == "not run":
-        return "not_run"
-    return "failed"
-
-
-def has_results(status: str) -> bool:
-    """Whether a run of this summary.csv status produced metrics (ok, degraded, diverged)."""
-    return status_class(status) in ("ok", "degraded", "diverged")
 
 
 def swept_keys(header: Sequence[str]) -> list[str]:
@@ -180,7 +164,7 @@ def ensemble_stats(rows: Sequence[dict], by: Sequence[str] | str | None = None,
     Parameters
     ----------
     rows
-        summary.csv's rows (mappings column -> cell text, as :func:`mmctl.sweeps.load_rows`
+        summary.csv's rows (mappings column -> cell text, as :func:`mmctl.study.sweep.load_rows`
         reads them).
     by
         The grouping keys (default: every swept key but ``seed``); each must be a swept key.

@@ -1,0 +1,2 @@
+"""Studies of many runs: sweep specifications, executors (local pool, Dask), resume, tables,
+statistics, ensembles, comparisons and peers."""
