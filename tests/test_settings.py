@@ -20,7 +20,9 @@ from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 from test_sweep import TINY
 
-from mmctl.config import (
+from mmctl.build import build
+from mmctl.config import validate
+from mmctl.config.schema import (
     CONTROLLER_KINDS,
     ControllerCfg,
     CoreSection,
@@ -30,10 +32,8 @@ from mmctl.config import (
     RawConfig,
     SimulationCfg,
     SwitchingCfg,
-    validate,
 )
 from mmctl.core.simulate import SimulationSettings
-from mmctl.experiment import build
 
 # sections that configure no core dataclass, on purpose (read by Config or experiment.build)
 NOT_CORE = {

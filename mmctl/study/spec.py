@@ -32,8 +32,8 @@ import numpy as np
 import yaml
 
 from mmctl._version import __version__
-from mmctl.ensemble_stats import SEED_KEY
 from mmctl.errors import ConfigError, MmctlError
+from mmctl.study.stats import SEED_KEY
 
 _FUNC = re.compile(r"^\s*(range|linspace)\s*\((.*)\)\s*$", re.S)
 MAX_RUNS = 100_000
@@ -290,13 +290,13 @@ def sweep_file_sections(data: Any) -> tuple[dict[str, list[Any]], dict | None, l
 def _sweep_loader() -> type:
     """The config loader, but a YAML 1.1 base-60 number (``10:20``, which PyYAML reads as the
     integer 620) stays a string: ``seeds: 10:20`` is the range 10..19, as on the command line."""
-    from mmctl.config import _UniqueKeyLoader
+    from mmctl.config.files import UniqueKeyLoader
 
-    class SweepLoader(_UniqueKeyLoader):
+    class SweepLoader(UniqueKeyLoader):
         pass
 
     sexagesimal = re.compile(r"^[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+(?:\.[0-9_]*)?$")
-    resolvers = {k: list(v) for k, v in _UniqueKeyLoader.yaml_implicit_resolvers.items()}
+    resolvers = {k: list(v) for k, v in UniqueKeyLoader.yaml_implicit_resolvers.items()}
     for ch in "-+0123456789":
         resolvers.setdefault(ch, []).insert(0, ("tag:yaml.org,2002:str", sexagesimal))
     SweepLoader.yaml_implicit_resolvers = resolvers
@@ -502,6 +502,6 @@ def grow(spec: SweepSpec, old: dict) -> SweepSpec:
 
 
 def _safe(name: str) -> str:
-    from mmctl.rundir import safe_name
+    from mmctl.runs.directory import safe_name
 
     return safe_name(name, allowed="A-Za-z0-9_.=,+-", limit=90)
