@@ -18,7 +18,7 @@ import typer
 
 from mmctl._version import __version__
 from mmctl.core.controllers import CONTROLLERS
-from mmctl.errors import MmctlError
+from mmctl.errors import MmctlError, quiet_h5py_unraisable
 
 os.environ.setdefault("MPLBACKEND", "Agg")  # the CLI only saves figures, never shows them
 
@@ -827,28 +827,9 @@ def _fmt(v: str) -> str:
     return f"{f:.4g}"
 
 
-def _quiet_h5py_unraisable(hook):
-    """An unraisable-exception hook that drops the OSErrors h5py raises while garbage
-    collecting the objects of a file whose disk filled (the failure itself is already reported
-    in one line and the partial trace marked); everything else goes to ``hook``."""
-
-    def quiet(unraisable) -> None:
-        obj, tb = unraisable.object, unraisable.exc_traceback
-        where = [str(getattr(obj, "__module__", "")), repr(obj)]
-        while tb is not None:
-            where.append(tb.tb_frame.f_code.co_filename)
-            tb = tb.tb_next
-        if isinstance(unraisable.exc_value, (OSError, RuntimeError)) and \
-                any("h5py" in w for w in where):
-            return
-        hook(unraisable)
-
-    return quiet
-
-
 def main() -> None:
     """Console-script entry point."""
-    sys.unraisablehook = _quiet_h5py_unraisable(sys.unraisablehook)
+    quiet_h5py_unraisable()
     try:
         app()
     except KeyboardInterrupt:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import sys
+
 
 class MmctlError(Exception):
     """Root of every error mmctl raises on purpose (exit code 2 in the CLI).
@@ -70,6 +73,46 @@ class StorageError(OSError):
 
     def __str__(self) -> str:
         return self.message
+
+
+def _from_h5py(unraisable) -> bool:
+    """Whether an unraisable exception was raised by h5py: its object is h5py's (by module or
+    name, as Cython's ``'h5py._objects.ObjectID.__dealloc__'``) or a frame of its traceback is
+    in the h5py package."""
+    obj = getattr(unraisable, "object", None)
+    module = str(getattr(obj, "__module__", "") or "")
+    if module == "h5py" or module.startswith("h5py."):
+        return True
+    if any("h5py." in text for text in (repr(obj), str(getattr(unraisable, "err_msg", "") or ""))):
+        return True
+    tb = unraisable.exc_traceback
+    while tb is not None:
+        if f"{os.sep}h5py{os.sep}" in tb.tb_frame.f_code.co_filename:
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def quiet_h5py_unraisable() -> None:
+    """Drop the "Exception ignored in ..." reports of h5py objects (install once).
+
+    After a write error (a full disk) h5py raises again for every object it fails to release
+    while they are collected, hundreds of lines on stderr; the failure itself is reported once
+    (a :class:`StorageError`) and the partial trace marked. An unraisable exception whose
+    object, message or traceback is h5py's is dropped; every other one goes to the hook that
+    was installed before. Installed by the CLI at start and by the trace writer on its first
+    error; calling it again does nothing. It needs no h5py (the CLI starts without it).
+    """
+    previous = sys.unraisablehook
+    if getattr(previous, "_mmctl_h5py", False):
+        return
+
+    def hook(unraisable) -> None:
+        if not _from_h5py(unraisable):
+            previous(unraisable)
+
+    hook._mmctl_h5py = True
+    sys.unraisablehook = hook
 
 
 class Interrupted(Exception):  # noqa: N818 - it is the event, not an error

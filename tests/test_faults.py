@@ -381,7 +381,7 @@ def test_h5py_errors_while_collecting_a_full_disk_file_are_not_printed(tmp_path)
     script = tmp_path / "u.py"
     script.write_text("""
 import sys
-from mmctl.cli import _quiet_h5py_unraisable
+from mmctl.errors import quiet_h5py_unraisable
 class FileID:
     def __del__(self):
         raise OSError(28, "No space left on device")
@@ -389,7 +389,7 @@ FileID.__del__.__module__ = "h5py._objects"
 class Other:
     def __del__(self):
         raise ValueError("not h5py")
-sys.unraisablehook = _quiet_h5py_unraisable(sys.unraisablehook)
+quiet_h5py_unraisable()
 FileID()
 Other()
 """)
