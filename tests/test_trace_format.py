@@ -27,6 +27,7 @@ from mmctl.trace import (
     FORMAT_VERSION,
     MPC_CHUNK,
     MPC_SIGNALS,
+    PLANTS,
     Trace,
     TraceWriter,
     open_trace,
@@ -308,6 +309,57 @@ def test_streamed_trace_in_many_chunks_keeps_its_scales(tmp_path):
     assert tr.attrs["complete"] is False and tr.attrs["status"].startswith("interrupted")
     assert tr.mpc["qp_status"][0] == "ünïcode" and tr.mpc["mu_converged"].all()
     assert tr.units("x") == "state unit" and tr.units("mpc/iterations") == "1"
+
+
+def _fine_block(k: int, n: int, m: int, rows: int = 10) -> dict[str, np.ndarray]:
+    return {"t": k + np.arange(rows) / rows, "x": np.zeros((rows, n)), "u": np.zeros((rows, m)),
+            "u0": np.zeros((rows, m)), "u1": np.zeros((rows, m)), "s": np.zeros((rows, m)),
+            "phi": np.zeros((rows, m)), "alpha": np.ones(rows)}
+
+
+def test_a_plant_declares_its_trace_signals_in_one_line(tmp_path, monkeypatch):
+    """A plant's signals are one entry of PLANTS: the writer creates them in the group plant
+    (dims, units, description from the entry), the reader and Trace.from_memory give them
+    back, to_xarray names their dims; nothing is hard-coded to the four-tank's h, q, q_out."""
+    monkeypatch.setitem(PLANTS, "toy_cstr", {
+        "temperature": (("t", "state"), "K", "reactor temperature"),
+        "coolant": (("t", "input"), "{u}", "coolant flow")})
+    n, m, N, Np = 2, 1, 2, 3
+    step = ControllerStep(u0=np.ones(m), U=np.zeros(m * Np), mu=np.array([0.5, 0.5]), J=1.0,
+                          J_models=np.ones(N), V=1.0, gap=0.0, mu_iterations=2,
+                          mu_converged=True, status="solved", slack=0.0, iterations=3, rung="",
+                          qp_status="solved", solve_time=0.0, mu_time=0.0, qp_time=0.0)
+    rows = [{**_fine_block(k, n, m), "temperature": np.full((10, n), 300.0 + k),
+             "coolant": np.full((10, m), -k)} for k in range(3)]
+    config_yaml = "plant: {kind: toy_cstr}\n"
+    w = TraceWriter(tmp_path / "traces.h5", n=n, m=m, N=N, Np=Np, config_yaml=config_yaml,
+                    attrs={"input_unit": "L/min"}, plant={"volume": 2.0},
+                    plant_kind="toy_cstr")
+    rec = MemoryRecorder()
+    for k, block in enumerate(rows):
+        for r in (w, rec):
+            r.sample(float(k), np.zeros(n), step)
+            r.fine(block)
+    path = w.close(complete=True)
+    with h5py.File(path) as f:
+        assert sorted(f["plant"]) == ["coolant", "temperature"]
+        assert f["plant/temperature"].attrs["units"] == "K"
+        assert f["plant/coolant"].attrs["units"] == "L/min"
+        assert f["plant"].attrs["volume"] == 2.0
+    disk = open_trace(path)
+    mem = Trace.from_memory(rec, {"input_unit": "L/min"}, config_yaml=config_yaml,
+                            plant={"volume": 2.0}, plant_kind="toy_cstr")
+    for tr in (disk, mem):
+        assert list(tr.data)[-2:] == ["temperature", "coolant"]
+        np.testing.assert_array_equal(tr["temperature"][10:20], 301.0)
+        assert tr.units("plant/coolant") == "L/min"
+        assert tr.var_attrs["plant/temperature"]["description"] == "reactor temperature"
+        ds = tr.to_xarray()
+        assert ds["temperature"].dims == ("t", "state") and ds["coolant"].dims == ("t", "input")
+        assert ds.attrs["plant_volume"] == 2.0
+    with pytest.raises(KeyError, match="PLANTS"):
+        TraceWriter(tmp_path / "other.h5", n=n, m=m, N=N, Np=Np, config_yaml="",
+                    plant={}, plant_kind="no_such_plant")
 
 
 def test_docs_list_every_dataset_and_attribute(nonlinear_trace):

@@ -28,36 +28,23 @@ Modules: :mod:`~mmctl.trace.schema` (the tables), :mod:`~mmctl.trace.writer`
 or built from an in-memory run by :meth:`Trace.from_memory`; the figures draw from it).
 """
 
-from mmctl.trace.model import READ_ROWS, Trace, require_extra
+from mmctl.trace.model import Trace, require_extra
 from mmctl.trace.reader import open_trace, read_trace
 from mmctl.trace.schema import (
     COORDS,
-    FINE_FIELDS,
     FINE_SIGNALS,
     FORMAT_VERSION,
-    INPUT_UNIT,
     MPC_SIGNALS,
-    OPTIONAL_FIELDS,
     OPTIONAL_SIGNALS,
-    PLANT_FIELDS,
-    PLANT_SIGNALS,
     PLANTS,
-    STATE_UNIT,
     config_attrs,
     config_plant_attrs,
     config_signals,
-    mpc_schema,
-    plant_units,
-    step_fields,
-    variable_attrs,
 )
-from mmctl.trace.writer import MPC_CHUNK, SPACE_MARGIN, UNCLEAN, TraceWriter
+from mmctl.trace.writer import MPC_CHUNK, UNCLEAN, TraceWriter
 
 __all__ = [
-    "COORDS", "FINE_FIELDS", "FINE_SIGNALS", "FORMAT_VERSION", "INPUT_UNIT", "MPC_CHUNK",
-    "MPC_SIGNALS", "OPTIONAL_FIELDS", "OPTIONAL_SIGNALS", "PLANTS", "PLANT_FIELDS",
-    "PLANT_SIGNALS", "READ_ROWS", "SPACE_MARGIN", "STATE_UNIT", "UNCLEAN", "Trace",
-    "TraceWriter", "config_attrs", "config_plant_attrs", "config_signals", "mpc_schema",
-    "open_trace", "plant_units", "read_trace", "require_extra", "step_fields",
-    "variable_attrs",
+    "COORDS", "FINE_SIGNALS", "FORMAT_VERSION", "MPC_CHUNK", "MPC_SIGNALS", "OPTIONAL_SIGNALS",
+    "PLANTS", "UNCLEAN", "Trace", "TraceWriter", "config_attrs", "config_plant_attrs",
+    "config_signals", "open_trace", "read_trace", "require_extra",
 ]

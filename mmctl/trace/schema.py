@@ -53,7 +53,6 @@ PLANTS: dict[str, dict[str, Signal]] = {
     },
 }
 DEFAULT_PLANT = "four_tank"  # the plant of the traces that do not name theirs (all, so far)
-PLANT_SIGNALS = PLANTS[DEFAULT_PLANT]
 # the mpc group: t, x and one dataset per ControllerStep field (a test checks the table)
 MPC_SIGNALS: dict[str, Signal] = {
     "t": (("t",), "s", "sample time t_k"),
@@ -87,7 +86,6 @@ COORDS: dict[str, tuple[str, str]] = {  # index coordinates at the root: (units,
 }
 FINE_FIELDS = tuple(FINE_SIGNALS)
 OPTIONAL_FIELDS = tuple(OPTIONAL_SIGNALS)  # root signals of some runs only
-PLANT_FIELDS = tuple(PLANT_SIGNALS)
 MPC_GROUP_ATTRS = ("u0_lower", "u0_upper")  # root attributes repeated on the mpc group
 # root attributes that Trace.to_xarray makes variables: name -> (dims, units template, text)
 BOX_ATTRS: dict[str, Signal] = {
