@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mmctl.config import Config, apply_overrides, parse_yaml, read_yaml, set_path, validate
-from mmctl.errors import ConfigError
+from mmctl.errors import ConfigError, TraceError
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
@@ -174,12 +174,41 @@ def run(config: ConfigSource, out: str | Path | None = None, plots: bool = True,
     return Result(cfg, outcome.summary, outcome.out)
 
 
-def open_trace(path: str | Path) -> Trace:
-    """Read a traces.h5 file (or the one in a run directory) as a :class:`~mmctl.trace.Trace`."""
-    from mmctl.trace import read_trace
+def open_trace(path: str | Path, *, lazy: bool = False, key: str = "path") -> Trace:
+    """Read a traces.h5 file (or the one in a run directory) as a :class:`~mmctl.trace.Trace`.
 
-    p = Path(path)
-    return read_trace(p / "traces.h5" if p.is_dir() else p)
+    Parameters
+    ----------
+    path : str or Path
+        A trace file (``traces.h5``, or a ``.partial`` one) or a run folder that holds one.
+    lazy : bool
+        Read the fine-step signals on their first access (the figures do: a trace of any
+        length plots in bounded memory); see :func:`mmctl.trace.read_trace`.
+    key : str
+        The name the error message gives ``path`` (the CLI's ``PATH``).
+
+    Returns
+    -------
+    Trace
+        The trace.
+
+    Raises
+    ------
+    TraceError
+        When ``path`` is neither a trace file nor a folder that holds one, or the file is not
+        a readable mmctl trace (the reason in one line).
+    """
+    from mmctl.trace import read_trace  # lazy: h5py
+
+    path = Path(path)
+    p = path / "traces.h5" if path.is_dir() else path
+    if not p.is_file():
+        raise TraceError(f"{key}: {path} is not a traces.h5 file or a run folder that holds one")
+    try:
+        return read_trace(p, lazy=lazy)
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        reason = " ".join(str(exc).split())[:160] or type(exc).__name__
+        raise TraceError(f"{key}: {p} is not a readable mmctl trace ({reason})") from None
 
 
 def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path, *,
