@@ -98,6 +98,18 @@ def test_memory_and_file_traces_are_one_type_with_the_same_signals(sim, tmp_path
         assert np.array_equal(sim.trace[key].shape, disk[key].shape)
     assert np.allclose(sim.trace["t"], disk["t"])
     assert np.allclose(sim.trace.mpc["u0"], disk.mpc["u0"], atol=1e-6)
+    lazy = mmctl.open_trace(res.out / "traces.h5", lazy=True)
+    assert np.array_equal(lazy["x"], disk["x"])
+
+
+@pytest.mark.parametrize("content", [None, b"not an HDF5 file"])
+def test_open_trace_refuses_what_is_not_a_trace_naming_the_path(tmp_path, content):
+    path = tmp_path / "traces.h5"
+    if content is not None:
+        path.write_bytes(content)
+    with pytest.raises(mmctl.MmctlError, match=r"^path: .*traces\.h5 is not a") as info:
+        mmctl.open_trace(path if content is not None else tmp_path / "missing")
+    assert info.value.category == "trace error"
 
 
 @pytest.mark.parametrize("which", ["memory", "file"])
