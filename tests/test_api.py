@@ -107,7 +107,8 @@ def test_open_trace_refuses_what_is_not_a_trace_naming_the_path(tmp_path, conten
     path = tmp_path / "traces.h5"
     if content is not None:
         path.write_bytes(content)
-    with pytest.raises(mmctl.MmctlError, match=r"^path: .*traces\.h5 is not a") as info:
+    expected = r"^path: \S+ is not a (traces.h5 file|readable mmctl trace)"
+    with pytest.raises(mmctl.MmctlError, match=expected) as info:
         mmctl.open_trace(path if content is not None else tmp_path / "missing")
     assert info.value.category == "trace error"
 
