@@ -15,8 +15,25 @@ from mmctl.diagnostics.findings import Finding
 if TYPE_CHECKING:
     from mmctl.config import Config
 
-def prop2_region(g: float, o: float, bmax: float, g2: float, delta: float):
-    """Radii r = |x| >= 0 where min(g r + o, bmax) > g2 r + delta, as an interval (lo, hi)."""
+def prop2_region(g: float, o: float, bmax: float, g2: float,
+                 delta: float) -> tuple[float, float] | None:
+    """Where beta(x) = min(g |x| + o, bmax) exceeds the bound g2 |x| + delta of Proposition 2.
+
+    Parameters
+    ----------
+    g, o, bmax : float
+        ism.gain, ism.offset, ism.beta_max.
+    g2 : float
+        The state gain of the bound (:func:`prop2_gain_bounds`).
+    delta : float
+        disturbance.delta.
+
+    Returns
+    -------
+    tuple of float or None
+        The radii r = |x| >= 0 where it holds, as an open interval (lo, hi) (hi may be inf);
+        None where it holds for no r.
+    """
     lo, hi = 0.0, np.inf
     # the cap: bmax > g2 r + delta
     if bmax <= delta:
