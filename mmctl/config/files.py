@@ -9,9 +9,9 @@ import stat
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
+from mmctl._io import to_plain
 from mmctl.errors import ConfigError
 
 MAX_FILE_BYTES = 10 * 1024 * 1024  # a config or sweep file larger than this is refused
@@ -176,18 +176,5 @@ UniqueKeyLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
 
 def to_yaml(data: dict) -> str:
     """Render a resolved mapping as YAML (plain types only)."""
-    return yaml.safe_dump(_plain(data), sort_keys=False, default_flow_style=None, width=100)
+    return yaml.safe_dump(to_plain(data), sort_keys=False, default_flow_style=None, width=100)
 
-
-def _plain(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _plain(v.tolist())
-    if isinstance(v, np.floating):
-        return float(v)
-    if isinstance(v, np.integer):
-        return int(v)
-    return v

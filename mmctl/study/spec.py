@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from mmctl._io import to_plain
 from mmctl._version import __version__
 from mmctl.errors import ConfigError, MmctlError
 from mmctl.study.stats import SEED_KEY
@@ -233,17 +234,7 @@ class SweepSpec:
                       "overrides": r.overrides} for r in self.runs],
             "base": self.base,
         }
-        return yaml.safe_dump(_plain(doc), sort_keys=False, width=100)
-
-
-def _plain(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
+        return yaml.safe_dump(to_plain(doc), sort_keys=False, width=100)
 
 
 def read_sweep_file(data: Any) -> tuple[dict[str, list[Any]], dict | None]:
@@ -371,7 +362,7 @@ def draw_samples(random: dict) -> list[dict[str, Any]]:
 
 def format_value(v: Any) -> str:
     """A value as it appears in run names and in summary.csv (YAML flow style)."""
-    text = yaml.safe_dump(_plain(v), default_flow_style=True, width=10_000).strip()
+    text = yaml.safe_dump(to_plain(v), default_flow_style=True, width=10_000).strip()
     return text.removesuffix("...").strip()
 
 
@@ -405,7 +396,7 @@ def short_names(values: list[Any]) -> dict[str, str]:
 
 
 def config_hash(raw: dict) -> str:
-    blob = json.dumps(_plain(raw), sort_keys=True, default=str).encode()
+    blob = json.dumps(to_plain(raw), sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
@@ -450,7 +441,7 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
         dirname = f"{i:04d}-{_safe(name)}-{rid[:8]}"
         spec.runs.append(RunSpec(i, ov, name, rid, dirname, error))
     spec.fingerprint = hashlib.sha256(
-        json.dumps(_plain({"base": base, "runs": [(r.run_id, r.overrides) for r in spec.runs]}),
+        json.dumps(to_plain({"base": base, "runs": [(r.run_id, r.overrides) for r in spec.runs]}),
                    sort_keys=True, default=str).encode()
     ).hexdigest()[:16]
     return spec
