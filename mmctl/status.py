@@ -14,7 +14,7 @@ from enum import Enum
 
 import numpy as np
 
-from mmctl.core.settings import RegulationSettings
+from mmctl.core.settings import SLIDING_LOSS_RULE, RegulationSettings
 
 
 class RunStatus(str, Enum):
@@ -131,7 +131,7 @@ def assess(result, *, sliding_threshold: float, input_tol: float = INPUT_TOL,
              f"up to {viol:.3g} (tolerance {input_tol:g})")
     if result.sliding_lost_at is not None:
         warn("sliding_mode_lost", f"the sliding mode was lost at t = {result.sliding_lost_at:g} "
-             f"s: max |s| = {result.max_abs_s:.3g} exceeds 10 x 2 beta_max tau = "
+             f"s: max |s| = {result.max_abs_s:.3g} exceeds {SLIDING_LOSS_RULE} = "
              f"{sliding_threshold:.3g}")
     excess = result.max_box_excess
     if not excess <= reg.box_tol:  # also NaN

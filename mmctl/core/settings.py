@@ -5,13 +5,40 @@ numpy only, so that reading and validating a configuration stays light."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from mmctl.core.ism import ISMLaw
 
 Formulation = Literal["reduced", "full"]
 CostDiscretization = Literal["exact", "paper", "sampled"]
 Terminal = Literal["care", "dare", "stage"]
+
+#: the sliding mode counts as lost when max |s_i| exceeds this many times 2 beta_max tau (the
+#: ISM keeps ||s|| <= 2 beta_max tau, see docs/paper-notes.md)
+SLIDING_LOSS_FACTOR = 10.0
+#: :func:`sliding_loss_threshold` as the status messages write it
+SLIDING_LOSS_RULE = f"{SLIDING_LOSS_FACTOR:g} x 2 beta_max tau"
+
+
+def sliding_loss_threshold(ism: ISMLaw, tau: float) -> float:
+    """max |s_i| above which the sliding mode counts as lost (:data:`SLIDING_LOSS_RULE`).
+
+    Parameters
+    ----------
+    ism
+        The ISM law (its ``enabled`` and ``beta_max``).
+    tau
+        The fine step (s).
+
+    Returns
+    -------
+    float
+        SLIDING_LOSS_FACTOR x 2 beta_max tau; inf without an ISM.
+    """
+    return SLIDING_LOSS_FACTOR * 2.0 * float(ism.beta_max) * tau if ism.enabled else np.inf
 
 
 @dataclass(frozen=True)

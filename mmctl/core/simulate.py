@@ -55,7 +55,7 @@ from mmctl.core.kernel import (
 )
 from mmctl.core.models import MultiModel, NonlinearFourTank
 from mmctl.core.plants import Plant, as_plant
-from mmctl.core.settings import SimulationSettings
+from mmctl.core.settings import SimulationSettings, sliding_loss_threshold
 from mmctl.core.uncertainty import NoiseGenerator
 from mmctl.errors import Interrupted
 
@@ -65,13 +65,6 @@ class Controller(Protocol):
 
 
 CHUNK = 1 << 16  # fine steps handled at once (bounds the memory of one sample interval)
-SLIDING_LOSS_FACTOR = 10.0  # the sliding mode is lost when max |s_i| > this x 2 beta_max tau
-
-
-def sliding_loss_threshold(ism: ISMLaw, tau: float) -> float:
-    """max |s_i| above which the sliding mode counts as lost: 10 x 2 beta_max tau (the ISM
-    keeps ||s|| <= 2 beta_max tau, see docs/paper-notes.md); inf without an ISM."""
-    return SLIDING_LOSS_FACTOR * 2.0 * float(ism.beta_max) * tau if ism.enabled else np.inf
 
 
 class Recorder(Protocol):
