@@ -46,7 +46,7 @@ t0 = time.perf_counter()
 from pathlib import Path
 import mmctl
 from mmctl.config import load
-from mmctl.runs.directory import run
+from mmctl.runs.pipeline import run
 cfg = load(sys.argv[1])
 t_load = time.perf_counter() - t0
 out = []

@@ -20,8 +20,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from mmctl._io import strict
 from mmctl.config import Config, apply_overrides, parse_yaml, read_yaml, set_path, validate
 from mmctl.errors import ConfigError
+from mmctl.runs.pipeline import blas_threads, execute
+from mmctl.runs.pipeline import run as write_run
+from mmctl.runs.provenance import provenance
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
@@ -127,25 +131,18 @@ def simulate(config: ConfigSource) -> Result:
     Returns a :class:`Result` whose ``summary`` is what summary.json would hold and whose
     ``trace`` holds every recorded signal.
     """
-    from mmctl.build import build
-    from mmctl.core.simulate import MemoryRecorder
-    from mmctl.runs.directory import blas_threads, build_summary, provenance, strict
+    from mmctl.core.simulate import MemoryRecorder  # scipy: loaded when a run is made
 
     cfg = load_config(config)
+    prov = provenance(cfg.cfg.seed)
     t0 = time.perf_counter()
     with blas_threads():
-        exp = build(cfg)
-        t1 = time.perf_counter()
-        controller = exp.controller()
-        design_time = time.perf_counter() - t1
         rec = MemoryRecorder()
-        result = exp.run(rec, controller)
-    prov = provenance(cfg.cfg.seed)
-    summary = build_summary(cfg, exp, result, prov=prov, design_time=design_time)
+        ex = execute(cfg, rec, prov=prov)
+    summary = ex.record.summary
     summary["wall_time"] = time.perf_counter() - t0
-    summary = strict(summary)
-    trace = _memory_trace(cfg, exp, rec, result, prov)
-    return Result(cfg, summary, None, trace)
+    trace = _memory_trace(cfg, ex.exp, rec, ex.result, prov)
+    return Result(cfg, strict(summary), None, trace)
 
 
 def _memory_trace(cfg: Config, exp, rec, result, prov: dict) -> Trace:
@@ -166,8 +163,6 @@ def run(config: ConfigSource, out: str | Path | None = None, plots: bool = True,
     runs/). Raises :class:`mmctl.RunError` when ``out`` is taken, a :class:`ConfigError`
     when the estimated trace exceeds the free disk or MAX_TRACE_BYTES (``force``: run
     anyway)."""
-    from mmctl.runs.directory import run as write_run
-
     cfg = load_config(config)
     outcome = write_run(cfg, None if out is None else Path(out), plots=plots, overwrite=overwrite,
                         force=force)

@@ -171,7 +171,7 @@ def run(
 
 
 def _kept(exc: BaseException) -> str:
-    """What an interrupted run left, as :func:`mmctl.runs.directory.run` recorded it."""
+    """What an interrupted run left, as :func:`mmctl.runs.pipeline.run` recorded it."""
     if getattr(exc, "complete", False):
         return (f"the run is complete ({exc.kept}, summary.json) but its figures are missing; "
                 "redraw them with mmctl plot")
@@ -232,7 +232,7 @@ def _print_profile(s: dict, t_cmd: float) -> None:
 def _warn_provenance(run_dir: Path) -> None:
     import json
 
-    from mmctl.runs.directory import provenance
+    from mmctl.runs.provenance import provenance
 
     try:
         old = json.loads((run_dir / "summary.json").read_text()).get("provenance") or {}

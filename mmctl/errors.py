@@ -77,7 +77,7 @@ class Interrupted(Exception):  # noqa: N818 - it is the event, not an error
     the figures are drawn.
 
     Not an :class:`MmctlError`: it is no fault of the input, and it maps to exit codes
-    130/143, not 2. ``str(exc)`` is the signal's name. :func:`mmctl.runs.directory.run` fills in what
+    130/143, not 2. ``str(exc)`` is the signal's name. :func:`mmctl.runs.pipeline.run` fills in what
     was kept: ``complete`` (True when the run itself had ended: a trace ``traces.h5`` and a
     summary.json; only the figures are missing) and ``kept`` (the trace file kept, or None).
     """

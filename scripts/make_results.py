@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from mmctl import __version__  # noqa: E402
 from mmctl.config import read_yaml, uses_ism, validate  # noqa: E402
-from mmctl.runs.directory import _git_commit  # noqa: E402
+from mmctl.runs.provenance import _git_commit  # noqa: E402
 from mmctl.study.compare import markdown_table, run_compare  # noqa: E402
 
 PAPER = ROOT / "configs" / "four_tank.yaml"
@@ -271,7 +271,7 @@ tolerance but in the move only to about its square root).
 # ------------------------------------------------------------------------ 3. linear vs nonlinear
 def section_nonlinear(work: Path, img: Path, quick: bool) -> str:
     from mmctl.plots import overlay_plot, save
-    from mmctl.runs.directory import run
+    from mmctl.runs.pipeline import run
     from mmctl.trace import read_trace
 
     lin = shorten(read_yaml(PAPER), quick)

@@ -254,7 +254,7 @@ def test_run_uses_one_blas_thread(monkeypatch, tmp_path, paper_cfg):
     """mmctl run limits every loaded BLAS/OpenMP pool to one thread (MMCTL_BLAS_THREADS)."""
     from threadpoolctl import threadpool_info
 
-    from mmctl.runs import directory as rundir
+    from mmctl.runs import pipeline
 
     seen = {}
 
@@ -262,9 +262,9 @@ def test_run_uses_one_blas_thread(monkeypatch, tmp_path, paper_cfg):
         seen["threads"] = [p["num_threads"] for p in threadpool_info()]
         raise RuntimeError("stop here")
 
-    monkeypatch.setattr(rundir, "_write_run", probe)
+    monkeypatch.setattr(pipeline, "_write_run", probe)
     with pytest.raises(RuntimeError, match="stop here"):
-        rundir.run(paper_cfg, out=tmp_path / "r", plots=False)
+        pipeline.run(paper_cfg, out=tmp_path / "r", plots=False)
     assert seen["threads"] and set(seen["threads"]) == {1}
 
 

@@ -45,7 +45,7 @@ def test_envelope_is_the_per_column_min_and_max_whatever_the_blocks():
 
 
 def _long_trace(tmp_path) -> Path:
-    from mmctl.runs.directory import run
+    from mmctl.runs.pipeline import run
 
     cfg = load(PAPER, ["simulation.duration=60", "simulation.record_every=1"])
     run(cfg, tmp_path / "r", plots=False)

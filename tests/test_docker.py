@@ -12,7 +12,7 @@ import subprocess
 import pytest
 from conftest import ROOT
 
-from mmctl.runs import directory as rundir
+from mmctl.runs import provenance as run_provenance
 
 SCRIPT = ROOT / "scripts" / "docker_e2e.sh"
 
@@ -102,11 +102,11 @@ def test_ci_runs_the_script_and_falls_back_to_the_dockerfile_lines():
 
 def test_git_commit_from_the_environment_when_not_a_checkout(tmp_path, monkeypatch):
     # an installed copy (the image: .dockerignore drops .git) reads the build argument's value
-    monkeypatch.setattr(rundir, "__file__", str(tmp_path / "mmctl" / "rundir.py"))
+    monkeypatch.setattr(run_provenance, "__file__", str(tmp_path / "mmctl" / "runs" / "provenance.py"))
     monkeypatch.setenv("MMCTL_GIT_COMMIT", "0123abc")
-    assert rundir._git_commit() == "0123abc"
-    assert rundir.provenance(1)["git_commit"] == "0123abc"
+    assert run_provenance._git_commit() == "0123abc"
+    assert run_provenance.provenance(1)["git_commit"] == "0123abc"
     monkeypatch.setenv("MMCTL_GIT_COMMIT", "")  # built without the argument
-    assert rundir._git_commit() is None
+    assert run_provenance._git_commit() is None
     monkeypatch.delenv("MMCTL_GIT_COMMIT")
-    assert rundir._git_commit() is None
+    assert run_provenance._git_commit() is None

@@ -73,7 +73,7 @@ def test_seeds_cross_the_grid(ens):
         assert summary["provenance"]["seed"] == int(r["seed"])
     assert len({r["run_id"] for r in rs}) == 12  # the seed is part of each run's identity
     # the provenance, computed once by the sweep, is this checkout's in every run
-    from mmctl.runs.directory import static_provenance
+    from mmctl.runs.provenance import static_provenance
 
     provs = [json.loads((ens / r["dir"] / "summary.json").read_text())["provenance"] for r in rs]
     assert all({k: v for k, v in p.items() if k != "seed"} == static_provenance() for p in provs)
@@ -215,7 +215,7 @@ def test_dask_ensemble_equals_the_local_one(ens, tmp_path):
     """The same ensemble on a real Dask LocalCluster: the same runs and metrics, and each
     Dask worker records this checkout's provenance (computed once per worker)."""
     pytest.importorskip("dask.distributed")
-    from mmctl.runs.directory import static_provenance
+    from mmctl.runs.provenance import static_provenance
     from mmctl.study.sweep import TIMING
 
     cfg = tmp_path / "tiny.yaml"

@@ -16,11 +16,11 @@ from conftest import short_paper, with_each_kernel
 from test_sweep import TINY
 from typer.testing import CliRunner
 
+from mmctl._io import strict
 from mmctl.build import build
 from mmctl.cli import app
 from mmctl.config import validate
 from mmctl.core.simulate import MemoryRecorder, sliding_loss_threshold
-from mmctl.runs.directory import strict
 from mmctl.status import assess
 
 runner = CliRunner()
@@ -147,13 +147,13 @@ def test_diverged_exits_1_with_a_warning_and_strict_json(tmp_path):
 def test_interrupted_summary_has_a_warning(tmp_path, monkeypatch):
     import contextlib
 
-    import mmctl.runs.directory as rundir
+    import mmctl.runs.pipeline as pipeline
 
     @contextlib.contextmanager
     def stop_now():
         yield lambda: "SIGTERM"
 
-    monkeypatch.setattr(rundir, "graceful_stop", stop_now)
+    monkeypatch.setattr(pipeline, "graceful_stop", stop_now)
     res, s = cli_run(tmp_path, tiny())
     assert res.exit_code == 143, res.output
     assert s["status"] == "interrupted" and codes(s) == ["interrupted"]

@@ -16,7 +16,7 @@ from mmctl.build import build
 from mmctl.config import validate
 from mmctl.core.battery import SystemSpec, battery, random_config
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.runs.directory import build_summary
+from mmctl.runs.summary import build_summary
 from mmctl.status import DEGRADING
 
 SAMPLES = 30

@@ -20,7 +20,7 @@ from mmctl.cli import app
 from mmctl.config import validate
 from mmctl.core.controller import STATUSES
 from mmctl.core.simulate import MemoryRecorder
-from mmctl.runs.directory import build_summary
+from mmctl.runs.summary import build_summary
 from mmctl.status import DEGRADING, assess, status_reasons
 from mmctl.study.sweep import SAMPLE_STATUSES
 

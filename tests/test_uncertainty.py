@@ -31,7 +31,7 @@ from mmctl.core.uncertainty import (
     stream,
 )
 from mmctl.errors import ExpressionError
-from mmctl.runs.directory import build_summary
+from mmctl.runs.summary import build_summary
 from mmctl.trace import read_trace
 
 UNCERTAIN = ROOT / "configs" / "four_tank_uncertain.yaml"

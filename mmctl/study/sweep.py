@@ -67,7 +67,7 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
     """
     from mmctl.config import set_path, validate
     from mmctl.errors import Interrupted
-    from mmctl.runs.directory import run
+    from mmctl.runs.pipeline import run
 
     t0 = time.perf_counter()
     out_p = Path(out)
@@ -84,7 +84,7 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
             outcome = run(validate(raw), out_p, plots=plots, static=worker_provenance())
             return outcome.summary
         except (KeyboardInterrupt, Interrupted):
-            # rundir.run marked the run interrupted: incomplete, so --resume reruns it
+            # runs.pipeline.run marked the run interrupted: incomplete, so --resume reruns it
             return {"status": "interrupted", "error": "interrupted"}
         except Exception as exc:
             return _failed(out, one_line(exc), t0)
@@ -94,12 +94,12 @@ _PROVENANCE: list[dict] = []  # the static provenance of this worker process (se
 
 
 def worker_provenance() -> dict:
-    """The static provenance (:func:`mmctl.runs.directory.static_provenance`: versions, platform, git
+    """The static provenance (:func:`mmctl.runs.provenance.static_provenance`: versions, platform, git
     commit) of this worker process, computed at its first run, or inherited from the sweep
     process that preloaded it before forking: the code a worker runs is what it loaded then
     (a commit made during a sweep is not), and a run no longer starts two git processes."""
     if not _PROVENANCE:
-        from mmctl.runs.directory import static_provenance
+        from mmctl.runs.provenance import static_provenance
 
         _PROVENANCE.append(static_provenance())
     return _PROVENANCE[0]
@@ -117,7 +117,7 @@ def _failed(out: str, message: str, t0: float | None = None) -> dict:
     summary: dict = {"status": "failed", "error": message}
     if t0 is not None:
         summary["wall_time"] = time.perf_counter() - t0
-    from mmctl.runs.directory import write_json
+    from mmctl._io import write_json
 
     p = Path(out)
     try:
@@ -150,10 +150,10 @@ def preload(base: dict) -> None:
     import copy
 
     with contextlib.suppress(Exception):
-        from mmctl.build import build
         from mmctl.config import validate
         from mmctl.core.simulate import MemoryRecorder
-        from mmctl.runs.directory import blas_threads, static_provenance
+        from mmctl.runs.pipeline import blas_threads, execute
+        from mmctl.runs.provenance import provenance, static_provenance
         from mmctl.trace import TraceWriter  # noqa: F401  (h5py)
 
         _PROVENANCE[:] = [static_provenance()]  # for the workers forked next (this sweep's)
@@ -165,8 +165,7 @@ def preload(base: dict) -> None:
         raw = copy.deepcopy(cfg.raw)
         raw["simulation"]["duration"] = steps * sim.step
         with blas_threads():
-            exp = build(validate(raw))
-            exp.run(MemoryRecorder(), exp.controller())
+            execute(validate(raw), MemoryRecorder(), prov=provenance(cfg.cfg.seed, _PROVENANCE[0]))
 
 
 # ------------------------------------------------------------------------------ executors
@@ -644,9 +643,9 @@ def why_not_ok(summary: dict | None) -> list[str]:
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
-    """Strict CSV: every cell through :func:`mmctl.runs.directory.strict` (a non-finite number or None
+    """Strict CSV: every cell through :func:`mmctl._io.strict` (a non-finite number or None
     is an empty cell)."""
-    from mmctl.runs.directory import strict
+    from mmctl._io import strict
 
     if not rows:
         return
