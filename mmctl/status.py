@@ -71,6 +71,19 @@ DEGRADING = ("samples_failed", "samples_fallback", "input_left_U", "sliding_mode
              "state_constraints_violated", "not_regulated")
 
 
+# (the MPC samples' status, the warning code, what those samples did), in the order they warn
+SAMPLE_WARNINGS = (
+    ("failed", "samples_failed",
+     "failed (no plan: the last input was held; see mpc/status and mpc/rung in traces.h5)"),
+    ("fallback", "samples_fallback",
+     "used the fallback ladder (the shifted previous plan; see mpc/rung in traces.h5)"),
+    ("retried", "samples_retried",
+     "were solved by the retry after a failed first solve (mpc/rung = retry in traces.h5)"),
+    ("softened", "samples_softened",
+     "were softened (the state constraints were relaxed; the slack is in mpc/slack of traces.h5)"),
+)
+
+
 def status_reasons(status: str, warnings: list[dict]) -> list[str]:
     """The warning codes that made a run ``status`` (empty for ``ok``): ``diverged`` for a
     diverged run, else the :data:`DEGRADING` codes among ``warnings``, in their order; for a
@@ -113,18 +126,9 @@ def assess(result, *, sliding_threshold: float, input_tol: float = INPUT_TOL,
     if diverged:
         warn("diverged", f"the run diverged at t = {result.diverged_at:g} s (state or input "
              "beyond simulation.divergence_bound or not finite); the trace stops there")
-    if counts.get("failed", 0):
-        warn("samples_failed", f"{counts['failed']} of {k} MPC samples failed (no plan: the "
-             "last input was held; see mpc/status and mpc/rung in traces.h5)")
-    if counts.get("fallback", 0):
-        warn("samples_fallback", f"{counts['fallback']} of {k} MPC samples used the fallback "
-             "ladder (the shifted previous plan; see mpc/rung in traces.h5)")
-    if counts.get("retried", 0):
-        warn("samples_retried", f"{counts['retried']} of {k} MPC samples were solved by the "
-             "retry after a failed first solve (mpc/rung = retry in traces.h5)")
-    if counts.get("softened", 0):
-        warn("samples_softened", f"{counts['softened']} of {k} MPC samples were softened (the "
-             "state constraints were relaxed; the slack is in mpc/slack of traces.h5)")
+    for sample_status, code, what in SAMPLE_WARNINGS:
+        if counts.get(sample_status, 0):
+            warn(code, f"{counts[sample_status]} of {k} MPC samples {what}")
     viol = result.max_input_violation
     if not viol <= input_tol:  # also NaN
         warn("input_left_U", f"the applied input u = u0 + u1 left the box U (mpc.u_bounds) by "

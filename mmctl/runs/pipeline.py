@@ -267,7 +267,7 @@ class _Signals:
         for sig, h in self._previous.items():
             signal.signal(sig, h)
 
-    def _handler(self, signum, frame) -> None:
+    def _handler(self, signum, _frame) -> None:
         name = signal.Signals(signum).name
         self.caught = self.caught or name
         if self.mode == "immediate":
@@ -421,7 +421,7 @@ def graceful_stop():
     """
     caught: list[str] = []
 
-    def handler(signum, frame):
+    def handler(signum, _frame):
         caught.append(signal.Signals(signum).name)
         for sig, h in previous.items():  # a second Ctrl-C acts at once, as usual
             signal.signal(sig, h)
