@@ -665,13 +665,14 @@ def plot(
                       dest / stem.replace("/", "_"), formats):
             typer.echo(str(p))
         return
-    from mmctl.plots import FIGURES, save_figures
+    from mmctl.plots import FIGURES, figure_choices, figure_list, figure_name, save_figures
 
-    figs = [int(k) for k in _csv_list(fig, "--fig", {str(k) for k in FIGURES})] or list(FIGURES)
+    figs = [figure_name(k) for k in _csv_list(fig, "--fig", set(figure_choices()))] or list(FIGURES)
     trace = _open_trace(path)
-    if fig and 5 in figs and not trace.nonlinear:
-        raise ConfigError("--fig", "figures 1-4 (Fig. 5, levels and flows, needs a trace of the "
-                          "nonlinear plant)", fig)
+    if fig and (no := [FIGURES[k] for k in figs if not FIGURES[k].applies(trace)]):
+        drawn = figure_list(k for k, spec in FIGURES.items() if spec.applies(trace))
+        raise ConfigError("--fig", f"figures {drawn} ({no[0].title}, needs a trace of "
+                          f"{no[0].plants})", fig)
     dest = out or (path if path.is_dir() else path.parent)
     for p in save_figures(trace, dest, figs, formats):
         typer.echo(str(p))

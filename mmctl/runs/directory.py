@@ -20,6 +20,7 @@ import numpy as np
 from mmctl._version import __version__
 from mmctl.config import Config, to_yaml
 from mmctl.errors import Interrupted, RunError, StorageError
+from mmctl.plots import figure_files
 from mmctl.runs.metrics import metric_values
 from mmctl.status import FINISHED, assess, status_reasons
 
@@ -236,7 +237,7 @@ def _lock_dir(path: Path) -> int | None:
 def _is_run_dir(path: Path) -> bool:
     """Only what mmctl writes, and a summary or a trace (a lone config.yaml is the user's)."""
     names = {p.name for p in path.iterdir()}
-    allowed = set(RUN_MARKERS) | {f"fig{k}.{e}" for k in range(1, 6) for e in ("png", "pdf", "svg")}
+    allowed = set(RUN_MARKERS) | figure_files()
     allowed |= {"summary.json.tmp"}
     evidence = {"summary.json", "traces.h5", "traces.h5.partial"}
     return bool(names & evidence) and names <= allowed
