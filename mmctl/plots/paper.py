@@ -54,12 +54,13 @@ def fig1(trace: Trace) -> Figure:
     Parameters
     ----------
     trace : Trace
-        A run's trace (lazy or in memory).
+        A run's trace (lazy or in memory): its ``x``, ``phi`` and ``alpha``, and the state
+        boxes of its attributes.
 
     Returns
     -------
     matplotlib.figure.Figure
-        The figure (nothing saved).
+        A panel per state component (one panel for more than 6), then phi (nothing saved).
     """
     n = trace.shape("x")[1]
     lo, hi = _bounds(trace, "x_lower"), _bounds(trace, "x_upper")
@@ -122,12 +123,13 @@ def fig2(trace: Trace) -> Figure:
     Parameters
     ----------
     trace : Trace
-        A run's trace (lazy or in memory).
+        A run's trace (lazy or in memory): its ``u0`` and ``s``, and the box U0 of its ``mpc``
+        attributes.
 
     Returns
     -------
     matplotlib.figure.Figure
-        The figure (nothing saved).
+        A panel per input component, then s (nothing saved).
     """
     m = trace.shape("u0")[1]
     lo = np.asarray(trace.mpc_attrs.get("u0_lower", np.full(m, np.nan)), dtype=float)
@@ -161,12 +163,13 @@ def fig3(trace: Trace) -> Figure:
     Parameters
     ----------
     trace : Trace
-        A run's trace (lazy or in memory).
+        A run's trace (lazy or in memory): its ``mpc/J`` and ``mpc/J_models`` (a row per
+        sample).
 
     Returns
     -------
     matplotlib.figure.Figure
-        The figure (nothing saved).
+        One panel, log scale when every J is positive (nothing saved).
     """
     tk, J, Jm = trace.mpc["t"], trace.mpc["J"], trace.mpc["J_models"]
     fig, ax = subplots(figsize=(WIDTH, 3.4))
@@ -190,12 +193,12 @@ def fig4(trace: Trace) -> Figure:
     Parameters
     ----------
     trace : Trace
-        A run's trace (lazy or in memory).
+        A run's trace (lazy or in memory): its ``mpc/mu`` and ``alpha``.
 
     Returns
     -------
     matplotlib.figure.Figure
-        The figure (nothing saved).
+        μ° above, α below (nothing saved).
     """
     tk, mu = trace.mpc["t"], trace.mpc["mu"]
     N = mu.shape[1]

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from mmctl.plots._common import release, savefig
+from mmctl.plots._common import save
 from mmctl.plots.paper import fig1, fig2, fig3, fig4, fig5
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -126,10 +126,5 @@ def save_figures(trace: Trace, out: str | Path, figures: Iterable[int | str] | N
         spec = FIGURES[name]
         if not spec.applies(trace):
             continue
-        fig = spec.draw(trace)
-        for fmt in formats:
-            p = out / f"{name}.{fmt}"
-            savefig(fig, p, fmt)
-            written.append(p)
-        release(fig)
+        written += save(spec.draw(trace), out / name, formats)
     return written
