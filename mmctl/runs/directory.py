@@ -24,6 +24,7 @@ from pathlib import Path
 
 from mmctl.config import MAX_TRACE_BYTES, TRACE_KEYS, Config
 from mmctl.errors import ConfigError, RunError, StorageError
+from mmctl.plots import figure_files
 from mmctl.status import FINISHED
 
 
@@ -281,7 +282,7 @@ def _lock_dir(path: Path) -> int | None:
 def _is_run_dir(path: Path) -> bool:
     """Only what mmctl writes, and a summary or a trace (a lone config.yaml is the user's)."""
     names = {p.name for p in path.iterdir()}
-    allowed = set(RUN_MARKERS) | {f"fig{k}.{e}" for k in range(1, 6) for e in ("png", "pdf", "svg")}
+    allowed = set(RUN_MARKERS) | figure_files()
     allowed |= {"summary.json.tmp"}
     evidence = {"summary.json", "traces.h5", "traces.h5.partial"}
     return bool(names & evidence) and names <= allowed
