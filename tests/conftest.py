@@ -17,6 +17,28 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = ROOT / "configs" / "four_tank.yaml"
 
 
+# A small 3-state, 2-model linear config that runs in a fraction of a second: the base of
+# the sweep, ensemble and status tests.
+TINY = {
+    "name": "tiny",
+    "plant": {"kind": "linear",
+              "A": [[[-1.0, 0.5, 0.0], [0.0, -2.0, 0.3], [0.1, 0.0, -1.5]],
+                    [[-1.2, 0.4, 0.0], [0.0, -1.5, 0.2], [0.0, 0.1, -1.0]]],
+              "B": [[1.0], [0.0], [0.5]]},
+    "x0": [0.5, -0.3, 0.2],
+    "disturbance": {"expr": ["0.2*sin(5*t)"], "delta": 0.2},
+    "switching": {"times": [0, 1.0], "models": [1, 2]},
+    "ism": {"gain": 3.0, "offset": 0.3, "beta_max": 1.0},
+    "mpc": {"Np": 5, "Ts": 0.2, "Q": 1.0, "R": 0.1, "x_bounds": {"lower": -1, "upper": 1},
+            "u_bounds": {"lower": -3, "upper": 3}},
+    "simulation": {"duration": 2.0, "step": 0.01, "record_every": 1},
+}
+
+BROKEN_A = [[[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]] * 2  # x2 unstable, not actuated
+# TINY, but a run long enough (20 s at 1 ms) to be interrupted while it runs
+SLOW = {**TINY, "simulation": {"duration": 20.0, "step": 0.001, "record_every": 50}}
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20220505)

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 import yaml
-from test_sweep import TINY
+from conftest import TINY
 from typer.testing import CliRunner
 
 from mmctl.cli import app

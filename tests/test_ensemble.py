@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from test_sweep import BROKEN_A, TINY
+from conftest import BROKEN_A, TINY
 from typer.testing import CliRunner
 
 import mmctl

@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from test_sweep import TINY
+from conftest import TINY
 from typer.testing import CliRunner
 
 import mmctl

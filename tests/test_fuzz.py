@@ -17,10 +17,9 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import PAPER_CONFIG
+from conftest import PAPER_CONFIG, TINY
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_sweep import TINY
 from typer.testing import CliRunner
 
 from mmctl.cli import app

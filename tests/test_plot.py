@@ -10,8 +10,7 @@ import sys
 import matplotlib.image as mpimg
 import pytest
 import yaml
-from conftest import PAPER_CONFIG
-from test_sweep import TINY
+from conftest import PAPER_CONFIG, TINY
 from typer.testing import CliRunner
 
 from mmctl.cli import app

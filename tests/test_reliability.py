@@ -13,8 +13,7 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from conftest import short_paper
-from test_sweep import TINY
+from conftest import TINY, short_paper
 from typer.testing import CliRunner
 
 from mmctl.build import build

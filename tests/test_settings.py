@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from conftest import TINY
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
-from test_sweep import TINY
 
 from mmctl.build import build
 from mmctl.config import validate

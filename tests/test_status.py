@@ -12,8 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import yaml
-from conftest import short_paper, with_each_kernel
-from test_sweep import TINY
+from conftest import TINY, short_paper, with_each_kernel
 from typer.testing import CliRunner
 
 from mmctl.build import build

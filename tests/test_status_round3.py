@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import yaml
-from test_sweep import TINY
+from conftest import TINY
 from typer.testing import CliRunner
 
 from mmctl.build import build

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import BROKEN_A, SLOW, TINY
 from typer.testing import CliRunner
 
 from mmctl.cli import app
@@ -21,21 +22,6 @@ from mmctl.study.spec import build_sweep, parse_param, parse_values, read_sweep_
 from mmctl.study.sweep import TIMING
 
 runner = CliRunner()
-
-TINY = {
-    "name": "tiny",
-    "plant": {"kind": "linear",
-              "A": [[[-1.0, 0.5, 0.0], [0.0, -2.0, 0.3], [0.1, 0.0, -1.5]],
-                    [[-1.2, 0.4, 0.0], [0.0, -1.5, 0.2], [0.0, 0.1, -1.0]]],
-              "B": [[1.0], [0.0], [0.5]]},
-    "x0": [0.5, -0.3, 0.2],
-    "disturbance": {"expr": ["0.2*sin(5*t)"], "delta": 0.2},
-    "switching": {"times": [0, 1.0], "models": [1, 2]},
-    "ism": {"gain": 3.0, "offset": 0.3, "beta_max": 1.0},
-    "mpc": {"Np": 5, "Ts": 0.2, "Q": 1.0, "R": 0.1, "x_bounds": {"lower": -1, "upper": 1},
-            "u_bounds": {"lower": -3, "upper": 3}},
-    "simulation": {"duration": 2.0, "step": 0.01, "record_every": 1},
-}
 
 
 @pytest.fixture
@@ -223,9 +209,6 @@ def test_existing_sweep_needs_resume_and_resume_skips_completed(tmp_path, tiny):
     assert res.exit_code == 2 and "definition changed" in res.output
 
 
-BROKEN_A = [[[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]] * 2  # x2 unstable, not actuated
-
-
 def test_failed_run_is_recorded_and_others_go_on(tmp_path, tiny):
     sweep_file = tmp_path / "sw.yaml"
     sweep_file.write_text(yaml.safe_dump({"grid": {"plant.A": [TINY["plant"]["A"], BROKEN_A],
@@ -251,9 +234,6 @@ def test_failed_run_is_recorded_and_others_go_on(tmp_path, tiny):
     assert res.exit_code == 1
     statuses = [r["status"] for r in rows(out2)]
     assert statuses[0].startswith("failed") and "not run" in statuses
-
-
-SLOW = {**TINY, "simulation": {"duration": 20.0, "step": 0.001, "record_every": 50}}
 
 
 def slow_sweep(tmp_path, np_values: str, duration: float = 20.0) -> tuple[list[str], Path]:

@@ -18,8 +18,7 @@ from pathlib import Path
 import h5py
 import pytest
 import yaml
-from conftest import mounted_tmpfs, wait_for
-from test_sweep import SLOW, TINY
+from conftest import SLOW, TINY, mounted_tmpfs, wait_for
 
 PY = [sys.executable, "-m", "mmctl"]
 
