@@ -192,7 +192,8 @@ def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path,
     over the config key ``seed``: ``10`` for seeds 0..9, ``"10:20"`` or ``range(10, 20)`` for
     10..19, as ``--seeds``). Writes ``out`` (sweep.yaml, one run directory per run,
     summary.csv) and returns summary.csv's table (one row per run)."""
-    from mmctl.study.spec import add_seeds, build_sweep, parse_seeds
+    from mmctl.study.grammar import add_seeds, parse_seeds
+    from mmctl.study.spec import build_sweep
     from mmctl.study.sweep import run_sweep
 
     base = _base(config)

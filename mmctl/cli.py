@@ -449,14 +449,14 @@ def sweep(
     """
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.errors import ConfigError
-    from mmctl.study.spec import (
+    from mmctl.study.grammar import (
         add_seeds,
-        build_sweep,
         load_sweep_file,
         parse_param,
         parse_seeds,
         sweep_file_sections,
     )
+    from mmctl.study.spec import build_sweep
 
     if executor not in ("local", "dask"):
         raise ConfigError("--executor", "local or dask", executor)

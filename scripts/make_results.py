@@ -620,7 +620,8 @@ def _ensemble(work: Path, img: Path, workers: int, quick: bool, sweep_file: Path
     its stats and img/name.png; (runs, seconds, markdown table of ENSEMBLE_METRICS)."""
     from mmctl.api import ensemble_bands, stats
     from mmctl.plots import ensemble_plot, save
-    from mmctl.study.spec import add_seeds, build_sweep, load_sweep_file, sweep_file_sections
+    from mmctl.study.grammar import add_seeds, load_sweep_file, sweep_file_sections
+    from mmctl.study.spec import build_sweep
     from mmctl.study.sweep import run_sweep
 
     grid, random, seeds = sweep_file_sections(load_sweep_file(sweep_file))

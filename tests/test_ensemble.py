@@ -30,7 +30,7 @@ from mmctl.errors import ConfigError
 from mmctl.status import STATUS_CLASSES
 from mmctl.status import classify as status_class
 from mmctl.study.ensemble import read_ensemble, resample
-from mmctl.study.spec import MAX_RUNS, parse_seeds, read_sweep_file
+from mmctl.study.grammar import MAX_RUNS, parse_seeds, read_sweep_file
 from mmctl.study.stats import ensemble_stats
 from mmctl.study.sweep import load_rows
 

@@ -18,7 +18,8 @@ from typer.testing import CliRunner
 
 from mmctl.cli import app
 from mmctl.errors import ConfigError
-from mmctl.study.spec import build_sweep, parse_param, parse_values, read_sweep_file, split_values
+from mmctl.study.grammar import parse_param, parse_values, read_sweep_file, split_values
+from mmctl.study.spec import build_sweep
 from mmctl.study.sweep import TIMING
 
 runner = CliRunner()

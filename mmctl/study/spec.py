@@ -1,20 +1,10 @@
-"""What a sweep is: the grammar of ``-p`` values, sweep files, the list of runs, a fingerprint.
+"""What a sweep is: its runs (overrides, names, ids, folders), its fingerprint, and how a
+recorded sweep grows.
 
-Values follow Hydra's multirun conventions: ``-p mpc.Np=4,6,8`` (comma-separated YAML
-values; commas inside brackets or quotes do not split), ``range(start,stop[,step])`` (stop
-excluded) and ``linspace(a,b,n)`` (both ends included). Nothing is evaluated as code: the
-two functions are recognised by a regular expression and their arguments read as numbers.
-
-A sweep file (``--sweep-file``) may hold a ``grid`` (key -> list of values or one of the
-strings above) and/or ``random`` (``samples``, ``seed``, ``params``: key -> one of
-``{uniform: [a, b]}``, ``{loguniform: [a, b]}``, ``{randint: [a, b]}`` (b included),
-``{choice: [v1, v2, ...]}``). The runs are the product of the grid with the random samples:
-every grid point is combined with each of the ``samples`` draws (the same draws for every
-point, so grid effects are compared on equal footing).
-
-Ensembles: ``--seeds K`` (seeds 0..K-1) or ``--seeds A:B`` (the half-open range A..B-1), or
-``seeds:`` in a sweep file (the same forms), sweep the config key ``seed``: it becomes the
-last swept key (the fastest varying), crossed with the rest of the grid and the random draws.
+The runs are the product of the grid with the random samples: every grid point is combined
+with each of the ``samples`` draws (the same draws for every point, so grid effects are
+compared on equal footing). The grid and the random section are read by
+:mod:`mmctl.study.grammar`.
 """
 
 from __future__ import annotations
@@ -23,175 +13,17 @@ import hashlib
 import itertools
 import json
 import math
-import re
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
 from mmctl._version import __version__
+from mmctl.config import set_path, validate
 from mmctl.errors import ConfigError, MmctlError
-from mmctl.study.stats import SEED_KEY
-
-_FUNC = re.compile(r"^\s*(range|linspace)\s*\((.*)\)\s*$", re.S)
-MAX_RUNS = 100_000
-SEEDS_FORM = (f"a count K in 1..{MAX_RUNS} (seeds 0..K-1) or a half-open range A:B of integers "
-              f"(seeds A..B-1; 0 <= A < B <= 2**64, at most {MAX_RUNS} seeds)")
-_SEEDS = re.compile(r"(?:([0-9]{1,20})\s*:\s*)?([0-9]{1,20})", re.ASCII)
-
-
-def parse_seeds(value: Any, key: str = "--seeds") -> list[int]:
-    """The seeds of ``--seeds`` (or a sweep file's ``seeds``).
-
-    Parameters
-    ----------
-    value
-        ``K`` (an int or its text: seeds 0..K-1), ``"A:B"`` (the half-open range A..B-1), or a
-        ``range`` of step 1 (the Python API).
-    key
-        The option or key named in an error.
-
-    Returns
-    -------
-    list of int
-        The seeds, increasing; each one numpy's ``default_rng`` accepts (0..2**64 - 1).
-
-    Raises
-    ------
-    ConfigError
-        On ``key`` for any other form, an empty range, or more than :data:`MAX_RUNS` seeds.
-    """
-    from mmctl.config import MAX_SEED
-
-    if isinstance(value, range) and value.step == 1:
-        start, stop = value.start, value.stop
-    elif isinstance(value, int) and not isinstance(value, bool):
-        start, stop = 0, value
-        if not 1 <= value <= MAX_RUNS:
-            raise ConfigError(key, SEEDS_FORM, value)
-    elif isinstance(value, str) and (m := _SEEDS.fullmatch(value.strip())):
-        start = 0 if m.group(1) is None else int(m.group(1))
-        stop = int(m.group(2))
-        if m.group(1) is None and not 1 <= stop <= MAX_RUNS:
-            raise ConfigError(key, SEEDS_FORM, value)
-    else:
-        raise ConfigError(key, SEEDS_FORM, value)
-    if not 0 <= start < stop or stop - 1 > MAX_SEED or stop - start > MAX_RUNS:
-        raise ConfigError(key, SEEDS_FORM, value if not isinstance(value, range) else
-                          f"range({start}, {stop})")
-    return list(range(start, stop))
-
-
-def add_seeds(grid: dict[str, list[Any]], seeds: list[int], option: str = "--seeds") -> dict:
-    """``grid`` with the key ``seed`` swept over ``seeds``, as its last key.
-
-    Raises
-    ------
-    ConfigError
-        On ``option`` when ``seed`` is swept already (``-p seed=...`` or a sweep file).
-    """
-    if SEED_KEY in grid:
-        raise ConfigError(option, "seeds given once (not also as a swept key seed, by -p or in "
-                          "the sweep file)", f"seed={format_value(grid[SEED_KEY])[:40]}")
-    return {**grid, SEED_KEY: list(seeds)}
-
-
-def split_values(text: str) -> list[str]:
-    """Split ``a,b,[c,d],'e,f'`` on top-level commas."""
-    parts, depth, quote, cur = [], 0, None, []
-    for ch in text:
-        if quote:
-            cur.append(ch)
-            if ch == quote:
-                quote = None
-            continue
-        if ch in "'\"":
-            quote = ch
-        elif ch in "[{(":
-            depth += 1
-        elif ch in "]})":
-            depth -= 1
-            if depth < 0:
-                raise ValueError("unbalanced brackets")
-        elif ch == "," and depth == 0:
-            parts.append("".join(cur))
-            cur = []
-            continue
-        cur.append(ch)
-    if quote or depth:
-        raise ValueError("unbalanced brackets or quotes")
-    parts.append("".join(cur))
-    return [p.strip() for p in parts]
-
-
-def _number(text: str, key: str) -> float:
-    try:
-        v = yaml.safe_load(text)
-    except (yaml.YAMLError, ValueError):  # ValueError: an integer beyond Python's digit limit
-        v = None
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ConfigError(key, "numeric arguments", text)
-    return v
-
-
-def _function_values(name: str, args_text: str, key: str) -> list[Any]:
-    args = [_number(a, key) for a in split_values(args_text)]
-    if name == "range":
-        if not 1 <= len(args) <= 3:
-            raise ConfigError(key, "range(stop), range(start,stop) or range(start,stop,step)",
-                              args_text)
-        if len(args) == 1:
-            start, stop, step = 0, args[0], 1
-        else:
-            start, stop, step = args[0], args[1], args[2] if len(args) == 3 else 1
-        if step == 0:
-            raise ConfigError(key, "a non-zero range step", step)
-        span = (stop - start) / step
-        if not math.isfinite(span):
-            raise ConfigError(key, f"at most {MAX_RUNS} values", args_text)
-        count = math.ceil(span - 1e-12)
-        if count > MAX_RUNS:
-            raise ConfigError(key, f"at most {MAX_RUNS} values", count)
-        vals = [start + i * step for i in range(max(count, 0))]
-        if all(isinstance(a, int) for a in (start, stop, step)):
-            return [int(v) for v in vals]
-        return [float(round(v, 12)) for v in vals]
-    if len(args) != 3 or not float(args[2]).is_integer() or args[2] < 1:
-        raise ConfigError(key, "linspace(a,b,n) with an integer n >= 1", args_text)
-    n = int(args[2])
-    if n > MAX_RUNS:
-        raise ConfigError(key, f"at most {MAX_RUNS} values", n)
-    return [float(v) for v in np.linspace(args[0], args[1], n)]
-
-
-def parse_values(text: str, key: str) -> list[Any]:
-    """The list of values of one swept key (``-p KEY=...`` right-hand side)."""
-    m = _FUNC.match(text)
-    if m:
-        return _function_values(m.group(1), m.group(2), key)
-    try:
-        items = split_values(text)
-    except ValueError as exc:
-        raise ConfigError(key, f"comma-separated values ({exc})", text) from None
-    from mmctl.config import check_size, parse_value
-
-    out = []
-    for item in items:
-        if item == "":
-            raise ConfigError(key, "no empty value between commas", text)
-        out.append(parse_value(item, key))
-    check_size(out, key)
-    return out
-
-
-def parse_param(item: str) -> tuple[str, list[Any]]:
-    """``KEY=V1,V2`` -> (KEY, [V1, V2])."""
-    from mmctl.config import split_assignment
-
-    key, text = split_assignment(item, "-p", "KEY=V1,V2,... (e.g. mpc.Np=4,6,8)")
-    return key, parse_values(text, key)
+from mmctl.runs.directory import safe_name
+from mmctl.study.grammar import MAX_RUNS, format_value, to_plain
 
 
 @dataclass(frozen=True)
@@ -233,121 +65,7 @@ class SweepSpec:
                       "overrides": r.overrides} for r in self.runs],
             "base": self.base,
         }
-        return yaml.safe_dump(_plain(doc), sort_keys=False, width=100)
-
-
-def _plain(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
-
-
-def read_sweep_file(data: Any) -> tuple[dict[str, list[Any]], dict | None]:
-    """The (grid, random) of a sweep file's mapping; its ``seeds`` (see :func:`parse_seeds`)
-    become the grid's last key, ``seed``."""
-    grid, random, seeds = sweep_file_sections(data)
-    return (grid if seeds is None else add_seeds(grid, seeds, "seeds")), random
-
-
-def sweep_file_sections(data: Any) -> tuple[dict[str, list[Any]], dict | None, list[int] | None]:
-    """(grid, random, seeds) of a sweep file's mapping, each checked (seeds: None when the file
-    has none)."""
-    from mmctl.config import check_size
-
-    check_size(data, "<sweep-file>")
-    if not isinstance(data, dict):
-        raise ConfigError("<sweep-file>", "a mapping with grid, random and/or seeds",
-                          type(data).__name__)
-    extra = set(data) - {"grid", "random", "seeds"}
-    if extra:
-        raise ConfigError(f"<sweep-file>.{sorted(map(str, extra))[0]}", "only grid, random and seeds",
-                          None)
-    grid: dict[str, list[Any]] = {}
-    for key, vals in (data.get("grid") or {}).items():
-        k = f"grid.{key}"
-        if isinstance(vals, str):
-            vals = parse_values(vals, k)
-        if not isinstance(vals, list) or not vals:
-            raise ConfigError(k, "a non-empty list of values or a range()/linspace() string", vals)
-        grid[str(key)] = vals
-    random = data.get("random")
-    if random is not None:
-        random = _check_random(random)
-    seeds = None
-    if data.get("seeds") is not None:
-        seeds = parse_seeds(data["seeds"], "seeds")
-        add_seeds(grid, seeds, "seeds")  # refuses a grid that sweeps seed too
-    if not grid and not random and seeds is None:
-        raise ConfigError("<sweep-file>", "a grid or random section with at least one key, or "
-                          "seeds", None)
-    return grid, random, seeds
-
-
-def _sweep_loader() -> type:
-    """The config loader, but a YAML 1.1 base-60 number (``10:20``, which PyYAML reads as the
-    integer 620) stays a string: ``seeds: 10:20`` is the range 10..19, as on the command line."""
-    from mmctl.config.files import UniqueKeyLoader
-
-    class SweepLoader(UniqueKeyLoader):
-        pass
-
-    sexagesimal = re.compile(r"^[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+(?:\.[0-9_]*)?$")
-    resolvers = {k: list(v) for k, v in UniqueKeyLoader.yaml_implicit_resolvers.items()}
-    for ch in "-+0123456789":
-        resolvers.setdefault(ch, []).insert(0, ("tag:yaml.org,2002:str", sexagesimal))
-    SweepLoader.yaml_implicit_resolvers = resolvers
-    return SweepLoader
-
-
-def load_sweep_file(path: str | Path, key: str = "--sweep-file") -> Any:
-    """A sweep file's YAML document (any problem is a ConfigError on ``key``), read as a
-    config file is, except that ``A:B`` is a string (see :func:`_sweep_loader`)."""
-    from mmctl.config import read_yaml
-
-    return read_yaml(path, key, mapping=False, loader=_sweep_loader())
-
-
-_DISTS = ("uniform", "loguniform", "randint", "choice")
-
-
-def _check_random(r: Any) -> dict:
-    if not isinstance(r, dict):
-        raise ConfigError("random", "a mapping with samples, seed and params", r)
-    extra = set(r) - {"samples", "seed", "params"}
-    if extra:
-        raise ConfigError(f"random.{sorted(map(str, extra))[0]}", "only samples, seed, params", None)
-    samples = r.get("samples")
-    if isinstance(samples, bool) or not isinstance(samples, int) or not 1 <= samples <= MAX_RUNS:
-        raise ConfigError("random.samples", f"an integer in 1..{MAX_RUNS}", samples)
-    seed = r.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigError("random.seed", "a non-negative integer", seed)
-    params = r.get("params")
-    if not isinstance(params, dict) or not params:
-        raise ConfigError("random.params", "a mapping key -> distribution", params)
-    for key, dist in params.items():
-        k = f"random.params.{key}"
-        if not isinstance(dist, dict) or len(dist) != 1 or next(iter(dist)) not in _DISTS:
-            raise ConfigError(k, "one of {uniform: [a, b]}, {loguniform: [a, b]}, "
-                              "{randint: [a, b]}, {choice: [...]}", dist)
-        kind, args = next(iter(dist.items()))
-        if kind == "choice":
-            if not isinstance(args, list) or not args:
-                raise ConfigError(f"{k}.choice", "a non-empty list", args)
-            continue
-        ok = isinstance(args, list) and len(args) == 2 and all(
-            isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in args)
-        if not ok or args[0] > args[1]:
-            raise ConfigError(f"{k}.{kind}", "[low, high] numbers with low <= high", args)
-        if kind == "loguniform" and args[0] <= 0:
-            raise ConfigError(f"{k}.loguniform", "positive bounds", args)
-        if kind == "randint" and not all(float(a).is_integer() for a in args):
-            raise ConfigError(f"{k}.randint", "integer bounds", args)
-    return {"samples": samples, "seed": seed, "params": {str(k): v for k, v in params.items()}}
+        return yaml.safe_dump(to_plain(doc), sort_keys=False, width=100)
 
 
 def draw_samples(random: dict) -> list[dict[str, Any]]:
@@ -367,14 +85,6 @@ def draw_samples(random: dict) -> list[dict[str, Any]]:
                 row[key] = args[int(rng.integers(len(args)))]
         out.append(row)
     return out
-
-
-def format_value(v: Any) -> str:
-    """A value as it appears in run names and in summary.csv (YAML flow style)."""
-    text = yaml.safe_dump(_plain(v), default_flow_style=True, width=10_000).strip()
-    return text.removesuffix("...").strip()
-
-
 SHORT_DIGITS = 4  # the fewest significant digits of a float in a run's name
 
 
@@ -405,14 +115,12 @@ def short_names(values: list[Any]) -> dict[str, str]:
 
 
 def config_hash(raw: dict) -> str:
-    blob = json.dumps(_plain(raw), sort_keys=True, default=str).encode()
+    blob = json.dumps(to_plain(raw), sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
 def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> SweepSpec:
     """Expand the grid x random samples into runs; validate each run's config."""
-    from mmctl.config import set_path, validate
-
     if random:
         clash = set(grid) & set(random["params"])
         if clash:
@@ -450,7 +158,7 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
         dirname = f"{i:04d}-{_safe(name)}-{rid[:8]}"
         spec.runs.append(RunSpec(i, ov, name, rid, dirname, error))
     spec.fingerprint = hashlib.sha256(
-        json.dumps(_plain({"base": base, "runs": [(r.run_id, r.overrides) for r in spec.runs]}),
+        json.dumps(to_plain({"base": base, "runs": [(r.run_id, r.overrides) for r in spec.runs]}),
                    sort_keys=True, default=str).encode()
     ).hexdigest()[:16]
     return spec
@@ -502,6 +210,4 @@ def grow(spec: SweepSpec, old: dict) -> SweepSpec:
 
 
 def _safe(name: str) -> str:
-    from mmctl.runs.directory import safe_name
-
     return safe_name(name, allowed="A-Za-z0-9_.=,+-", limit=90)

@@ -31,7 +31,8 @@ import yaml
 from mmctl.errors import ConfigError, MmctlError, RunError
 from mmctl.runs.metrics import RUN_METRICS
 from mmctl.status import FINISHED, has_results, status_reasons
-from mmctl.study.spec import RunSpec, SweepChangedError, SweepSpec, format_value, grow
+from mmctl.study.grammar import format_value
+from mmctl.study.spec import RunSpec, SweepChangedError, SweepSpec, grow
 
 SAMPLE_STATUSES = ("solved", "softened", "retried", "fallback", "failed")  # controller.STATUSES
 METRICS = (
