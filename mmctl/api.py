@@ -238,7 +238,7 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
         A folder without a readable summary.csv, or a ``by`` key that is not swept.
     """
     from mmctl.study.stats import ensemble_stats, stats_markdown
-    from mmctl.study.sweep import write_csv, write_text
+    from mmctl.study.table import write_csv, write_text
 
     several = isinstance(sweep_dir, (list, tuple)) and len(sweep_dir) > 1
     table, by = sweep_rows(sweep_dir, by)
@@ -281,12 +281,12 @@ def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str
 def sweep_rows(sweep_dir: str | Path | list[str | Path],
                by: list[str] | str | None = None) -> tuple[list[dict], list[str] | str | None]:
     """(summary.csv's rows, the grouping keys) of a sweep folder, or of several merged
-    (:func:`mmctl.study.sweep.load_sweeps`: a column ``sweep`` names each run's folder). The
+    (:func:`mmctl.study.table.load_sweeps`: a column ``sweep`` names each run's folder). The
     folders of one ensemble (the same base config, sweep.yaml ``base``) are grouped as one
     sweep; folders of different base configs are grouped by folder too (``by`` None: the
     swept keys but ``seed``, and ``sweep``)."""
     from mmctl.study.stats import SWEEP_KEY, default_by, swept_keys
-    from mmctl.study.sweep import load_rows, load_sweeps
+    from mmctl.study.table import load_rows, load_sweeps
 
     if not isinstance(sweep_dir, (list, tuple)):
         return load_rows(Path(sweep_dir)), by

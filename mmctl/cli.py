@@ -650,7 +650,7 @@ def plot(
     path = paths[0]
     if x or metric:
         from mmctl.plots import metric_plot, save
-        from mmctl.study.sweep import load_rows
+        from mmctl.study.table import load_rows
 
         if not (x and metric):
             raise ConfigError("--x/--metric", "both --x KEY and --metric NAME", None)

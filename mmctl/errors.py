@@ -90,6 +90,24 @@ class Interrupted(Exception):  # noqa: N818 - it is the event, not an error
         self.note = ""
 
 
+def one_line(exc: BaseException) -> str:
+    """An exception as ``Type: message`` on one line (its message may hold newlines).
+
+    Parameters
+    ----------
+    exc
+        Any exception.
+
+    Returns
+    -------
+    str
+        ``Type: message`` with every run of whitespace one space; ``Type`` alone when the
+        message is empty.
+    """
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def _short(value: object, limit: int = 80) -> str:
     text = repr(value)
     text = " ".join(text.split())

@@ -32,7 +32,7 @@ from mmctl.status import classify as status_class
 from mmctl.study.ensemble import read_ensemble, resample
 from mmctl.study.grammar import MAX_RUNS, parse_seeds, read_sweep_file
 from mmctl.study.stats import ensemble_stats
-from mmctl.study.sweep import load_rows
+from mmctl.study.table import TIMING, load_rows
 
 PY = [sys.executable, "-m", "mmctl"]
 runner = CliRunner()
@@ -216,7 +216,6 @@ def test_dask_ensemble_equals_the_local_one(ens, tmp_path):
     Dask worker records this checkout's provenance (computed once per worker)."""
     pytest.importorskip("dask.distributed")
     from mmctl.runs.directory import static_provenance
-    from mmctl.study.sweep import TIMING
 
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(yaml.safe_dump(TINY))

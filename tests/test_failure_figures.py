@@ -20,7 +20,7 @@ from mmctl.cli import app
 from mmctl.plots import ensemble_plot, metric_plot
 from mmctl.study.ensemble import read_ensemble
 from mmctl.study.spec import build_sweep, short_names
-from mmctl.study.sweep import row_for
+from mmctl.study.table import row_for
 
 runner = CliRunner()
 

@@ -22,7 +22,7 @@ from mmctl.core.controller import STATUSES
 from mmctl.core.simulate import MemoryRecorder
 from mmctl.runs.directory import build_summary
 from mmctl.status import DEGRADING, assess, status_reasons
-from mmctl.study.sweep import SAMPLE_STATUSES
+from mmctl.study.table import SAMPLE_STATUSES
 
 runner = CliRunner()
 

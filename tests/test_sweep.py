@@ -20,7 +20,7 @@ from mmctl.cli import app
 from mmctl.errors import ConfigError
 from mmctl.study.grammar import parse_param, parse_values, read_sweep_file, split_values
 from mmctl.study.spec import build_sweep
-from mmctl.study.sweep import TIMING
+from mmctl.study.table import TIMING
 
 runner = CliRunner()
 

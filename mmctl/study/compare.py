@@ -28,7 +28,9 @@ from mmctl.config import CONTROLLER_KINDS, set_path, uses_ism, validate
 from mmctl.errors import ConfigError
 from mmctl.runs.metrics import RUN_METRICS
 from mmctl.status import has_results
-from mmctl.study.sweep import SAMPLE_STATUSES
+from mmctl.study.spec import build_sweep
+from mmctl.study.sweep import run_sweep
+from mmctl.study.table import SAMPLE_STATUSES, write_csv, write_text
 
 # (column, header, format) of the metrics table
 COLUMNS = (
@@ -69,9 +71,6 @@ def run_compare(base: dict, kinds: list[str], out: Path, config_path: str, *, wo
                 resume: bool = False, run_figures: bool = False, formats=("png",),
                 stream=None) -> CompareResult:
     """Run ``kinds`` on ``base`` into ``out`` (a sweep folder), then tabulate and overlay."""
-    from mmctl.study.spec import build_sweep
-    from mmctl.study.sweep import run_sweep
-
     spec = build_sweep(base, {"controller.kind": list(kinds)}, None)  # validates every variant
     for r in spec.runs:  # every variant must be valid before anything runs: raise its error
         if r.error:
@@ -122,8 +121,6 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def write_tables(out: Path, rows: list[dict[str, Any]]) -> None:
-    from mmctl.study.sweep import write_csv, write_text
-
     write_csv(out / "compare.csv", [{k: r.get(k, "") for k, _, _ in COLUMNS} | {"dir": r["dir"]}
                                     for r in rows])
     write_text(out / "compare.md", markdown_table(rows))

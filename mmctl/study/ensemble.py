@@ -234,7 +234,7 @@ def read_ensemble(sweep_dir: str | Path, rows: Sequence[dict], by: Sequence[str]
     sweep_dir
         The sweep folder (the run folders are ``sweep_dir / row["dir"]``).
     rows
-        summary.csv's rows (:func:`mmctl.study.sweep.load_rows`); the runs with results are drawn.
+        summary.csv's rows (:func:`mmctl.study.table.load_rows`); the runs with results are drawn.
     by
         The grouping keys (default: every swept key but ``seed``).
     points

@@ -164,7 +164,7 @@ def ensemble_stats(rows: Sequence[dict], by: Sequence[str] | str | None = None,
     Parameters
     ----------
     rows
-        summary.csv's rows (mappings column -> cell text, as :func:`mmctl.study.sweep.load_rows`
+        summary.csv's rows (mappings column -> cell text, as :func:`mmctl.study.table.load_rows`
         reads them).
     by
         The grouping keys (default: every swept key but ``seed``); each must be a swept key.

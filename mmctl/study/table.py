@@ -1,0 +1,159 @@
+"""summary.csv: a sweep's table of runs (one row per run: id, name, folder, swept values,
+status, metrics, warnings), its strict CSV writer (atomic) and its reader.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import errno
+import io
+from pathlib import Path
+from typing import Any
+
+from mmctl.errors import ConfigError, RunError, one_line
+from mmctl.runs.directory import strict
+from mmctl.runs.metrics import RUN_METRICS
+from mmctl.status import has_results, status_reasons
+from mmctl.study.grammar import format_value
+from mmctl.study.resume import read_sweep_yaml
+from mmctl.study.spec import RunSpec, SweepSpec
+from mmctl.study.stats import merge_rows
+
+SAMPLE_STATUSES = ("solved", "softened", "retried", "fallback", "failed")  # controller.STATUSES
+METRICS = (
+    *(m.name for m in RUN_METRICS),
+    "samples", *SAMPLE_STATUSES, "fine_steps", "wall_time", "time_per_sample",
+    "time_per_fine_step",
+)
+TIMING = ("wall_time", "time_per_sample", "time_per_fine_step")
+
+
+def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
+    row: dict[str, Any] = {"run_id": r.run_id, "name": r.name, "dir": r.dirname}
+    for k in spec.keys:
+        row[k] = format_value(r.overrides[k]) if k in r.overrides else ""
+    if r.error:
+        row["status"] = r.error
+    elif summary is None or summary.get("status") == "interrupted":
+        row["status"] = "not run"
+    elif summary.get("status") in ("ok", "degraded"):
+        row["status"] = summary["status"]
+    elif summary.get("status") == "diverged":
+        t = summary.get("diverged_at")
+        row["status"] = f"diverged at t = {t:g}" if isinstance(t, (int, float)) else \
+            f"diverged at t = {t}"
+    else:
+        row["status"] = f"failed: {summary.get('error', 'unknown error')}"
+    s = summary or {}
+    counts = s.get("status_counts", {})
+    done = has_results(row["status"])
+    for m in METRICS:
+        v = counts.get(m) if m in SAMPLE_STATUSES else s.get(m)
+        row[m] = "" if v is None or not done else v
+    row["warnings"] = " ".join(w.get("code", "") for w in s.get("warnings") or []) if done else ""
+    row["why"] = ",".join(why_not_ok(summary)) if done else ""
+    return row
+
+
+def why_not_ok(summary: dict | None) -> list[str]:
+    """The warning codes that made a run not ``ok`` (summary.csv's and compare's ``why``):
+    summary.json's ``status_reasons``, or for a summary written before it existed the same
+    rule (:func:`mmctl.runs.directory.status_reasons`) applied to its warnings."""
+
+    s = summary or {}
+    reasons = s.get("status_reasons")
+    if isinstance(reasons, list):
+        return [str(r) for r in reasons]
+    warnings = s.get("warnings")
+    return status_reasons(str(s.get("status", "")), warnings if isinstance(warnings, list) else [])
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """Strict CSV: every cell through :func:`mmctl.runs.directory.strict` (a non-finite number or None
+    is an empty cell)."""
+    if not rows:
+        return
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(strict(r) for r in rows)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with tmp.open("w", newline="", encoding="utf-8") as fh:
+            fh.write(buf.getvalue())
+        tmp.replace(path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if exc.errno != errno.ENOSPC or not path.is_file():
+            raise
+        # a full disk: rewrite in place, in the blocks the old table holds (the table is
+        # rebuilt from the run folders by --resume should this be cut short)
+        with path.open("w", newline="", encoding="utf-8") as fh:
+            fh.write(buf.getvalue())
+
+
+def write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
+def load_rows(sweep_dir: Path) -> list[dict]:
+    """summary.csv of a sweep folder; a file that is not a well-formed table (a short row,
+    bytes that are not UTF-8, no header) is one error naming it."""
+    path = Path(sweep_dir) / "summary.csv"
+    if not path.is_file():
+        raise ConfigError("SWEEP_DIR", "a sweep folder with summary.csv", str(sweep_dir))
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            body = list(reader)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ConfigError(str(path), "a readable UTF-8 summary.csv", one_line(exc)) from None
+    if not header or len(set(header)) != len(header) or not {"name", "status"} <= set(header):
+        raise ConfigError(str(path), "a summary.csv with a header naming its columns (name, "
+                          "status, ...)", ",".join(header or [])[:60])
+    out = []
+    for line, cells in enumerate(body, start=2):
+        if not cells:
+            continue
+        if len(cells) != len(header):
+            raise ConfigError(str(path), f"{len(header)} cells in every row", f"{len(cells)} in line {line}")
+        out.append(dict(zip(header, cells, strict=True)))
+    return out
+
+
+def load_sweeps(sweep_dirs: list[Path]) -> tuple[list[dict], bool]:
+    """The summary.csv rows of several sweep folders merged
+    (:func:`mmctl.study.stats.merge_rows`: a column ``sweep`` names each run's folder, by
+    its name, or by the path given when two names are the same; ``dir`` is the run folder's
+    absolute path), and whether the folders were swept over the same base config (their
+    sweep.yaml ``base``: a grown ensemble split across folders is one ensemble).
+
+    Raises
+    ------
+    ConfigError
+        On ``SWEEP_DIR`` for a folder given twice, or one without a readable summary.csv.
+    """
+    dirs = [Path(d) for d in sweep_dirs]
+    seen: set[Path] = set()
+    for d in dirs:
+        if d.resolve() in seen:
+            raise ConfigError("SWEEP_DIR", "distinct sweep folders", str(d))
+        seen.add(d.resolve())
+    names = [d.resolve().name for d in dirs]
+    labels = [n if names.count(n) == 1 else str(d) for n, d in zip(names, dirs, strict=True)]
+    tables = []
+    bases = []
+    for label, d in zip(labels, dirs, strict=True):
+        rows = [{**r, "dir": str(d.absolute() / r.get("dir", ""))} for r in load_rows(d)]
+        tables.append((label, rows))
+        try:
+            bases.append(read_sweep_yaml(d / "sweep.yaml").get("base"))
+        except RunError:
+            bases.append(None)
+    same = bases[0] is not None and all(b == bases[0] for b in bases)
+    return merge_rows(tables), same
