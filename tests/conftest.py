@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import csv
 import time
 from pathlib import Path
 
@@ -37,6 +38,12 @@ TINY = {
 BROKEN_A = [[[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]] * 2  # x2 unstable, not actuated
 # TINY, but a run long enough (20 s at 1 ms) to be interrupted while it runs
 SLOW = {**TINY, "simulation": {"duration": 20.0, "step": 0.001, "record_every": 50}}
+
+
+def summary_rows(folder: Path, name: str = "summary.csv") -> list[dict]:
+    """The rows of a sweep folder's table (summary.csv, compare.csv, stats.csv) as mappings."""
+    with open(folder / name, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
 
 
 @pytest.fixture

@@ -9,7 +9,6 @@ variety where a statistic needs it.
 
 from __future__ import annotations
 
-import csv
 import itertools
 import json
 import os
@@ -21,7 +20,7 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from conftest import BROKEN_A, TINY
+from conftest import BROKEN_A, TINY, summary_rows
 from typer.testing import CliRunner
 
 import mmctl
@@ -37,11 +36,6 @@ from mmctl.study.table import TIMING, load_rows
 PY = [sys.executable, "-m", "mmctl"]
 runner = CliRunner()
 X0 = ["[0.5, -0.3, 0.2]", "[0.2, 0.4, -0.1]"]
-
-
-def rows(d: Path, name: str = "summary.csv") -> list[dict]:
-    with open(d / name, newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +54,7 @@ def ens(tmp_path_factory) -> Path:
 
 # ------------------------------------------------------------------------------ --seeds
 def test_seeds_cross_the_grid(ens):
-    rs = rows(ens)
+    rs = summary_rows(ens)
     assert len(rs) == 12 and all(r["status"] == "ok" for r in rs)
     assert list(rs[0])[3:6] == ["x0", "ism.enabled", "seed"]  # seed: the last swept key
     got = [(r["x0"], r["ism.enabled"], r["seed"]) for r in rs]
@@ -87,12 +81,12 @@ def test_resume_verifies_the_seed(tmp_path):
     out = tmp_path / "s"
     cmd = [*PY, "sweep", str(cfg), "--seeds", "5:7", "--out", str(out), "--no-plots"]
     subprocess.run(cmd, check=True, capture_output=True)
-    assert [r["seed"] for r in rows(out)] == ["5", "6"]
+    assert [r["seed"] for r in summary_rows(out)] == ["5", "6"]
     res = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, check=False)
     assert res.returncode == 0 and "0 run now, 2 already done" in res.stdout, res.stdout + res.stderr
     # run 0 carries another seed, consistently in config.yaml and in its trace: only the
     # verification of the sweep's override values can tell
-    run0 = out / rows(out)[0]["dir"]
+    run0 = out / summary_rows(out)[0]["dir"]
     text = (run0 / "config.yaml").read_text().replace("seed: 5", "seed: 9")
     (run0 / "config.yaml").write_text(text)
     with h5py.File(run0 / "traces.h5", "a") as f:
@@ -201,7 +195,7 @@ def test_pool_workers_start_preloaded_and_compute_the_provenance_once(tmp_path, 
     calls = log.read_text().splitlines()
     assert [c.split()[2] for c in calls] == ["rev-parse", "status"], calls  # git -C ROOT ...
     commits = {json.loads((out / r["dir"] / "summary.json").read_text())["provenance"]["git_commit"]
-               for r in rows(out)}
+               for r in summary_rows(out)}
     assert len(commits) == 1 and None not in commits
     probe = ("import sys, yaml; from mmctl.study.sweep import preload; from mmctl.core import kernel; "
              f"preload(yaml.safe_load(open({str(tiny_cfg)!r}))); "
@@ -229,8 +223,8 @@ def test_dask_ensemble_equals_the_local_one(ens, tmp_path):
     def strip(rs: list[dict]) -> list[dict]:
         return [{k: v for k, v in r.items() if k not in TIMING} for r in rs]
 
-    assert strip(rows(out)) == strip(rows(ens))
-    for r in rows(out):
+    assert strip(summary_rows(out)) == strip(summary_rows(ens))
+    for r in summary_rows(out):
         prov = json.loads((out / r["dir"] / "summary.json").read_text())["provenance"]
         assert {k: v for k, v in prov.items() if k != "seed"} == static_provenance()
         assert prov["seed"] == int(r["seed"])
@@ -271,7 +265,7 @@ def test_stats_equal_numpy_on_summary_csv(ens):
                          capture_output=True, text=True, check=False)
     assert res.returncode == 0, res.stdout + res.stderr
     assert str(ens / "stats.csv") in res.stdout and "## ism.enabled=true" in res.stdout
-    summary, stats = rows(ens), rows(ens, "stats.csv")
+    summary, stats = summary_rows(ens), summary_rows(ens, "stats.csv")
     assert {s["group"] for s in stats} == {"ism.enabled=true", "ism.enabled=false"}
     ise = [float(s["std"]) for s in stats if s["metric"] == "ise"]
     assert all(v > 0 for v in ise)  # two x0 in each group: a spread to check
@@ -282,7 +276,7 @@ def test_stats_equal_numpy_on_summary_csv(ens):
     res = subprocess.run([*PY, "summarize", str(ens), "--stats"], capture_output=True, text=True,
                          check=False)
     assert res.returncode == 0, res.stdout + res.stderr
-    stats = rows(ens, "stats.csv")
+    stats = summary_rows(ens, "stats.csv")
     assert len({s["group"] for s in stats}) == 4 and {s["runs"] for s in stats} == {"3"}
     _check_against_numpy(summary, stats, ["x0", "ism.enabled"])
 
@@ -297,13 +291,13 @@ def test_stats_of_a_sweep_with_failed_and_diverged_runs(tmp_path, tiny_cfg):
                           "x0=[0.5, -0.3, 0.2],[0.1, 0.1, 0.1]", "--out", str(out), "--no-plots",
                           "--workers", "2"], capture_output=True, text=True, check=False)
     assert res.returncode == 1, res.stdout + res.stderr
-    summary = rows(out)
+    summary = summary_rows(out)
     classes = sorted(status_class(r["status"]) for r in summary)
     assert classes.count("failed") == 8 and classes.count("ok") >= 4 and "diverged" in classes
     table = mmctl.stats(out, by=["simulation.divergence_bound"])
     assert sorted(set(table["group"])) == ["simulation.divergence_bound=0.4",
                                            "simulation.divergence_bound=1000.0"]
-    stats = rows(out, "stats.csv")
+    stats = summary_rows(out, "stats.csv")
     _check_against_numpy(summary, stats, ["simulation.divergence_bound"])
     one = next(s for s in stats if s["metric"] == "ise" and s["group"].endswith("=0.4"))
     assert float(one["frac_failed"]) == 0.5 and float(one["frac_diverged"]) > 0

@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from conftest import TINY
+from conftest import TINY, summary_rows
 from typer.testing import CliRunner
 
 import mmctl
@@ -23,11 +23,6 @@ from mmctl.study.spec import build_sweep, short_names
 from mmctl.study.table import row_for
 
 runner = CliRunner()
-
-
-def rows(d: Path) -> list[dict]:
-    with open(d / "summary.csv", newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 @pytest.fixture
@@ -214,11 +209,11 @@ def test_summarize_compact_columns_all(tiny, tmp_path):
 def test_an_ensemble_grows_on_resume(tiny, tmp_path):
     out = tmp_path / "s"
     sweep(tiny, out, "-p", "mpc.Np=2,3", "--seeds", "2")
-    before = {r["run_id"]: r["dir"] for r in rows(out)}
+    before = {r["run_id"]: r["dir"] for r in summary_rows(out)}
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("*/traces.h5")}
     text = sweep(tiny, out, "-p", "mpc.Np=2,3", "--seeds", "3", "--resume")
     assert "2 run now, 4 already done" in text, text
-    after = rows(out)
+    after = summary_rows(out)
     assert len(after) == 6 and all(r["status"] == "ok" for r in after)
     assert [r["seed"] for r in after] == ["0", "1", "2"] * 2
     assert {r["run_id"]: r["dir"] for r in after if r["run_id"] in before} == before
@@ -238,17 +233,17 @@ def test_an_ensemble_grows_on_resume(tiny, tmp_path):
                                   "--resume"])
         assert res.exit_code == 2 and "definition changed" in res.output, res.output
         assert "not runs of the new definition" in res.output
-    assert len(rows(out)) == 9
+    assert len(summary_rows(out)) == 9
 
 
 def test_a_grown_sweep_still_verifies_the_runs_it_keeps(tiny, tmp_path):
     out = tmp_path / "s"
     sweep(tiny, out, "--seeds", "2")
-    run0 = out / rows(out)[0]["dir"]
+    run0 = out / summary_rows(out)[0]["dir"]
     (run0 / "traces.h5").write_bytes(b"not hdf5")
     text = sweep(tiny, out, "--seeds", "3", "--resume")
     assert "2 run now, 1 already done; 1 damaged, rerun" in text, text
-    assert all(r["status"] == "ok" for r in rows(out))
+    assert all(r["status"] == "ok" for r in summary_rows(out))
 
 
 def test_several_sweep_folders_merge(tiny, tmp_path):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -13,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import BROKEN_A, SLOW, TINY
+from conftest import BROKEN_A, SLOW, TINY, summary_rows
 from typer.testing import CliRunner
 
 from mmctl.cli import app
@@ -30,11 +29,6 @@ def tiny(tmp_path):
     p = tmp_path / "tiny.yaml"
     p.write_text(yaml.safe_dump(TINY))
     return p
-
-
-def rows(d):
-    with open(d / "summary.csv", newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 # ---------------------------------------------------------------------------- grammar
@@ -162,7 +156,7 @@ def local_and_dask(tmp_path_factory):
 
 def test_local_sweep_outputs(local_and_dask):
     d = local_and_dask["local"]
-    rs = rows(d)
+    rs = summary_rows(d)
     assert len(rs) == 6 and all(r["status"] == "ok" for r in rs)
     assert {"run_id", "mpc.Np", "ism.enabled", "status", "ise", "final_norm_x", "wall_time"} <= set(rs[0])
     assert sorted((r["mpc.Np"], r["ism.enabled"]) for r in rs) == sorted(
@@ -179,7 +173,7 @@ def test_local_sweep_outputs(local_and_dask):
 
 
 def test_dask_and_local_give_identical_metrics(local_and_dask):
-    a, b = rows(local_and_dask["local"]), rows(local_and_dask["dask"])
+    a, b = summary_rows(local_and_dask["local"]), summary_rows(local_and_dask["dask"])
     strip = [{k: v for k, v in r.items() if k not in TIMING} for r in a]
     assert strip == [{k: v for k, v in r.items() if k not in TIMING} for r in b]
 
@@ -218,7 +212,7 @@ def test_failed_run_is_recorded_and_others_go_on(tmp_path, tiny):
     res = runner.invoke(app, ["sweep", str(tiny), "--sweep-file", str(sweep_file), "--out", str(out),
                               "--no-plots", "--workers", "2"])
     assert res.exit_code == 1
-    rs = rows(out)
+    rs = summary_rows(out)
     assert [r["status"] == "ok" for r in rs] == [True, True, False, False]
     assert all("DesignError" in r["status"] for r in rs[2:])
     assert all(r["ise"] == "" for r in rs[2:])
@@ -233,7 +227,7 @@ def test_failed_run_is_recorded_and_others_go_on(tmp_path, tiny):
     res = runner.invoke(app, ["sweep", str(tiny), "--sweep-file", str(sweep_file), "--out", str(out2),
                               "--no-plots", "--fail-fast"])
     assert res.exit_code == 1
-    statuses = [r["status"] for r in rows(out2)]
+    statuses = [r["status"] for r in summary_rows(out2)]
     assert statuses[0].startswith("failed") and "not run" in statuses
 
 
@@ -268,10 +262,10 @@ def test_sigkill_then_resume_completes_without_rerunning(tmp_path):
     completed = {d.name: ((d / "traces.h5").stat().st_ino, (d / "traces.h5").stat().st_mtime_ns)
                  for d in out.glob("0*") if run_is_complete(d)}
     assert 2 <= len(completed) <= 5
-    assert not any(r["status"] == "ok" for r in rows(out) if r["dir"] not in completed)
+    assert not any(r["status"] == "ok" for r in summary_rows(out) if r["dir"] not in completed)
     res = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, check=False)
     assert res.returncode == 0, res.stdout + res.stderr
-    rs = rows(out)
+    rs = summary_rows(out)
     assert len(rs) == 5 and all(r["status"] == "ok" for r in rs)
     for name, stamp in completed.items():
         p = out / name / "traces.h5"
@@ -281,7 +275,7 @@ def test_sigkill_then_resume_completes_without_rerunning(tmp_path):
     ref = tmp_path / "ref"
     subprocess.run([*cmd[:-5], "--out", str(ref), "--no-plots"], check=True, capture_output=True)
     a = {r["run_id"]: r["ise"] for r in rs}
-    b = {r["run_id"]: r["ise"] for r in rows(ref)}
+    b = {r["run_id"]: r["ise"] for r in summary_rows(ref)}
     assert a == b
 
 
@@ -316,4 +310,4 @@ def test_sigint_then_resume_reruns_the_interrupted_runs(tmp_path):
     assert "failed" not in statuses
     res = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, check=False)
     assert res.returncode == 0, res.stdout + res.stderr
-    assert all(r["status"] == "ok" for r in rows(out)) and len(rows(out)) == 4
+    assert all(r["status"] == "ok" for r in summary_rows(out)) and len(summary_rows(out)) == 4

@@ -4,7 +4,6 @@ every wait is on a condition (a file, a process state), never a fixed sleep."""
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import shutil
@@ -18,14 +17,9 @@ from pathlib import Path
 import h5py
 import pytest
 import yaml
-from conftest import SLOW, TINY, mounted_tmpfs, wait_for
+from conftest import SLOW, TINY, mounted_tmpfs, summary_rows, wait_for
 
 PY = [sys.executable, "-m", "mmctl"]
-
-
-def rows(d: Path) -> list[dict]:
-    with open(d / "summary.csv", newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 
@@ -68,7 +62,7 @@ def busy_workers(pid: int) -> dict[int, str]:
 
 def assert_csv_agrees_with_disk(out: Path) -> None:
     on_disk = summaries(out)
-    for r in rows(out):
+    for r in summary_rows(out):
         s = on_disk.get(r["dir"])
         if r["status"] == "ok":
             assert s == "ok" and (out / r["dir"] / "traces.h5").is_file(), r
@@ -91,7 +85,7 @@ def test_kill9_of_one_worker_fails_only_its_run(tmp_path):
         proc.kill()
     assert proc.returncode == 1, stdout + stderr
     assert "Traceback" not in stderr
-    by_dir = {r["dir"]: r["status"] for r in rows(out)}
+    by_dir = {r["dir"]: r["status"] for r in summary_rows(out)}
     assert by_dir[run] == "failed: worker died (killed by SIGKILL)"
     assert [d for d, s in by_dir.items() if s != "ok"] == [run]  # the others all ran, ok
     assert_csv_agrees_with_disk(out)
@@ -119,7 +113,7 @@ def test_signal_stops_the_sweep_between_chunks(tmp_path, sig, code, group):
     assert len(lines) == 1 and f"stopped by {sig.name}" in lines[0] and "--resume" in lines[0]
     started = {p.name for p in out.iterdir() if p.name[0].isdigit()}
     assert started == set(running.values())  # no run started after the signal
-    assert [r["status"] for r in rows(out)] == ["not run"] * 6
+    assert [r["status"] for r in summary_rows(out)] == ["not run"] * 6
     for d in started:
         assert json.loads((out / d / "summary.json").read_text())["status"] == "interrupted"
         with h5py.File(out / d / "traces.h5.partial") as f:
@@ -141,7 +135,7 @@ def done_sweep(tmp_path):
 
 def test_resume_verifies_every_run_it_would_skip(done_sweep):
     cmd, out, cfg = done_sweep
-    before = {r["dir"]: r for r in rows(out)}
+    before = {r["dir"]: r for r in summary_rows(out)}
     d = sorted(before)
     trace = out / d[0] / "traces.h5"  # truncated
     data = trace.read_bytes()
@@ -163,7 +157,7 @@ def test_resume_verifies_every_run_it_would_skip(done_sweep):
     assert "5 run now, 1 already done; 5 damaged, rerun" in res.stdout
     assert res.stderr.count("was damaged") == 5 and "Traceback" not in res.stderr
     assert (intact.stat().st_ino, intact.stat().st_mtime_ns) == stamp
-    after = {r["dir"]: r for r in rows(out)}
+    after = {r["dir"]: r for r in summary_rows(out)}
     assert {k: v["ise"] for k, v in after.items()} == {k: v["ise"] for k, v in before.items()}
     for name in d:
         cfg_np = yaml.safe_load((out / name / "config.yaml").read_text())["mpc"]["Np"]
@@ -195,7 +189,7 @@ def test_corrupt_summary_csv(done_sweep, content):
     # --resume rebuilds it from the run folders
     res = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, check=False)
     assert res.returncode == 0 and "0 run now, 6 already done" in res.stdout, res.stdout + res.stderr
-    assert len(rows(out)) == 6 and all(r["status"] == "ok" for r in rows(out))
+    assert len(summary_rows(out)) == 6 and all(r["status"] == "ok" for r in summary_rows(out))
 
 
 # ---------------------------------------------------------------------------- item 13
@@ -214,7 +208,7 @@ def test_full_disk_during_a_sweep_is_one_line_per_failed_run(tmp_path, small_dis
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     assert res.returncode == 1, res.stdout + res.stderr
     assert "Traceback" not in res.stderr and "Exception ignored" not in res.stderr
-    failed = [r for r in rows(out) if r["status"].startswith("failed")]
+    failed = [r for r in summary_rows(out) if r["status"].startswith("failed")]
     # a run fails on the full disk while writing, or is refused before it starts because its
     # estimated trace no longer fits the free disk (which of the two depends on the order in
     # which the workers fill it): both are one-line failures of that run only
@@ -225,7 +219,7 @@ def test_full_disk_during_a_sweep_is_one_line_per_failed_run(tmp_path, small_dis
     res = subprocess.run([*cmd, "--resume", "--retry-failed"], capture_output=True, text=True,
                          check=False)
     assert res.returncode == 0, res.stdout + res.stderr
-    assert all(r["status"] == "ok" for r in rows(out)) and len(rows(out)) == 4
+    assert all(r["status"] == "ok" for r in summary_rows(out)) and len(summary_rows(out)) == 4
 
 
 # ---------------------------------------------------------------------------- item 17
@@ -255,7 +249,7 @@ def test_failed_dask_start_leaves_nothing_then_the_retry_runs(tmp_path):
     assert out.is_dir() and not any(out.iterdir())
     res = subprocess.run([*PY, *args], capture_output=True, text=True, check=False)  # a real LocalCluster
     assert res.returncode == 0, res.stdout + res.stderr
-    assert [r["status"] for r in rows(out)] == ["ok", "ok"]
+    assert [r["status"] for r in summary_rows(out)] == ["ok", "ok"]
 
 
 # ---------------------------------------------------------------------------- item 7 (run count)
@@ -273,3 +267,21 @@ def test_run_count_cap_is_checked_before_the_grid_is_built(tmp_path):
                              cwd=Path(__file__).parents[1])
         assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert time.monotonic() - t0 < 30
+
+
+def test_atomic_write_that_fails_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
+    """sweep.yaml, summary.csv and compare.md are written to NAME.tmp and renamed: a rename that
+    fails (here onto a folder) raises and leaves neither a temporary file nor a changed target."""
+    from mmctl.study.table import write_csv, write_text
+
+    target = tmp_path / "summary.csv"
+    target.mkdir()
+    with pytest.raises(OSError):
+        write_text(target, "a,b\n")
+    with pytest.raises(OSError):
+        write_csv(target, [{"a": 1, "b": 2}])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.csv"] and target.is_dir()
+    good = tmp_path / "t.csv"
+    write_csv(good, [{"a": 1.5, "b": float("nan")}, {"a": None, "b": "x,y"}])
+    assert good.read_bytes() == b'a,b\r\n1.5,\r\n,"x,y"\r\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.csv", "t.csv"]

@@ -161,7 +161,27 @@ def _function_values(name: str, args_text: str, key: str) -> list[Any]:
 
 
 def parse_values(text: str, key: str) -> list[Any]:
-    """The list of values of one swept key (``-p KEY=...`` right-hand side)."""
+    """The values of one swept key.
+
+    Parameters
+    ----------
+    text
+        The right-hand side of ``-p KEY=...``: comma-separated YAML values, ``range(...)`` or
+        ``linspace(...)``.
+    key
+        The key, named in an error.
+
+    Returns
+    -------
+    list
+        The values, in order.
+
+    Raises
+    ------
+    ConfigError
+        On ``key`` for unbalanced brackets or quotes, an empty value, bad function arguments or
+        more than :data:`MAX_RUNS` values.
+    """
     m = _FUNC.match(text)
     if m:
         return _function_values(m.group(1), m.group(2), key)
@@ -283,7 +303,18 @@ def _check_random(r: Any) -> dict:
 
 
 def format_value(v: Any) -> str:
-    """A value as it appears in run names and in summary.csv (YAML flow style)."""
+    """A value as it appears in run names and in summary.csv.
+
+    Parameters
+    ----------
+    v
+        A config value (number, string, list, mapping, numpy scalar).
+
+    Returns
+    -------
+    str
+        Its YAML flow-style text on one line.
+    """
     text = yaml.safe_dump(to_plain(v), default_flow_style=True, width=10_000).strip()
     return text.removesuffix("...").strip()
 

@@ -27,9 +27,20 @@ from mmctl.study.spec import RunSpec, SweepChangedError, SweepSpec, config_hash,
 
 
 def run_state(run_dir: Path) -> tuple[str, dict | None]:
-    """(``complete`` (finished ok or degraded, or diverged), ``failed``, ``incomplete`` or
-    ``missing``, the summary.json read to decide it). A quick look: :func:`verify_run` is the
-    check of a run that ``--resume`` would skip."""
+    """The state of a run folder, by a quick look (:func:`verify_run` is the check of a run that
+    ``--resume`` would skip).
+
+    Parameters
+    ----------
+    run_dir
+        The run's folder.
+
+    Returns
+    -------
+    tuple of (str, dict or None)
+        ``complete`` (finished ok, degraded or diverged, its trace committed), ``failed``,
+        ``incomplete`` or ``missing``, and the summary.json read to decide it.
+    """
     if not run_dir.exists():
         return "missing", None
     s = read_summary(run_dir)
@@ -65,6 +76,20 @@ def verify_run(run_dir: Path, expected_overrides: dict[str, Any],
     * the resolved config in the trace (attribute ``config``) equals the run's config.yaml;
     * that config is this run of the sweep: each override has the sweep's value and (with
       ``run_id``) its hash is the run's id (the hash of base + overrides, resolved).
+
+    Parameters
+    ----------
+    run_dir
+        The run's folder.
+    expected_overrides
+        The run's swept values (dotted key -> value).
+    run_id
+        The run's id (:func:`mmctl.study.spec.config_hash` of its resolved config), or None.
+
+    Returns
+    -------
+    tuple of (bool, str)
+        Whether the folder holds this run, complete, and why not ("" when it does).
     """
     summary = read_summary(run_dir)
     if summary is None:
@@ -152,7 +177,23 @@ def _same(a: Any, b: Any) -> bool:
 
 
 def read_sweep_yaml(path: Path) -> dict:
-    """A sweep folder's sweep.yaml as a mapping; anything else is one error naming the file."""
+    """A sweep folder's sweep.yaml as a mapping.
+
+    Parameters
+    ----------
+    path
+        The sweep.yaml.
+
+    Returns
+    -------
+    dict
+        Its mapping (with a string ``fingerprint``).
+
+    Raises
+    ------
+    RunError
+        Naming the file when it does not read, does not parse or is not such a mapping.
+    """
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
@@ -169,8 +210,24 @@ def read_sweep_yaml(path: Path) -> dict:
 
 
 def needs_run(r: RunSpec, out: Path, retry_failed: bool) -> tuple[bool, str, dict | None]:
-    """(whether run ``r`` must (re)run, why it is damaged ("" when it is not), the summary of
-    a run that is kept). Every run that would be skipped is verified."""
+    """Whether run ``r`` of a sweep in ``out`` must (re)run. Every run that would be skipped is
+    verified (:func:`verify_run`).
+
+    Parameters
+    ----------
+    r
+        The run.
+    out
+        The sweep folder.
+    retry_failed
+        Rerun a run recorded as failed (otherwise it is kept).
+
+    Returns
+    -------
+    tuple of (bool, str, dict or None)
+        Whether it must run, why it is damaged ("" when it is not), the summary of a run that
+        is kept.
+    """
     if r.error:
         return False, "", None
     d = out / r.dirname

@@ -40,6 +40,9 @@ class RunSpec:
 
 @dataclass
 class SweepSpec:
+    """A sweep: the base config, the grid (key -> values), the random section, the runs and the
+    fingerprint (the hash of the base and of every run's id and overrides)."""
+
     base: dict
     grid: dict[str, list[Any]]
     random: dict | None
@@ -69,6 +72,18 @@ class SweepSpec:
 
 
 def draw_samples(random: dict) -> list[dict[str, Any]]:
+    """The draws of a sweep's ``random`` section, seeded by its ``seed``.
+
+    Parameters
+    ----------
+    random
+        The checked section (:func:`mmctl.study.grammar.sweep_file_sections`).
+
+    Returns
+    -------
+    list of dict
+        ``samples`` mappings key -> value, in order (the same for the same section).
+    """
     rng = np.random.default_rng(random["seed"])
     out = []
     for _ in range(random["samples"]):
@@ -115,12 +130,46 @@ def short_names(values: list[Any]) -> dict[str, str]:
 
 
 def config_hash(raw: dict) -> str:
+    """A run's id: the first 12 hex digits of the SHA-256 of its resolved config as sorted JSON.
+
+    Parameters
+    ----------
+    raw
+        The resolved config (a mapping).
+
+    Returns
+    -------
+    str
+        12 hexadecimal digits.
+    """
     blob = json.dumps(to_plain(raw), sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
 def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> SweepSpec:
-    """Expand the grid x random samples into runs; validate each run's config."""
+    """The runs of a sweep: the grid crossed with the random samples, each run's config
+    validated (an invalid one is a run with an ``error``, not an exception).
+
+    Parameters
+    ----------
+    base
+        The base config (a raw mapping).
+    grid
+        Key -> values (the last key varies fastest).
+    random
+        A checked ``random`` section, or None.
+
+    Returns
+    -------
+    SweepSpec
+        The sweep with its runs (index, overrides, name, id, folder) and fingerprint.
+
+    Raises
+    ------
+    ConfigError
+        On a key both in the grid and in ``random.params``, more than :data:`MAX_RUNS` runs, or
+        two runs with the same resolved config.
+    """
     if random:
         clash = set(grid) & set(random["params"])
         if clash:

@@ -41,6 +41,20 @@ FLUSH_EVERY = 1.0  # seconds: summary.csv is rewritten at most this often while 
 # ------------------------------------------------------------------------------ worker side
 @contextlib.contextmanager
 def run_lock(path: Path, blocking: bool = True) -> Iterator[bool]:
+    """Hold an exclusive ``flock`` on ``path`` (created with its folder) for the ``with`` block.
+
+    Parameters
+    ----------
+    path
+        The lock file (``DIR/.locks/<run>.lock`` or ``DIR/.locks/sweep.lock``).
+    blocking
+        Wait for the lock; otherwise give up at once when another process holds it.
+
+    Yields
+    ------
+    bool
+        Whether the lock is held (always True when ``blocking``).
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
@@ -156,6 +170,9 @@ def preload(base: dict) -> None:
 # ------------------------------------------------------------------------------ sweep side
 @dataclass
 class SweepResult:
+    """What :func:`run_sweep` did: the folder, summary.csv's rows (in run order), how many runs
+    ran now and how many were kept, and the damaged runs found and rerun (name, why)."""
+
     out: Path
     rows: list[dict]
     ran: int
@@ -221,6 +238,46 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
     The executor is started before any file of the sweep is written: a failed start (no dask,
     an unreachable scheduler) leaves ``out`` as it was. SIGINT/SIGTERM stop it between
     chunks (:class:`mmctl.errors.Interrupted` is raised once summary.csv says what is on disk).
+
+    Parameters
+    ----------
+    spec
+        The sweep (:func:`mmctl.study.spec.build_sweep`).
+    out
+        The sweep folder: new, empty, or (with ``resume``) one holding this sweep.
+    config_path
+        The base config's path, recorded in sweep.yaml.
+    workers
+        Worker processes (local) or Dask workers of a local cluster.
+    executor
+        ``local`` (:class:`~mmctl.study.executors.LocalExecutor`) or ``dask``.
+    scheduler
+        The address of a running Dask scheduler (``dask`` only).
+    resume
+        Complete the sweep in ``out``: verified complete runs are kept
+        (:func:`mmctl.study.resume.needs_run`), a grown sweep keeps the recorded runs.
+    fail_fast
+        Stop at the first run that is not ``ok``.
+    retry_failed
+        With ``resume``, rerun the runs recorded as failed.
+    plots
+        Draw each run's figures.
+    stream
+        Where progress goes (standard error by default).
+
+    Returns
+    -------
+    SweepResult
+        The rows of summary.csv and the counts.
+
+    Raises
+    ------
+    RunError
+        When ``out`` cannot hold this sweep, or the executor does not start.
+    Interrupted
+        After SIGINT or SIGTERM, once summary.csv is written.
+    OSError
+        When summary.csv could not be written (the runs are on disk).
     """
     out = Path(out)
     sweep_file = out / "sweep.yaml"

@@ -30,6 +30,25 @@ TIMING = ("wall_time", "time_per_sample", "time_per_fine_step")
 
 
 def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
+    """A run's row of summary.csv.
+
+    Parameters
+    ----------
+    spec
+        The sweep (its swept keys are columns).
+    r
+        The run.
+    summary
+        Its summary.json, or None when it has not run.
+
+    Returns
+    -------
+    dict
+        ``run_id``, ``name``, ``dir``, the swept values (as :func:`format_value` writes them),
+        ``status`` (``ok``, ``degraded``, ``diverged at t = ...``, ``failed: ...``, ``not run``
+        or the run's config error), :data:`METRICS`, ``warnings`` and ``why``; the metrics
+        are empty for a run without results.
+    """
     row: dict[str, Any] = {"run_id": r.run_id, "name": r.name, "dir": r.dirname}
     for k in spec.keys:
         row[k] = format_value(r.overrides[k]) if k in r.overrides else ""
@@ -59,7 +78,7 @@ def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
 def why_not_ok(summary: dict | None) -> list[str]:
     """The warning codes that made a run not ``ok`` (summary.csv's and compare's ``why``):
     summary.json's ``status_reasons``, or for a summary written before it existed the same
-    rule (:func:`mmctl.runs.directory.status_reasons`) applied to its warnings."""
+    rule (:func:`mmctl.status.status_reasons`) applied to its warnings."""
 
     s = summary or {}
     reasons = s.get("status_reasons")
@@ -70,39 +89,84 @@ def why_not_ok(summary: dict | None) -> list[str]:
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
-    """Strict CSV: every cell through :func:`mmctl.runs.directory.strict` (a non-finite number or None
-    is an empty cell)."""
+    """Write ``rows`` as a strict CSV table, atomically (:func:`write_text`).
+
+    Parameters
+    ----------
+    path
+        The table (summary.csv, compare.csv, stats.csv).
+    rows
+        Mappings column -> value with the same columns, in the order of the first row; every
+        cell goes through :func:`mmctl.runs.directory.strict` (a non-finite number or None is
+        an empty cell). No rows: nothing is written.
+
+    Raises
+    ------
+    OSError
+        When the table cannot be written. On a full disk an existing table is rewritten in
+        place instead (in the blocks it holds; ``--resume`` rebuilds it from the run folders
+        should that be cut short).
+    """
     if not rows:
         return
     buf = io.StringIO(newline="")
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
     w.writerows(strict(r) for r in rows)
-    tmp = path.with_name(path.name + ".tmp")
     try:
-        with tmp.open("w", newline="", encoding="utf-8") as fh:
-            fh.write(buf.getvalue())
-        tmp.replace(path)
+        write_text(path, buf.getvalue(), newline="")
     except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
         if exc.errno != errno.ENOSPC or not path.is_file():
             raise
-        # a full disk: rewrite in place, in the blocks the old table holds (the table is
-        # rebuilt from the run folders by --resume should this be cut short)
         with path.open("w", newline="", encoding="utf-8") as fh:
             fh.write(buf.getvalue())
 
 
-def write_text(path: Path, text: str) -> None:
+def write_text(path: Path, text: str, newline: str | None = None) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically: to ``<name>.tmp``, then renamed onto
+    ``path``, so a reader finds the old file or the new one. A failed write leaves no
+    temporary file.
+
+    Parameters
+    ----------
+    path
+        The file (sweep.yaml, summary.csv, compare.md, stats.md).
+    text
+        Its content.
+    newline
+        As for :func:`open`: None writes ``\\n`` as the platform's line end, ``""`` writes
+        ``text`` as it is (a CSV's ``\\r\\n``).
+    """
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    try:
+        with tmp.open("w", newline=newline, encoding="utf-8") as fh:
+            fh.write(text)
+        tmp.replace(path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def load_rows(sweep_dir: Path) -> list[dict]:
-    """summary.csv of a sweep folder; a file that is not a well-formed table (a short row,
-    bytes that are not UTF-8, no header) is one error naming it."""
+    """The rows of a sweep folder's summary.csv.
+
+    Parameters
+    ----------
+    sweep_dir
+        The sweep folder.
+
+    Returns
+    -------
+    list of dict
+        One mapping column -> cell text per run, in the table's order.
+
+    Raises
+    ------
+    ConfigError
+        On ``SWEEP_DIR`` without summary.csv, or naming the file when it is not a well-formed
+        table (a short row, bytes that are not UTF-8, no header).
+    """
     path = Path(sweep_dir) / "summary.csv"
     if not path.is_file():
         raise ConfigError("SWEEP_DIR", "a sweep folder with summary.csv", str(sweep_dir))
