@@ -84,8 +84,9 @@ def strict(v: object) -> object:
     return to_plain(v, strict=True)
 
 
-def write_text(path: Path, text: str, *, sync: bool = False) -> None:
-    """Write ``text`` to ``path`` atomically: to ``path`` + ``.tmp``, then renamed over it.
+def write_text(path: Path, text: str, *, sync: bool = False, newline: str | None = None) -> None:
+    """Write ``text`` to ``path`` atomically: to ``path`` + ``.tmp``, then renamed over it, so
+    a reader finds the old file or the new one.
 
     Parameters
     ----------
@@ -95,6 +96,9 @@ def write_text(path: Path, text: str, *, sync: bool = False) -> None:
         The whole content (UTF-8).
     sync
         Flush the file to the disk before the rename (the commit of a run).
+    newline
+        As for :func:`open`: None writes ``\\n`` as the platform's line end, ``""`` writes
+        ``text`` as it is (a CSV's ``\\r\\n``).
 
     Raises
     ------
@@ -103,7 +107,7 @@ def write_text(path: Path, text: str, *, sync: bool = False) -> None:
     """
     tmp = path.with_name(path.name + ".tmp")
     try:
-        with tmp.open("w", encoding="utf-8") as fh:
+        with tmp.open("w", newline=newline, encoding="utf-8") as fh:
             fh.write(text)
             if sync:
                 fh.flush()

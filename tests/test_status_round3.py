@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import yaml
-from test_sweep import TINY
+from conftest import TINY
 from typer.testing import CliRunner
 
 from mmctl.build import build
@@ -22,7 +22,7 @@ from mmctl.core.controller import STATUSES
 from mmctl.core.simulate import MemoryRecorder
 from mmctl.runs.summary import build_summary
 from mmctl.status import DEGRADING, assess, status_reasons
-from mmctl.study.sweep import SAMPLE_STATUSES
+from mmctl.study.table import SAMPLE_STATUSES
 
 runner = CliRunner()
 
