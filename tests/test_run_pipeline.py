@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import yaml
+from conftest import TINY
 from typer.testing import CliRunner
 
 import mmctl
@@ -27,20 +28,7 @@ from mmctl.runs.pipeline import run as write_run
 from mmctl.status import RunStatus, assess
 from mmctl.study.sweep import run_one
 
-SMALL = {
-    "name": "small",
-    "plant": {"kind": "linear",
-              "A": [[[-1.0, 0.5, 0.0], [0.0, -2.0, 0.3], [0.1, 0.0, -1.5]],
-                    [[-1.2, 0.4, 0.0], [0.0, -1.5, 0.2], [0.0, 0.1, -1.0]]],
-              "B": [[1.0], [0.0], [0.5]]},
-    "x0": [0.5, -0.3, 0.2],
-    "disturbance": {"expr": ["0.2*sin(5*t)"], "delta": 0.2},
-    "switching": {"times": [0, 1.0], "models": [1, 2]},
-    "ism": {"gain": 3.0, "offset": 0.3, "beta_max": 1.0},
-    "mpc": {"Np": 5, "Ts": 0.2, "Q": 1.0, "R": 0.1, "x_bounds": {"lower": -1, "upper": 1},
-            "u_bounds": {"lower": -3, "upper": 3}},
-    "simulation": {"duration": 2.0, "step": 0.01, "record_every": 1},
-}
+SMALL = {**copy.deepcopy(TINY), "name": "small"}  # the tiny config under its own name
 #: what differs between two runs of one configuration: the clock and where it ran
 VARYING = {"provenance", "wall_time", "import_time", "design_time", "controller_time",
            "fine_time", "time_per_sample", "time_per_fine_step", "write_time", "jit_time",
