@@ -123,7 +123,9 @@ class SimulationResult:
     # the final state; None: not settled, or x0 = 0); ||x0||
     settling_time: float | None = None
     norm_x0: float = 0.0
+    ism_enabled: bool = True  # without an ISM there is no sliding variable (max_abs_s means nothing)
     extra: dict = field(default_factory=dict)
+
 
 
 def simulate(
@@ -311,8 +313,8 @@ def simulate(
         max_norm_phi=float(np.sqrt(acc[ACC_PHI_SUP])), a2_margin=float(acc[ACC_A2]),
         clipped_steps=int(acc[ACC_CLIPPED]), max_box_excess=float(acc[ACC_EXCESS]),
         box_excess_at=float(acc[ACC_EXCESS_T]) if acc[ACC_EXCESS_T] >= 0 else None,
-        settling_time=settling, norm_x0=norm_x0,
-        extra={"kernel": kernel_name, "jit_time": jit_time, "ism": bool(ism.enabled)},
+        settling_time=settling, norm_x0=norm_x0, ism_enabled=bool(ism.enabled),
+        extra={"kernel": kernel_name, "jit_time": jit_time},
     )
 
 

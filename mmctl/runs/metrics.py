@@ -18,13 +18,16 @@ def _norm(x) -> float:
 
 
 def _ratio(r: SimulationResult) -> float | None:
-    """||x(T)|| / ||x0|| (None when x0 = 0)."""
-    return _norm(r.x_final) / r.norm_x0 if r.norm_x0 > 0 else None
+    """||x(T)|| / ||x0|| (None when x0 = 0): :func:`mmctl.status.final_to_initial`, which the
+    status decides ``not_regulated`` on."""
+    from mmctl.status import final_to_initial  # numpy: this module stays light to import
+
+    return final_to_initial(r)
 
 
 def _max_abs_s(r: SimulationResult) -> float | None:
     """max |s_i|: only with an ISM (without one s is no sliding variable: None)."""
-    return r.max_abs_s if r.extra.get("ism", True) else None
+    return r.max_abs_s if r.ism_enabled else None
 
 
 @dataclass(frozen=True)
