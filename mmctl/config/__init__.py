@@ -26,7 +26,7 @@ from mmctl.config.files import (
     read_yaml,
     to_yaml,
 )
-from mmctl.config.overrides import apply_overrides, set_path, split_assignment
+from mmctl.config.overrides import apply_overrides, get_path, set_path, split_assignment
 from mmctl.config.resolved import Config, require_usable_input_matrix
 from mmctl.config.schema import (
     CONTROLLER_KINDS,
@@ -44,7 +44,7 @@ from mmctl.errors import ConfigError
 
 __all__ = [
     "CONTROLLER_KINDS", "MAX_HORIZON", "MAX_SCENARIO_VARIABLES", "MAX_SEED", "MAX_TRACE_BYTES",
-    "SCENARIO_KINDS", "TRACE_KEYS", "Config", "apply_overrides", "check_size", "load",
+    "SCENARIO_KINDS", "TRACE_KEYS", "Config", "apply_overrides", "check_size", "get_path", "load",
     "parse_value", "parse_yaml", "read_text_file", "read_yaml", "require_usable_input_matrix",
     "set_path", "split_assignment", "to_yaml", "uses_ism", "validate",
 ]

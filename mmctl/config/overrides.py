@@ -56,3 +56,17 @@ def set_path(data: Any, key: str, value: Any) -> None:
                 node = node[part]
         else:
             raise ConfigError(here, "a mapping or list to descend into", node)
+
+
+def get_path(data: Any, key: str) -> tuple[bool, Any]:
+    """Read a dotted key (list items by index) of a nested mapping, as :func:`set_path` writes
+    it: (True, the value) or (False, None) when the path is not there."""
+    node = data
+    for part in key.split("."):
+        if isinstance(node, dict) and part in node:
+            node = node[part]
+        elif isinstance(node, list) and part.isdecimal() and int(part) < len(node):
+            node = node[int(part)]
+        else:
+            return False, None
+    return True, node

@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from mmctl.config import parse_yaml
+from mmctl.config import get_path, parse_yaml
 from mmctl.errors import MmctlError, RunError, one_line
 from mmctl.runs.directory import run_is_complete
 from mmctl.runs.metrics import RUN_METRICS
@@ -119,7 +119,7 @@ def verify_run(run_dir: Path, expected_overrides: dict[str, Any],
     if not isinstance(on_disk, dict) or on_disk != in_trace:
         return False, "the trace's config differs from config.yaml"
     for key, value in expected_overrides.items():
-        found, got = _get_path(on_disk, key)
+        found, got = get_path(on_disk, key)
         if not found or not _same(got, value):
             return False, f"config.yaml has {key} = {format_value(got) if found else 'nothing'}, " \
                 f"the sweep {format_value(value)}"
@@ -151,18 +151,6 @@ def _check_trace(path: Path) -> str:
             for i in range(0, ds.shape[0], TRACE_READ_ROWS):
                 ds[i:i + TRACE_READ_ROWS]
         return config
-
-
-def _get_path(data: Any, key: str) -> tuple[bool, Any]:
-    node = data
-    for part in key.split("."):
-        if isinstance(node, dict) and part in node:
-            node = node[part]
-        elif isinstance(node, list) and part.isdecimal() and int(part) < len(node):
-            node = node[int(part)]
-        else:
-            return False, None
-    return True, node
 
 
 def _same(a: Any, b: Any) -> bool:
