@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mmctl.build import build, sup_disturbance_norm
-from mmctl.config import require_usable_input_matrix, uses_ism
+from mmctl.config import uses_ism
 from mmctl.core.ism import left_inverse
 from mmctl.diagnostics.boxes import input_box_findings, mode_checks, unrecoverable_findings, x0_box_findings
 from mmctl.diagnostics.design import design_findings, same_dynamics
@@ -61,13 +61,7 @@ def diagnose(cfg: Config) -> Diagnostics:
         prints them: the design, Proposition 2 (with an ISM in use), the disturbance, the
         input boxes, identical prediction models, x0 against the state boxes and the unstable
         modes.
-
-    Raises
-    ------
-    ConfigError
-        On an unusable B (what :func:`mmctl.config.validate` refuses; a Config built by hand).
     """
-    require_usable_input_matrix(cfg.B)
     c = cfg.cfg
     N, n, m = cfg.N, cfg.n, cfg.m
     kind = c.controller.kind
