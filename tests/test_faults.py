@@ -70,7 +70,7 @@ def test_full_disk_during_a_run_is_exit_3_one_line_and_a_marked_partial(tmpfs):
         assert f.attrs["status"].startswith("failed: ") and "ENOSPC" in f.attrs["status"]
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "failed" and "No space left" in s["error"]
-    assert not list(out.glob("*.tmp"))
+    assert not list(out.glob("*.tmp*"))
 
 
 # ---------------------------------------------------------------------- 1: --overwrite

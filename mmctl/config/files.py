@@ -4,14 +4,12 @@ and nesting of values (YAML aliases). Nothing is executed; nothing here knows th
 
 from __future__ import annotations
 
-import os
-import stat
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from mmctl._io import to_plain
+from mmctl._io import UnsafeFileError, read_bytes, to_plain
 from mmctl.errors import ConfigError
 
 MAX_FILE_BYTES = 10 * 1024 * 1024  # a config or sweep file larger than this is refused
@@ -26,33 +24,12 @@ def read_text_file(path: str | Path, key: str = "<file>", what: str = "YAML file
     path = Path(path)
     limit = f"a regular {what} of at most {MAX_FILE_BYTES // (1024 * 1024)} MB"
     try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise ConfigError(key, f"an existing {what}", str(path)) from None
-    except OSError as exc:
-        raise ConfigError(key, f"a readable {what}", f"{path} ({exc.strerror})") from None
-    if not stat.S_ISREG(st.st_mode):
-        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
-                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
-                else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
-        raise ConfigError(key, limit, f"{path} ({kind})")
-    if st.st_size > MAX_FILE_BYTES:
-        raise ConfigError(key, limit, f"{path} ({st.st_size:,} bytes)")
-    try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
-    except OSError as exc:
-        raise ConfigError(key, f"a readable {what}", f"{path} ({exc.strerror})") from None
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise ConfigError(key, limit, f"{path} (not a regular file)")
-        with os.fdopen(fd, "rb", closefd=False) as fh:
-            data = fh.read(MAX_FILE_BYTES + 1)
-    except OSError as exc:
-        raise ConfigError(key, f"a readable {what}", f"{path} ({exc.strerror})") from None
-    finally:
-        os.close(fd)
-    if len(data) > MAX_FILE_BYTES:  # it grew meanwhile, or a size the system does not report
-        raise ConfigError(key, limit, f"{path} (more than {MAX_FILE_BYTES:,} bytes)")
+        data = read_bytes(path, MAX_FILE_BYTES)
+    except UnsafeFileError as exc:
+        if exc.problem == "missing":
+            raise ConfigError(key, f"an existing {what}", str(path)) from None
+        expected = f"a readable {what}" if exc.problem == "unreadable" else limit
+        raise ConfigError(key, expected, str(exc)) from None
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
+from mmctl._io import is_temporary
 from mmctl.config import MAX_TRACE_BYTES, TRACE_KEYS, Config
 from mmctl.errors import ConfigError, RunError, StorageError
 from mmctl.plots import figure_files
@@ -281,9 +282,8 @@ def _lock_dir(path: Path) -> int | None:
 
 def _is_run_dir(path: Path) -> bool:
     """Only what mmctl writes, and a summary or a trace (a lone config.yaml is the user's)."""
-    names = {p.name for p in path.iterdir()}
+    names = {p.name for p in path.iterdir() if not is_temporary(p.name)}
     allowed = set(RUN_MARKERS) | figure_files()
-    allowed |= {"summary.json.tmp"}
     evidence = {"summary.json", "traces.h5", "traces.h5.partial"}
     return bool(names & evidence) and names <= allowed
 

@@ -123,9 +123,7 @@ def _failed(out: str, message: str, t0: float | None = None) -> dict:
     try:
         p.mkdir(parents=True, exist_ok=True)
         write_json(p / "summary.json", summary)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            (p / "summary.json.tmp").unlink()
+    except OSError as exc:  # write_json leaves no temporary behind
         summary["error"] = f"{message} (not recorded in {p.name}/summary.json: {one_line(exc)})"
     return summary
 
@@ -364,8 +362,6 @@ def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple],
             write_csv(out / "summary.csv", [rows[i] for i in sorted(rows)])
         except OSError as exc:  # a full disk: the rows stay in memory, the next flush retries
             unwritten[:] = [one_line(exc)]
-            with contextlib.suppress(OSError):
-                (out / "summary.csv.tmp").unlink()
         else:
             unwritten.clear()
         flushed[0] = time.monotonic()
