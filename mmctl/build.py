@@ -20,12 +20,27 @@ from mmctl.core.simulate import (
     SimulationSettings,
     simulate,
 )
-from mmctl.core.uncertainty import NoiseGenerator, NoiseSpec, stream
+from mmctl.core.uncertainty import (
+    NoiseGenerator,
+    NoiseSpec,
+    perturbed_models,
+    random_schedule,
+    relative_norms,
+    stream,
+)
 
 
 @dataclass
 class Experiment:
-    """All the pieces of one run, built from a config (no I/O)."""
+    """All the pieces of one run, built from a config (no I/O).
+
+    What is random in a run is drawn here, each element from its own stream of ``seed``
+    (:func:`mmctl.core.uncertainty.stream`): the schedule of ``switching.random``
+    (``switching_random`` True), the simulated models of ``plant.mismatch`` (``A_true``,
+    with ``mismatch_relative``: ||A_true^a - A^a||_2 / ||A^a||_2 per model), and the noise
+    (:meth:`noise_generator`, a fresh generator per run). ``plant.true_A`` gives ``A_true``
+    as declared.
+    """
 
     config: Config
     model: MultiModel
@@ -38,6 +53,9 @@ class Experiment:
     noise: NoiseSpec | None = None
     plant_model: MultiModel | None = None  # the simulated models when they differ from model
     bound: tuple[float, float] = (0.0, 0.0)  # (gamma, delta) of Assumption A2
+    switching_random: bool = False  # the schedule was drawn (switching.random)
+    A_true: np.ndarray | None = None  # (N, n, n) the simulated models when they differ from A
+    mismatch_relative: np.ndarray | None = None  # (N,) their relative distance to A
 
     def noise_generator(self) -> NoiseGenerator | None:
         """A fresh generator of the run's noise (every run draws the same noise)."""
@@ -88,16 +106,27 @@ def build(cfg: Config) -> Experiment:
     sim = c.simulation.to_core(Ts=c.mpc.Ts)
     if cfg.tank is not None:  # one physical plant: alpha only labels the reference point
         schedule = Schedule(np.array([0.0]), np.array([c.plant.reference - 1]))
+    elif cfg.switching_spec is not None:
+        times, models = random_schedule(cfg.switching_spec, c.simulation.duration, cfg.N,
+                                        stream(c.seed, "switching"))
+        schedule = Schedule(times, models)
     else:
         schedule = Schedule(cfg.switch_times, cfg.switch_models)
+    A_true = cfg.true_A
+    relative = None if A_true is None else relative_norms(A_true, cfg.A)
+    if c.plant.mismatch is not None:
+        A_true, relative = perturbed_models(cfg.A, c.plant.mismatch.relative,
+                                            stream(c.seed, "mismatch"))
     d = c.disturbance
     return Experiment(
         cfg, model, ism, settings, schedule,
         Disturbance(cfg.expr, cfg.m, cfg.n), sim,
         unmatched=Disturbance(cfg.unmatched, cfg.n, cfg.n) if cfg.unmatched else None,
         noise=cfg.noise,
-        plant_model=MultiModel(cfg.A_true, cfg.B) if cfg.A_true is not None else None,
+        plant_model=MultiModel(A_true, cfg.B) if A_true is not None else None,
         bound=(d.gamma, d.delta) if d is not None else (0.0, 0.0),
+        switching_random=cfg.switching_spec is not None, A_true=A_true,
+        mismatch_relative=relative,
     )
 
 

@@ -397,16 +397,19 @@ def test_random_switching_respects_the_dwell_bounds_and_the_models():
 def test_random_switching_in_a_run(uncertain_raw):
     raw = short_uncertain(uncertain_raw, 30.0)
     cfg = validate(raw)
-    assert cfg.switching_random and len(cfg.switch_times) >= 4
+    assert cfg.switch_times is None  # validating draws nothing: build draws the schedule
     exp, rec, _ = simulate(raw)
+    times, models = exp.schedule.times, exp.schedule.models
+    assert exp.switching_random and len(times) >= 4
+    assert np.array_equal(build(cfg).schedule.times, times)  # the same draw from the seed
     t, alpha = rec["t"], rec["alpha"]
-    for i, (t0, a) in enumerate(zip(cfg.switch_times, cfg.switch_models, strict=True)):
-        t1 = cfg.switch_times[i + 1] if i + 1 < len(cfg.switch_times) else np.inf
+    for i, (t0, a) in enumerate(zip(times, models, strict=True)):
+        t1 = times[i + 1] if i + 1 < len(times) else np.inf
         sel = (t >= t0 + 1e-9) & (t < t1 - 1e-9)
         assert set(alpha[sel]) <= {a + 1}
     summary = build_summary(cfg, exp, exp.run(MemoryRecorder()), prov={})
-    assert summary["uncertainty"]["switching"]["times"] == cfg.switch_times.tolist()
-    assert summary["uncertainty"]["switching"]["models"] == (cfg.switch_models + 1).tolist()
+    assert summary["uncertainty"]["switching"]["times"] == times.tolist()
+    assert summary["uncertainty"]["switching"]["models"] == (models + 1).tolist()
 
 
 # ---------------------------------------------------------------------------- mismatch
@@ -415,13 +418,13 @@ def test_mismatch_has_the_asked_relative_norm(uncertain_raw, eps):
     raw = short_uncertain(uncertain_raw)
     raw["plant"]["mismatch"] = {"relative": eps}
     cfg = validate(raw)
-    for a in range(cfg.N):
-        E = cfg.A_true[a] - cfg.A[a]
-        assert np.linalg.norm(E, 2) == pytest.approx(eps * np.linalg.norm(cfg.A[a], 2), rel=1e-12)
-    np.testing.assert_allclose(cfg.mismatch_relative, eps, rtol=1e-12)
     exp = build(cfg)
+    for a in range(cfg.N):
+        E = exp.A_true[a] - cfg.A[a]
+        assert np.linalg.norm(E, 2) == pytest.approx(eps * np.linalg.norm(cfg.A[a], 2), rel=1e-12)
+    np.testing.assert_allclose(exp.mismatch_relative, eps, rtol=1e-12)
     assert np.array_equal(exp.model.A, cfg.A)  # the controller keeps the nominal models
-    assert np.array_equal(exp.plant_model.A, cfg.A_true) and np.array_equal(exp.plant_model.B, cfg.B)
+    assert np.array_equal(exp.plant_model.A, exp.A_true) and np.array_equal(exp.plant_model.B, cfg.B)
 
 
 def test_the_simulated_models_are_the_true_ones(small_linear_cfg):
@@ -440,7 +443,7 @@ def test_the_simulated_models_are_the_true_ones(small_linear_cfg):
     np.testing.assert_allclose(res.x_final, E[:n, :n] @ exp.config.x0 + E[:n, n:] @ step.u0,
                                rtol=1e-10, atol=1e-13)
     rel = np.linalg.norm(A_true[0] - small_linear_cfg.A[0], 2) / np.linalg.norm(small_linear_cfg.A[0], 2)
-    assert exp.config.mismatch_relative[0] == pytest.approx(rel, rel=1e-14)
+    assert exp.mismatch_relative[0] == pytest.approx(rel, rel=1e-14)
 
 
 # ---------------------------------------------------------------------------- seeds
@@ -465,14 +468,14 @@ def test_one_element_does_not_change_the_draws_of_another(uncertain_raw):
     only_switching = copy.deepcopy(base)
     del only_switching["plant"]["mismatch"]
     del only_switching["disturbance"]["noise"]
-    full, sw = validate(base), validate(only_switching)
-    assert np.array_equal(full.switch_times, sw.switch_times)
-    assert np.array_equal(full.switch_models, sw.switch_models)
+    e1, sw = build(validate(base)), build(validate(only_switching))
+    assert np.array_equal(e1.schedule.times, sw.schedule.times)
+    assert np.array_equal(e1.schedule.models, sw.schedule.models)
     only_mismatch = copy.deepcopy(base)
     del only_mismatch["switching"]
-    assert np.array_equal(validate(only_mismatch).A_true, full.A_true)
+    e2 = build(validate(only_mismatch))
+    assert np.array_equal(e2.A_true, e1.A_true)
     # the noise of a run is its stream's, whatever else is random
-    e1, e2 = build(full), build(validate(only_mismatch))
     t = np.arange(1000) * 1e-3
     assert np.array_equal(e1.noise_generator().block(t), e2.noise_generator().block(t))
 

@@ -30,14 +30,7 @@ from mmctl.core.models import (
     four_tank_equilibrium,
     four_tank_multimodel,
 )
-from mmctl.core.uncertainty import (
-    MAX_SWITCHES,
-    NoiseSpec,
-    perturbed_models,
-    random_schedule,
-    relative_norms,
-    stream,
-)
+from mmctl.core.uncertainty import MAX_SWITCHES, NoiseSpec
 from mmctl.errors import ConfigError, ExpressionError
 
 
@@ -59,12 +52,12 @@ class Config(Dimensions):
     u_lower, u_upper, u0_lower, u0_upper
         (m,) boxes of u and of u0.
     switch_times, switch_models
-        Schedule of alpha(t), models 0-based (drawn from the seed with switching.random).
-    switching_random
-        Whether that schedule was drawn (switching.random).
-    A_true
-        (N, n, n) the simulated models when they differ from A (plant.mismatch, plant.true_A),
-        else None; ``mismatch_relative`` (N,) their ||A_true^a - A^a||_2 / ||A^a||_2.
+        The declared schedule of alpha(t), models 0-based (one model without ``switching``);
+        None with ``switching.random``, whose validated spec is ``switching_spec``: the
+        schedule is drawn by :func:`mmctl.build.build`, not here.
+    true_A
+        (N, n, n) the simulated models given by plant.true_A, else None (plant.mismatch is
+        drawn by :func:`mmctl.build.build`, not here).
     noise
         The :class:`~mmctl.core.uncertainty.NoiseSpec` of disturbance.noise (std and
         amplitude as m-tuples), or None.
@@ -273,10 +266,10 @@ class Config(Dimensions):
         return nz.to_core(**values)
 
     def _mismatch(self) -> None:
-        """plant.mismatch or plant.true_A: the simulated models A_true (the controller keeps A)."""
+        """plant.mismatch or plant.true_A: checked (the controller keeps A; build draws the
+        mismatch)."""
         p = self.cfg.plant
-        self.A_true = None
-        self.mismatch_relative = None
+        self.true_A = None
         if p.mismatch is not None and p.true_A is not None:
             raise ConfigError("plant.true_A", "either plant.mismatch or plant.true_A, not both",
                               "both")
@@ -286,8 +279,7 @@ class Config(Dimensions):
                               "physical plant is simulated, not the models: its mismatch is its "
                               "nonlinearity); use plant.simulate: linear", "a mismatch")
         if p.mismatch is not None:
-            rng = stream(self._seed(), "mismatch")
-            self.A_true, self.mismatch_relative = perturbed_models(self.A, p.mismatch.relative, rng)
+            self._seed()  # drawn from it by build
         elif p.true_A is not None:
             A = as_array(p.true_A, "plant.true_A")
             if A.ndim == 2 and self.N == 1:
@@ -295,8 +287,7 @@ class Config(Dimensions):
             if A.shape != self.A.shape:
                 raise ConfigError("plant.true_A", f"a list of N = {self.N} matrices of "
                                   f"{self.n} x {self.n} (the simulated models)", f"shape {A.shape}")
-            self.A_true = A
-            self.mismatch_relative = relative_norms(A, self.A)
+            self.true_A = A
 
     def _ism(self) -> None:
         """An ISM controller needs an ``ism:`` section, and an enabled ISM its three numbers."""
@@ -414,7 +405,7 @@ class Config(Dimensions):
 
     def _switching(self, N: int) -> None:
         sw = self.cfg.switching
-        self.switching_random = False
+        self.switching_spec = None
         if sw is None:
             self.switch_times = np.array([0.0])
             self.switch_models = np.array([0])
@@ -467,10 +458,9 @@ class Config(Dimensions):
             raise ConfigError(f"{key}.models", "at least two models to switch among", models)
         if rs.first is not None and not 1 <= rs.first <= N:
             raise ConfigError(f"{key}.first", f"a model index in 1..{N} (1-based)", rs.first)
-        spec = rs.to_core()
-        rng = stream(self._seed(), "switching")
-        self.switch_times, self.switch_models = random_schedule(spec, duration, N, rng)
-        self.switching_random = True
+        self._seed()  # drawn from it by build
+        self.switching_spec = rs.to_core()
+        self.switch_times = self.switch_models = None
 
 
 def require_usable_input_matrix(B: np.ndarray) -> None:

@@ -156,8 +156,8 @@ class PlantCfg(CoreSection):
         "operating_points": "four_tank: OperatingPointCfg, then Config.A, Config.B",
         "simulate": "Config.tank", "reference": "Config.tank and the schedule",
         "reference_levels": "Config.tank", "q_max": "Config.tank",
-        "mismatch": "Config.A_true (the simulated models; core.uncertainty.perturbed_models)",
-        "true_A": "Config.A_true (the simulated models, given)",
+        "mismatch": "Experiment.A_true (drawn by build; core.uncertainty.perturbed_models)",
+        "true_A": "Config.true_A, Experiment.A_true (the simulated models, given)",
     }
 
     kind: Literal["linear", "four_tank"] = Field(description=(

@@ -91,7 +91,7 @@ def diagnose(cfg: Config) -> Diagnostics:
     findings += found
     outside, found = x0_box_findings(cfg)
     findings += found
-    checks = mode_checks(cfg, ism_active=ism_active, u0_key=u0_key)
+    checks = mode_checks(cfg, exp, ism_active=ism_active, u0_key=u0_key)
     findings += unrecoverable_findings(checks)
 
     tcs, eigs, tank = plant_info(cfg)

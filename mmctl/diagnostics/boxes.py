@@ -14,6 +14,7 @@ from mmctl.diagnostics.findings import Finding
 from mmctl.diagnostics.info import ModeCheck
 
 if TYPE_CHECKING:
+    from mmctl.build import Experiment
     from mmctl.config import Config
 
 
@@ -105,7 +106,8 @@ def x0_box_findings(cfg: Config) -> tuple[list[list[int]], list[Finding]]:
     return outside, findings
 
 
-def mode_checks(cfg: Config, *, ism_active: bool, u0_key: str) -> list[ModeCheck]:
+def mode_checks(cfg: Config, exp: Experiment, *, ism_active: bool,
+                u0_key: str) -> list[ModeCheck]:
     """Every unstable mode of the dynamics the run meets, for each model, against x0.
 
     Without an ISM in use the loop is x' = A^a x + B u0 with u0 in U0 (= U unless
@@ -118,8 +120,8 @@ def mode_checks(cfg: Config, *, ism_active: bool, u0_key: str) -> list[ModeCheck
     region for a real mode (docs/paper-notes.md), so the discrete-time design sees the same.
     """
     c = cfg.cfg
-    A = cfg.A_true if cfg.A_true is not None else cfg.A
-    true = "_true" if cfg.A_true is not None else ""
+    A = exp.A_true if exp.A_true is not None else cfg.A
+    true = "_true" if exp.A_true is not None else ""
     lo, hi = cfg.u0_lower, cfg.u0_upper
     if ism_active or c.mpc.u0_bounds is not None:
         box = f"U0 ({u0_key})"
@@ -135,10 +137,7 @@ def mode_checks(cfg: Config, *, ism_active: bool, u0_key: str) -> list[ModeCheck
                       f"||u1|| <= beta_max = {bmax:g}", bmax))
     else:
         views.append(("plant", A, "", box, 0.0))
-    if cfg.tank is not None:  # one physical plant around plant.reference
-        times, models = np.array([0.0]), np.array([c.plant.reference - 1])
-    else:
-        times, models = np.asarray(cfg.switch_times), np.asarray(cfg.switch_models)
+    times, models = exp.schedule.times, exp.schedule.models  # (the tank: its reference)
     active_from: dict[int, float] = {}
     for t, a in zip(times, models, strict=True):
         if t < c.simulation.duration or t == 0:

@@ -129,8 +129,8 @@ def uncertainty(cfg: Config, exp: Experiment, *, ism_active: bool, gamma: float,
                 f"phi) = {need:.6g}: Proposition 2 fails where beta(x) is not capped, and the "
                 "sliding mode can be lost", "warning"))
     prop2_true = None
-    if cfg.A_true is not None:
-        prop2_true, _ = prop2_gain_bounds(cfg.A_true, Bplus, gamma)
+    if exp.A_true is not None:
+        prop2_true, _ = prop2_gain_bounds(exp.A_true, Bplus, gamma)
         if ism_active and g < prop2_true:
             findings.append(Finding(
                 "ism-gain-mismatch", "ism.gain",
@@ -151,10 +151,10 @@ def uncertainty(cfg: Config, exp: Experiment, *, ism_active: bool, gamma: float,
         state_dependent=bool(exp.disturbance.uses_state), phi_state_gain=state_gain,
         unmatched=list(cfg.unmatched), unmatched_state_dependent=unmatched_state,
         noise=nz, noise_std=None if nz is None else nz.stationary_std(),
-        switch_times=cfg.switch_times if cfg.switching_random else None,
-        switch_models=cfg.switch_models + 1 if cfg.switching_random else None,
-        mismatch_source=None if cfg.A_true is None else (
+        switch_times=exp.schedule.times if exp.switching_random else None,
+        switch_models=exp.schedule.models + 1 if exp.switching_random else None,
+        mismatch_source=None if exp.A_true is None else (
             "plant.mismatch" if c.plant.mismatch is not None else "plant.true_A"),
-        mismatch_relative=cfg.mismatch_relative, prop2_gain_true=prop2_true,
+        mismatch_relative=exp.mismatch_relative, prop2_gain_true=prop2_true,
     )
     return info, findings

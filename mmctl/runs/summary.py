@@ -115,7 +115,7 @@ def build_summary(cfg: Config, exp: Experiment, result: SimulationResult, *, pro
         "write_time": write_time,
         "kernel": result.extra.get("kernel"),
         "jit_time": result.extra.get("jit_time"),
-        "uncertainty": uncertainty_summary(cfg, result),
+        "uncertainty": uncertainty_summary(cfg, exp, result),
         "provenance": prov,
     }
 
@@ -149,13 +149,15 @@ def stopped_summary(cfg: Config, exc: BaseException, prov: dict) -> dict:
             "provenance": prov, "mmctl_version": __version__}
 
 
-def uncertainty_summary(cfg: Config, result: SimulationResult) -> dict:
+def uncertainty_summary(cfg: Config, exp: Experiment, result: SimulationResult) -> dict:
     """summary.json's ``uncertainty``.
 
     Parameters
     ----------
     cfg
         The configuration that ran.
+    exp
+        What was built of it (the drawn schedule and mismatch).
     result
         The simulation's result.
 
@@ -185,12 +187,12 @@ def uncertainty_summary(cfg: Config, result: SimulationResult) -> dict:
                         "bandwidth": nz.bandwidth, "dwell": nz.dwell,
                         "clip_to_delta": nz.clip_to_delta,
                         "clipped_steps": result.clipped_steps}
-    if cfg.switching_random:
-        out["switching"] = {"times": cfg.switch_times.tolist(),
-                            "models": (cfg.switch_models + 1).tolist()}
-    if cfg.A_true is not None:
+    if exp.switching_random:
+        out["switching"] = {"times": exp.schedule.times.tolist(),
+                            "models": (exp.schedule.models + 1).tolist()}
+    if exp.A_true is not None:
         out["mismatch"] = {"source": "plant.mismatch" if c.plant.mismatch is not None
                            else "plant.true_A",
                            "relative": c.plant.mismatch.relative if c.plant.mismatch else None,
-                           "realised_relative": cfg.mismatch_relative.tolist()}
+                           "realised_relative": exp.mismatch_relative.tolist()}
     return out
