@@ -162,3 +162,21 @@ def test_bad_weights_name_the_key(tmp_path, Q, key, text):
     assert msg.startswith(key) and text in msg, msg
     res = runner.invoke(app, ["validate", str(write(tmp_path, tiny(Q=Q)))])
     assert res.exit_code == 2 and key in res.output
+
+
+def test_nominal_input_box_keeps_every_applied_input_in_U(rng):
+    """(11): for u0 in U0 = U shrunk by beta_max and any ||u1||_inf <= beta_max, u0 + u1 in U;
+    and U0 is the largest such box (its corners with u1 at +-beta_max reach U's faces)."""
+    from mmctl.core.ism import nominal_input_box
+
+    for _ in range(50):
+        m = int(rng.integers(1, 5))
+        lo = -rng.uniform(1, 5, m)
+        hi = rng.uniform(1, 5, m)
+        beta = float(rng.uniform(0, 0.9))
+        l0, h0 = nominal_input_box(lo, hi, beta)
+        u0 = rng.uniform(l0, h0, (200, m))
+        u1 = rng.uniform(-beta, beta, (200, m))
+        assert np.all(u0 + u1 >= lo - 1e-12) and np.all(u0 + u1 <= hi + 1e-12)
+        np.testing.assert_allclose(l0 - beta, lo, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(h0 + beta, hi, rtol=0, atol=1e-12)

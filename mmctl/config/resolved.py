@@ -22,6 +22,7 @@ from mmctl.config.schema import (
 )
 from mmctl.core.checks import input_matrix_problem
 from mmctl.core.disturbance import parse_expression
+from mmctl.core.ism import nominal_input_box
 from mmctl.core.models import (
     Dimensions,
     FourTankParameters,
@@ -105,8 +106,7 @@ class Config(Dimensions):
         if mp.u0_bounds is None:
             with_ism = c.ism.enabled and uses_ism(c.controller.kind)
             shrink = c.ism.beta_max if with_ism else 0.0
-            self.u0_lower = self.u_lower + shrink
-            self.u0_upper = self.u_upper - shrink
+            self.u0_lower, self.u0_upper = nominal_input_box(self.u_lower, self.u_upper, shrink)
             self.u0_source = "derived from mpc.u_bounds by (11)"
             key = "mpc.u_bounds"
             if shrink > 0 and np.any(self.u0_lower >= self.u0_upper):  # a point: u0 cannot move

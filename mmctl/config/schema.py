@@ -21,6 +21,7 @@ from typing import Annotated, Any, ClassVar, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
+from mmctl.config.types import Amplitudes, Box, Boxes, Matrices, Matrix, Weight
 from mmctl.core.controllers import CONTROLLERS
 from mmctl.core.ism import ISMLaw
 from mmctl.core.models import FourTankParameters, OperatingPoint
@@ -164,11 +165,11 @@ class PlantCfg(CoreSection):
         "`linear`: the multi-model is given by `plant.A`, `plant.B`; `four_tank`: built from "
         "the physical parameters and `plant.operating_points` (Section IV)."))
     # linear
-    A: Any = Field(default=None, json_schema_extra={"doc_type": "list of N n x n matrices"},
-                   description="linear: the models A^1..A^N of the multi-model (3).")
-    B: Any = Field(default=None, json_schema_extra={"doc_type": "n x m matrix"},
-                   description=("linear: the input matrix B, of full column rank (Assumption "
-                                "A3; checked by the `b-*` findings)."))
+    A: Matrices = Field(default=None, description=(
+        "linear: the models A^1..A^N of the multi-model (3)."))
+    B: Matrix = Field(default=None, description=(
+        "linear: the input matrix B, of full column rank (Assumption A3; checked by the `b-*` "
+        "findings)."))
     # four_tank
     S: Positive | None = Field(default=None, description=(
         "four_tank: cross section of every tank, m^2."))
@@ -205,8 +206,7 @@ class PlantCfg(CoreSection):
     mismatch: MismatchCfg | None = Field(default=None, description=(
         "The simulated models differ from the controller's by a seeded perturbation; not with "
         "`plant.simulate: nonlinear`."))
-    true_A: Any = Field(default=None, json_schema_extra={"doc_type": "list of N n x n matrices"},
-                        description=("The simulated models, given (instead of "
+    true_A: Matrices = Field(default=None, description=("The simulated models, given (instead of "
                                      "`plant.mismatch`); the controller keeps `plant.A`. Not "
                                      "with `plant.simulate: nonlinear`."))
 
@@ -224,12 +224,10 @@ class NoiseCfg(CoreSection):
         "`white` (N(0, std^2) per fine step; takes `std`), `band_limited` (a first-order "
         "low-pass of cutoff `bandwidth` Hz with stationary std `std`) or `random_steps` "
         "(uniform in [-amplitude, amplitude], held for `dwell` s). Needs `seed`."))
-    std: Any = Field(default=_NOISE["std"],  # a positive number or a list of m (checked in Config)
-                     json_schema_extra={"doc_type": "number > 0 or list of m"},
-                     description="white, band_limited: standard deviation, input unit.")
-    amplitude: Any = Field(default=_NOISE["amplitude"],
-                           json_schema_extra={"doc_type": "number > 0 or list of m"},
-                           description="random_steps: half-width of the values, input unit.")
+    std: Amplitudes = Field(default=_NOISE["std"], description=(
+        "white, band_limited: standard deviation, input unit."))
+    amplitude: Amplitudes = Field(default=_NOISE["amplitude"], description=(
+        "random_steps: half-width of the values, input unit."))
     bandwidth: Positive | None = Field(default=_NOISE["bandwidth"], description=(
         "band_limited: cutoff (-3 dB) frequency of the low-pass, Hz."))
     dwell: Positive | None = Field(default=_NOISE["dwell"], description=(
@@ -344,23 +342,19 @@ class MPCCfg(CoreSection):
         "Prediction horizon N_p (samples); n N N_p is capped by MAX_PREDICTION_ROWS."))
     Ts: Positive = Field(description=(
         "Sampling time of the MPC (s); a multiple of `simulation.step`."))
-    Q: Any = Field(default=1.0, json_schema_extra={"doc_type": "weight (see description)"},
-                   description=(
+    Q: Weight = Field(default=1.0, description=(
         "State weight of (13). One weight for every model: a scalar (times I), a flat list of "
         "n numbers (always the diagonal, whatever N is) or an n x n matrix; one per model: "
         "`{per_model: [W1, ..., WN]}`, each item one of those three forms (e.g. `Q: "
         "{per_model: [1, 10]}`), or a list of N matrices."))
-    R: Any = Field(default=1.0, json_schema_extra={"doc_type": "weight (see description)"},
-                   description="Input weight of (13): the forms of `mpc.Q`, with m for n.")
-    x_bounds: Any = Field(default=None, json_schema_extra={"doc_type": "box or list of N boxes"},
-                          description=(
+    R: Weight = Field(default=1.0, description="Input weight of (13): the forms of `mpc.Q`, with m for n.")
+    x_bounds: Boxes = Field(default=None, description=(
         "State box (25a): `{lower, upper}` (numbers or lists of n; `.inf` allowed) or a list "
         "of N such boxes, one per model. Absent (or a side absent): unbounded."))
-    u_bounds: Any = Field(default=None, json_schema_extra={"doc_type": "box"}, description=(
+    u_bounds: Box = Field(default=None, description=(
         "The box U on the applied input u = u0 + u1: `{lower, upper}` (numbers or lists of "
         "m). Absent: unbounded."))
-    u0_bounds: Any = Field(default=None, json_schema_extra={"doc_type": "box or list of N boxes"},
-                           description=(
+    u0_bounds: Boxes = Field(default=None, description=(
         "The box U0 on the MPC input u0 (25b), or N boxes (intersected). Absent: `u_bounds` "
         "shrunk by `ism.beta_max` as in (11) when the ISM is on (it must leave a box wider "
         "than a point), `u_bounds` itself without ISM."))

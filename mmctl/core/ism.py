@@ -61,6 +61,27 @@ def left_inverse(B: np.ndarray) -> np.ndarray:
     return np.linalg.solve(B.T @ B, B.T)
 
 
+def nominal_input_box(u_lower: np.ndarray, u_upper: np.ndarray,
+                      beta_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """The box U0 of the MPC input u0 from the box U of the applied input u = u0 + u1: U
+    shrunk by beta_max in every component, (11), so that u0 + u1 stays in U whatever the ISM's
+    ||u1||_inf <= beta_max (beta_max = 0 without ISM: U0 = U).
+
+    Parameters
+    ----------
+    u_lower, u_upper
+        (m,) the box U (``mpc.u_bounds``; +-inf where unbounded).
+    beta_max
+        The ISM's cap ``ism.beta_max`` (0 without ISM).
+
+    Returns
+    -------
+    tuple of ndarray
+        (m,) lower and upper bounds of U0 (lower > upper when U is narrower than 2 beta_max).
+    """
+    return u_lower + beta_max, u_upper - beta_max
+
+
 def projected_dynamics(A: np.ndarray, B: np.ndarray, Bplus: np.ndarray) -> np.ndarray:
     """Sliding-mode dynamics Abar = (I - B B+) A of eq. (8); works on one or a stack of A."""
     n = B.shape[0]

@@ -1,0 +1,152 @@
+"""The value types of the configuration schema that plain pydantic types do not say: matrices,
+weights, boxes and positive amplitudes.
+
+Each is an ``Annotated`` type whose validator checks the *form* of a value (numbers in a
+rectangular nested list, the keys of a box, a weight's three forms) and owns the error a user
+sees (``plant.A: expected numbers in a regular (rectangular) nested list, got ...``). The value
+itself is kept as written (lists, mappings), so the resolved ``config.yaml`` and the config
+hash are those of the file. What depends on the plant's dimensions (n x n, N boxes, m
+amplitudes) is checked when :class:`~mmctl.config.Config` turns the values into arrays
+(:mod:`mmctl.config.arrays`), which names the entry (``mpc.Q.per_model[1]``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated
+
+from pydantic import BeforeValidator, Field
+
+_NUMBERS = "numbers in a regular (rectangular) nested list"
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _shape(v: object) -> tuple[int, ...] | None:
+    """The shape of a rectangular nested list of numbers, or None when it is not one."""
+    if _is_number(v):
+        return ()
+    if not isinstance(v, list):
+        return None
+    shapes = {_shape(x) for x in v}
+    if len(shapes) > 1 or None in shapes:
+        return None
+    return (len(v), *shapes.pop()) if shapes else (0,)
+
+
+def _finite(v: object) -> bool:
+    if isinstance(v, list):
+        return all(_finite(x) for x in v)
+    return isinstance(v, int) or math.isfinite(v)  # type: ignore[arg-type]  (an int of any size)
+
+
+def _matrix(v: object) -> object:
+    """A matrix or a list of matrices: finite numbers in a rectangular nested list."""
+    if v is None:
+        return v
+    shape = _shape(v)
+    if shape is None or not shape:
+        raise ValueError(_NUMBERS)
+    if not _finite(v):
+        raise ValueError("finite numbers")
+    return v
+
+
+def _weight(v: object) -> object:
+    """One weight (a scalar, a diagonal, a matrix), a list of N matrices or {per_model: [...]}."""
+    if isinstance(v, dict):
+        if set(v) != {"per_model"}:
+            raise ValueError("a weight: a scalar, a diagonal, a matrix, or {per_model: [W1, ..., "
+                             f"WN]}} (a mapping with keys {sorted(map(str, v))})")
+        items = v["per_model"]
+        if not isinstance(items, list) or not items:
+            raise ValueError("{per_model: [W1, ..., WN]}: a list of weights")
+        for w in items:
+            _one_weight(w)
+        return v
+    return _one_weight(v)
+
+
+def _one_weight(v: object) -> object:
+    shape = _shape(v)
+    if shape is None:
+        mixed = isinstance(v, list) and any(_is_number(x) for x in v) and \
+            any(isinstance(x, list) for x in v)
+        raise ValueError("a weight: a scalar, a diagonal (a list of numbers) or a matrix, "
+                         "numbers in a regular (rectangular) nested list" +
+                         (" (not a list mixing numbers and lists)" if mixed else ""))
+    if not _finite(v):
+        raise ValueError("finite numbers")
+    return v
+
+
+def _bound(side: str, v: object) -> None:
+    if v is None:
+        return
+    shape = _shape(v)
+    if shape is None or len(shape) > 1:
+        raise ValueError(f"{side}: a number or a list of numbers")
+    values = v if isinstance(v, list) else [v]
+    if any(isinstance(x, float) and math.isnan(x) for x in values):
+        raise ValueError(f"{side}: numbers (not NaN; .inf is allowed)")
+
+
+def _box(v: object) -> object:
+    """{lower, upper}: numbers or lists of numbers (.inf allowed), either side optional."""
+    if v is None:
+        return v
+    if not isinstance(v, dict):
+        raise ValueError("a mapping {lower: [...], upper: [...]}")
+    extra = sorted(map(str, set(v) - {"lower", "upper"}))
+    if extra:
+        raise ValueError(f"only the keys lower and upper (not {extra[0]})")
+    for side in ("lower", "upper"):
+        _bound(side, v.get(side))
+    return v
+
+
+def _boxes(v: object) -> object:
+    """One box, or a list of boxes (one per model)."""
+    if isinstance(v, list):
+        if not v:
+            raise ValueError("a mapping {lower: [...], upper: [...]} or a list of N of them")
+        for b in v:
+            _box(b)
+        return v
+    return _box(v)
+
+
+def _amplitudes(v: object) -> object:
+    """A positive finite number, or a list of them (one per input)."""
+    if v is None:
+        return v
+    items = v if isinstance(v, list) else [v]
+    if not items or not all(_is_number(a) and _finite(a) and a > 0 for a in items):
+        raise ValueError("a positive number, or a list of positive numbers (one per input)")
+    return v
+
+
+Matrix = Annotated[object, BeforeValidator(_matrix),
+                   Field(json_schema_extra={"doc_type": "n x m matrix"})]
+"""A matrix: finite numbers in a rectangular nested list (``plant.B``)."""
+
+Matrices = Annotated[object, BeforeValidator(_matrix),
+                     Field(json_schema_extra={"doc_type": "list of N n x n matrices"})]
+"""A list of N square matrices (``plant.A``, ``plant.true_A``; one matrix when N = 1)."""
+
+Weight = Annotated[object, BeforeValidator(_weight),
+                   Field(json_schema_extra={"doc_type": "weight (see description)"})]
+"""A weight of (13): a scalar, a diagonal, a matrix, a list of N matrices or per_model."""
+
+Box = Annotated[object, BeforeValidator(_box), Field(json_schema_extra={"doc_type": "box"})]
+"""A box {lower, upper} (``mpc.u_bounds``)."""
+
+Boxes = Annotated[object, BeforeValidator(_boxes),
+                  Field(json_schema_extra={"doc_type": "box or list of N boxes"})]
+"""One box or one per model (``mpc.x_bounds``, ``mpc.u0_bounds``)."""
+
+Amplitudes = Annotated[object, BeforeValidator(_amplitudes),
+                       Field(json_schema_extra={"doc_type": "number > 0 or list of m"})]
+"""A positive number or one per input (``disturbance.noise.std``, ``amplitude``)."""
