@@ -74,7 +74,7 @@ class Experiment:
     def run(self, recorder: Recorder, controller: Controller | None = None,
             stop=None) -> SimulationResult:
         ctrl = controller or self.controller()
-        plant = self.config.tank if self.config.tank is not None else self.plant_model
+        plant = self.config.simulated_plant if self.config.simulated_plant is not None else self.plant_model
         noise = self.noise
         return simulate(
             self.model, self.ism, ctrl, self.config.x0, self.schedule, self.disturbance,
@@ -104,7 +104,7 @@ def build(cfg: Config) -> Experiment:
         dynamics="sliding" if with_ism else "plant", formulation=formulation,
     )
     sim = c.simulation.to_core(Ts=c.mpc.Ts)
-    if cfg.tank is not None:  # one physical plant: alpha only labels the reference point
+    if cfg.simulated_plant is not None:  # one physical plant: alpha only labels the reference point
         schedule = Schedule(np.array([0.0]), np.array([c.plant.reference - 1]))
     elif cfg.switching_spec is not None:
         times, models = random_schedule(cfg.switching_spec, c.simulation.duration, cfg.N,

@@ -221,10 +221,12 @@ def _walk(model: type[BaseModel], prefix: str, out: list[str]) -> None:
 
 def configuration_block() -> str:
     from mmctl.config import files, resolved, schema
+    from mmctl.plants import base as plant_base
 
     out: list[str] = []
     _walk(schema.RawConfig, "", out)
-    limits = {k: v for mod in (schema, files, resolved) for k, v in vars(mod).items()
+    limits = {k: v for mod in (schema, files, resolved, plant_base)
+              for k, v in vars(mod).items()
               if k.startswith("MAX_")}
     missing = sorted(set(limits) - set(LIMITS))
     if missing:

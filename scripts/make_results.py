@@ -309,12 +309,12 @@ def section_nonlinear(work: Path, img: Path, quick: bool) -> str:
             labels.append(label)
     save(overlay_plot(traces, labels, "x"), img / "linear_vs_nonlinear_x", ("png",))
     save(overlay_plot(traces[1:], labels[1:], "h"), img / "nonlinear_levels", ("png",))
-    drift1, drift4 = cfgs[4].tank.drift()[0], cfgs[3].tank.drift()[0]  # matched parts
+    drift1, drift4 = cfgs[4].simulated_plant.drift()[0], cfgs[3].simulated_plant.drift()[0]  # matched parts
     from mmctl.core.models import four_tank_equilibrium
 
-    params = cfgs[3].four_tank_parameters()
+    params = cfgs[3].plant_spec.details["parameters"]
     gaps = [float(np.abs(four_tank_equilibrium(params, op.q_s) - np.array(op.h_s)).max())
-            for op in cfgs[3].four_tank_points()]
+            for op in cfgs[3].plant_spec.details["points"]]
     gap_txt = ", ".join(f"{g:.3f} m (row {i + 1})" for i, g in enumerate(gaps))
     table = "\n".join(lines)
     return f"""## 3. The linear multi-model against the nonlinear plant

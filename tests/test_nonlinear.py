@@ -52,8 +52,8 @@ def test_jacobian_of_tank_equations_is_the_linear_multimodel(nl_raw):
     """The A^alpha, B of Section IV are the Jacobians of the tank equations at each row's h_s
     (so the physical plant and the controller's models describe the same process)."""
     cfg = validate(nl_raw)
-    p = cfg.four_tank_parameters()
-    for op in cfg.four_tank_points():
+    p = cfg.plant_spec.details["parameters"]
+    for op in cfg.plant_spec.details["points"]:
         h, q = np.array(op.h_s), np.array(op.q_s)
         tank = NonlinearFourTank(p, h, q, np.array([3.26, 4.0]))
         d = 1e-6
@@ -67,8 +67,8 @@ def test_jacobian_of_tank_equations_is_the_linear_multimodel(nl_raw):
 
 def test_equilibrium_levels_hold_the_plant_at_rest(nl_raw):
     cfg = validate(nl_raw)
-    p = cfg.four_tank_parameters()
-    for op in cfg.four_tank_points():
+    p = cfg.plant_spec.details["parameters"]
+    for op in cfg.plant_spec.details["points"]:
         h = four_tank_equilibrium(p, op.q_s)
         tank = NonlinearFourTank(p, h, np.array(op.q_s), np.array([3.26, 4.0]))
         assert np.all(h > 0)
@@ -78,9 +78,9 @@ def test_equilibrium_levels_hold_the_plant_at_rest(nl_raw):
 def test_table_rows_are_not_equilibria_except_near_row_4(nl_raw):
     """Documented finding: with the printed parameters only row 4 is close to an equilibrium."""
     cfg = validate(nl_raw)
-    p = cfg.four_tank_parameters()
+    p = cfg.plant_spec.details["parameters"]
     gaps = [np.max(np.abs(four_tank_equilibrium(p, op.q_s) - np.array(op.h_s)))
-            for op in cfg.four_tank_points()]
+            for op in cfg.plant_spec.details["points"]]
     assert gaps[3] < 0.016
     assert min(gaps[:3]) > 0.03
 
@@ -94,8 +94,8 @@ def test_levels_integrate_inflow_minus_outflow(nl_raw):
     raw = short(nl_raw, duration=30.0)
     exp, rec, res = run_memory(raw)
     assert res.status == "complete"
-    p = exp.config.four_tank_parameters()
-    tank = exp.config.tank
+    p = exp.config.plant_spec.details["parameters"]
+    tank = exp.config.simulated_plant
     c, S, tau = p.flow_scale, p.S, exp.sim.step
     h, q, qo = rec["h"], rec["q"], rec["q_out"]
     assert h.shape == (res.fine_steps, 4) and q.shape == (res.fine_steps, 2)
@@ -135,7 +135,7 @@ class PumpsOff:
 
 def drain(nl_raw, duration: float, step: float, record_every: int = 1, h0=None):
     cfg = validate(nl_raw)
-    tank = cfg.tank
+    tank = cfg.simulated_plant
     rec = MemoryRecorder()
     ism = ISMLaw(left_inverse(cfg.B), 0.0, 0.0, 1.0, False)
     settings = SimulationSettings(duration=duration, step=step, Ts=1.0, record_every=record_every)
@@ -150,11 +150,11 @@ def test_tanks_drain_like_torricelli_and_never_go_below_zero(nl_raw):
     """Pumps off: the upper tanks follow h(t) = (sqrt(h0) - a/S sqrt(g/2) t)^2 and empty in
     finite time; no level ever goes negative and the outflow of an empty tank is zero."""
     cfg, rec, _res = drain(nl_raw, duration=1200.0, step=0.01, record_every=10)
-    p = cfg.four_tank_parameters()
+    p = cfg.plant_spec.details["parameters"]
     t, h, qo = rec["t"], rec["h"], rec["q_out"]
     assert np.all(h >= 0.0)
     assert np.all(rec["q"] == 0.0)  # saturated at the lower pump limit
-    h0 = cfg.tank.h_ref + cfg.x0
+    h0 = cfg.simulated_plant.h_ref + cfg.x0
     k = np.array(p.a) / p.S * np.sqrt(p.g / 2)
     for i in (2, 3):  # tanks 3 and 4 receive nothing
         t_empty = np.sqrt(h0[i]) / k[i]
@@ -170,7 +170,7 @@ def test_outflows_are_torricelli_capped_by_what_the_tank_holds(nl_raw):
     what the upper tank sends down in the same step; the cap binds here (nearly empty lower
     tanks under full upper ones, a coarse step), and every step still conserves volume."""
     cfg = validate(nl_raw)
-    p, tank = cfg.four_tank_parameters(), cfg.tank
+    p, tank = cfg.plant_spec.details["parameters"], cfg.simulated_plant
     tau = 0.5
     _, rec, _ = drain(nl_raw, duration=600.0, step=tau, h0=[1e-6, 2e-6, 0.6, 0.5])
     h, q, qo = rec["h"], rec["q"], rec["q_out"] * p.flow_scale  # m^3/s
@@ -193,7 +193,7 @@ def test_pump_flows_saturate_at_the_pump_limits(nl_raw):
     raw = short(nl_raw, duration=30.0, q_max=[2.5, 2.7])
     raw["x0"] = [-0.032, -0.033, -0.032, -0.033]
     exp, rec, _ = run_memory(raw)
-    tank = exp.config.tank
+    tank = exp.config.simulated_plant
     q = rec["q"]
     assert np.allclose(q, np.clip(tank.q_ref + rec["u"] + rec["phi"], 0.0, tank.q_max), rtol=0,
                        atol=1e-12)
@@ -205,7 +205,7 @@ def test_euler_integration_converges_at_first_order(nl_raw):
     """Against an independent solver (RK45 at rtol 1e-12), pumps off: halving tau halves the
     error (explicit Euler), and the error is small at the step the paper uses."""
     cfg = validate(nl_raw)
-    tank = cfg.tank
+    tank = cfg.simulated_plant
     h0 = tank.h_ref + cfg.x0
     T = 100.0
     ref = solve_ivp(lambda t, h: tank.rhs(h, np.zeros(2)), (0.0, T), h0, rtol=1e-12,
@@ -213,7 +213,7 @@ def test_euler_integration_converges_at_first_order(nl_raw):
     errs = []
     for step in (0.02, 0.01):
         _, _rec, res = drain(nl_raw, duration=T, step=step, record_every=10**6)
-        errs.append(np.max(np.abs(cfg.tank.h_ref + res.x_final - ref)))
+        errs.append(np.max(np.abs(cfg.simulated_plant.h_ref + res.x_final - ref)))
     assert 1.8 < errs[0] / errs[1] < 2.2
     assert errs[1] < 1e-5
 
@@ -226,7 +226,7 @@ def test_nonlinear_closed_loop_regulates_to_the_equilibrium(nl_raw):
     assert np.linalg.norm(res.x_final) < 1e-5
     assert res.max_abs_s < 2 * exp.ism.beta_max * exp.sim.step
     assert np.all(rec["alpha"] == 4)  # the reference operating point labels the trace
-    assert np.all(rec["q"] >= 0) and np.all(rec["q"] <= exp.config.tank.q_max)
+    assert np.all(rec["q"] >= 0) and np.all(rec["q"] <= exp.config.simulated_plant.q_max)
 
 
 def test_table_levels_leave_the_offset_of_the_unmatched_drift(nl_raw):

@@ -85,8 +85,8 @@ def test_four_tank_time_constants_match_paper_range(paper_cfg):
 
 def test_paper_config_boxes_follow_table_I(paper_cfg):
     """x box S(0.2 - h_s) <= x <= S(1.2 - h_s) and the printed u0 box, per model."""
-    hs = np.array([op.h_s for op in paper_cfg.four_tank_points()])
-    qs = np.array([op.q_s for op in paper_cfg.four_tank_points()])
+    hs = np.array([op.h_s for op in paper_cfg.plant_spec.details["points"]])
+    qs = np.array([op.q_s for op in paper_cfg.plant_spec.details["points"]])
     S = paper_cfg.cfg.plant.S
     assert np.allclose(paper_cfg.x_lower, 0.012 - S * hs, atol=1e-12)
     assert np.allclose(paper_cfg.x_upper, 0.072 - S * hs, atol=1e-12)

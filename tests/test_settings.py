@@ -29,11 +29,13 @@ from mmctl.config.schema import (
     DisturbanceCfg,
     ISMCfg,
     MPCCfg,
+    PlantCfg,
     RawConfig,
     SimulationCfg,
     SwitchingCfg,
 )
 from mmctl.core.simulate import SimulationSettings
+from mmctl.plants import PLANTS
 
 # sections that configure no core dataclass, on purpose (read by Config or experiment.build)
 NOT_CORE = {
@@ -41,6 +43,7 @@ NOT_CORE = {
     ControllerCfg: "experiment.build: which controller and the nominal model",
     DisturbanceCfg: "core.disturbance.Disturbance(expr, m); gamma, delta: the diagnostics",
     SwitchingCfg: "Config.switch_times, switch_models -> core.simulate.Schedule",
+    PlantCfg: "the keys every plant kind has and each kind's own (its section, below)",
 }
 
 
@@ -61,6 +64,8 @@ def _models(cls: type[BaseModel], seen: set) -> None:
 def sections() -> list[type[CoreSection]]:
     seen: set = set()
     _models(RawConfig, seen)
+    for kind in PLANTS.values():  # each plant kind's own section (its keys are in PlantCfg)
+        _models(kind.section, seen)
     return sorted((c for c in seen if issubclass(c, CoreSection)), key=lambda c: c.__name__)
 
 
@@ -94,7 +99,17 @@ def test_every_config_section_is_mapped_or_listed():
     for cls in seen:
         assert issubclass(cls, CoreSection) != (cls in NOT_CORE), cls.__name__
     names = {c.__name__ for c in sections()}
-    assert {"MPCCfg", "SimulationCfg", "ISMCfg", "PlantCfg", "OperatingPointCfg"} <= names
+    assert {"MPCCfg", "SimulationCfg", "ISMCfg", "FourTankSection", "OperatingPointCfg"} <= names
+
+
+def test_plant_keys_are_the_kinds_sections():
+    """plant: has the keys every kind has and exactly the union of the kinds' own sections,
+    each with its kind's declaration."""
+    common = {"kind", "simulate", "mismatch", "true_A"}
+    own = {k: info for kind in PLANTS.values() for k, info in kind.section.model_fields.items()}
+    assert set(PlantCfg.model_fields) == common | set(own)
+    for key, info in own.items():
+        assert PlantCfg.model_fields[key].description == info.description, key
 
 
 @pytest.mark.parametrize("section", sections(), ids=lambda c: c.__name__)

@@ -9,17 +9,9 @@ import numpy as np
 
 from mmctl.config.schema import key_path
 from mmctl.errors import ConfigError
+from mmctl.fields import as_array
 
-
-def as_array(value: Any, key: str) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (ValueError, TypeError, OverflowError):
-        raise ConfigError(key, "numbers in a regular (rectangular) nested list",
-                          value) from None
-    if arr.size and not np.all(np.isfinite(arr)):
-        raise ConfigError(key, "finite numbers", value)
-    return arr
+__all__ = ["as_array", "as_box", "as_boxes", "as_vector", "as_weights", "is_regular"]
 
 
 def as_vector(value: Any, size: int, key: str) -> np.ndarray:

@@ -10,10 +10,8 @@ from mmctl.config.arrays import as_array, as_boxes, as_vector, as_weights
 from mmctl.config.files import to_yaml
 from mmctl.config.schema import (
     MAX_FINE_STEPS,
-    MAX_MODELS,
     MAX_PREDICTION_ROWS,
     MAX_SCENARIO_VARIABLES,
-    MAX_STATES,
     SCENARIO_KINDS,
     NoiseCfg,
     RandomSwitchingCfg,
@@ -23,16 +21,10 @@ from mmctl.config.schema import (
 from mmctl.core.checks import input_matrix_problem
 from mmctl.core.disturbance import parse_expression
 from mmctl.core.ism import nominal_input_box
-from mmctl.core.models import (
-    Dimensions,
-    FourTankParameters,
-    NonlinearFourTank,
-    OperatingPoint,
-    four_tank_equilibrium,
-    four_tank_multimodel,
-)
+from mmctl.core.models import Dimensions
 from mmctl.core.uncertainty import MAX_SWITCHES, NoiseSpec
 from mmctl.errors import ConfigError, ExpressionError
+from mmctl.plants import PLANTS
 
 
 class Config(Dimensions):
@@ -44,6 +36,12 @@ class Config(Dimensions):
         The resolved mapping (defaults filled in), as written to ``config.yaml``.
     A, B
         (N, n, n) and (n, m) multi-model.
+    plant_kind, plant_spec
+        The plant kind (:data:`mmctl.plants.PLANTS`) and what it resolved the ``plant:``
+        section to (:class:`~mmctl.plants.ResolvedPlant`).
+    simulated_plant
+        What the closed loop integrates instead of the multi-model (the nonlinear four-tank of
+        ``plant.simulate: nonlinear``), or None.
     x0
         (n,) initial state.
     Q, R
@@ -87,9 +85,7 @@ class Config(Dimensions):
         self._plant()
         N, n, m = self.N, self.n, self.m
         self.x0 = as_vector(c.x0, n, "x0")
-        if self.tank is not None and np.any(self.tank.h_ref + self.x0 < 0):
-            raise ConfigError("x0", "initial levels h_ref + x0 >= 0 (plant.simulate: nonlinear, "
-                              f"h_ref = {np.round(self.tank.h_ref, 4).tolist()} m)", c.x0)
+        self.plant_kind.check_x0(self.plant_spec, self.x0)
         self._disturbance()
         self._switching(N)
         self._mismatch()
@@ -123,13 +119,8 @@ class Config(Dimensions):
             raise ConfigError(key, "a non-empty U0 box (lower <= upper after (11) or after "
                               "intersecting per-model boxes)",
                               f"lower {self.u0_lower.tolist()} upper {self.u0_upper.tolist()}")
-        if self.tank is not None:  # the MPC must not plan flows the pumps cannot deliver
-            lo_q, hi_q = -self.tank.q_ref, self.tank.q_max - self.tank.q_ref
-            if np.any(self.u0_lower < lo_q - 1e-12) or np.any(self.u0_upper > hi_q + 1e-12):
-                raise ConfigError(key, "a U0 box inside the pump range [-q_ref, q_max - q_ref] = "
-                                  f"[{np.round(lo_q, 4).tolist()}, {np.round(hi_q, 4).tolist()}] "
-                                  "(plant.q_max)", f"U0 = [{np.round(self.u0_lower, 4).tolist()}, "
-                                  f"{np.round(self.u0_upper, 4).tolist()}]")
+        # e.g. the MPC must not plan flows the pumps cannot deliver
+        self.plant_kind.check_nominal_inputs(self.plant_spec, self.u0_lower, self.u0_upper, key)
         sim = c.simulation
         if sim.step >= mp.Ts:
             raise ConfigError("simulation.step", f"a fine step smaller than mpc.Ts = {mp.Ts:g}",
@@ -171,7 +162,10 @@ class Config(Dimensions):
         sim, mp = self.cfg.simulation, self.cfg.mpc
         n, m, N = self.n, self.m, self.N
         steps = round(sim.duration / sim.step)
-        fine_row = 8 * (1 + n + 5 * m) + 2 + (8 * (2 * n + m) if self.tank is not None else 0)
+        fine_row = 8 * (1 + n + 5 * m) + 2
+        if self.simulated_plant is not None:  # the plant group: its signals of n or m columns
+            fine_row += 8 * sum(n if dims[-1] == "state" else m
+                                for dims, _, _ in self.plant_kind.signals.values())
         fine_row += 8 * n if self.unmatched else 0  # d
         mpc_row = 8 * (1 + n + m + mp.Np * m + 2 * N + 10) + 3 * 16
         samples = steps * sim.step / mp.Ts + 1
@@ -274,7 +268,7 @@ class Config(Dimensions):
             raise ConfigError("plant.true_A", "either plant.mismatch or plant.true_A, not both",
                               "both")
         key = "plant.mismatch" if p.mismatch is not None else "plant.true_A"
-        if (p.mismatch is not None or p.true_A is not None) and self.tank is not None:
+        if (p.mismatch is not None or p.true_A is not None) and self.simulated_plant is not None:
             raise ConfigError(key, "no model mismatch with plant.simulate: nonlinear (the "
                               "physical plant is simulated, not the models: its mismatch is its "
                               "nonlinearity); use plant.simulate: linear", "a mismatch")
@@ -310,98 +304,30 @@ class Config(Dimensions):
                                   "ism.enabled: false for no ISM)", c.ism.beta_max)
 
     def _plant(self) -> None:
+        """The plant kind's section, checked and resolved by its registry entry
+        (:data:`mmctl.plants.PLANTS`): the multi-model and the simulated plant, if any."""
         p = self.cfg.plant
-        if p.kind == "linear":
-            for key in ("S", "a", "gamma", "operating_points"):
-                if getattr(p, key) is not None:
-                    raise ConfigError(f"plant.{key}", "no four-tank parameter with plant.kind: "
-                                      "linear", getattr(p, key))
-            if p.A is None:
-                raise ConfigError("plant.A", "a list of N n x n matrices", None)
-            if p.B is None:
-                raise ConfigError("plant.B", "an n x m matrix", None)
-            A = as_array(p.A, "plant.A")
-            if A.ndim == 2:
-                A = A[None]
-            if A.ndim != 3 or A.shape[1] != A.shape[2] or A.shape[1] == 0:
-                raise ConfigError("plant.A", "a list of N square n x n matrices",
-                                  f"shape {A.shape}")
-            if A.shape[0] > MAX_MODELS or A.shape[1] > MAX_STATES:
-                raise ConfigError("plant.A", f"at most {MAX_MODELS} models of at most "
-                                  f"{MAX_STATES} states", f"shape {A.shape}")
-            B = as_array(p.B, "plant.B")
-            if B.ndim != 2 or B.shape[0] != A.shape[1]:
-                raise ConfigError("plant.B", f"an n x m matrix with n = {A.shape[1]}",
-                                  f"shape {B.shape}")
-            self.operating_points = None
-            for key in ("reference", "reference_levels", "q_max"):
-                if getattr(p, key) is not None:
-                    raise ConfigError(f"plant.{key}", "no nonlinear-plant key with plant.kind: "
-                                      "linear", getattr(p, key))
-            if p.simulate != "linear":
-                raise ConfigError("plant.simulate", "linear (a nonlinear plant exists only for "
-                                  "plant.kind: four_tank)", p.simulate)
-        else:
-            for key in ("A", "B"):
-                if getattr(p, key) is not None:
-                    raise ConfigError(f"plant.{key}", "no matrix with plant.kind: four_tank "
-                                      "(A and B are built from the operating points)",
-                                      getattr(p, key))
-            for key in ("S", "a", "gamma", "operating_points"):
-                if getattr(p, key) is None:
-                    raise ConfigError(f"plant.{key}", "a value (required for four_tank)", None)
-            mm = four_tank_multimodel(self.four_tank_parameters(), self.four_tank_points())
-            A, B = mm.A, mm.B
-            self.operating_points = self.four_tank_points()
-        if B.shape[1] == 0:
-            raise ConfigError("plant.B", "at least one input column (m >= 1)", f"shape {B.shape}")
-        require_usable_input_matrix(B)  # rank (Assumption A3), conditioning, scale
-        self.A, self.B = A, B
-        self.tank = self._nonlinear_tank() if p.kind == "four_tank" else None
-
-    def _nonlinear_tank(self):
-        """The physical four-tank plant for ``plant.simulate: nonlinear``, else None."""
-        p = self.cfg.plant
-        if p.simulate == "linear":
-            for key in ("reference", "reference_levels", "q_max"):
-                if getattr(p, key) is not None:
-                    raise ConfigError(f"plant.{key}", "plant.simulate: nonlinear (this key is "
-                                      "only used by the nonlinear plant)", getattr(p, key))
-            return None
-        if self.cfg.switching is not None:
-            raise ConfigError("switching", "no switching signal with plant.simulate: nonlinear "
-                              "(one physical plant; its linearisation follows its levels): remove "
-                              "the key", "a schedule")
-        N = len(p.operating_points)
-        if p.reference is None:
-            raise ConfigError("plant.reference", f"the operating point 1..{N} whose levels and "
-                              "flows the deviations x, u are taken from (required for plant."
-                              "simulate: nonlinear)", None)
-        if p.reference > N:
-            raise ConfigError("plant.reference", f"an operating point in 1..{N}", p.reference)
-        if p.q_max is None:
-            raise ConfigError("plant.q_max", "the two pump limits (flows are saturated to "
-                              "[0, q_max]; required for plant.simulate: nonlinear)", None)
-        op = p.operating_points[p.reference - 1]
-        params = self.four_tank_parameters()
-        q_ref = np.array(op.q_s, dtype=float)
-        q_max = np.array(p.q_max, dtype=float)
-        if np.any(q_ref < 0) or np.any(q_ref > q_max):
-            raise ConfigError("plant.q_max", f"pump limits above the reference flows q_s = "
-                              f"{q_ref.tolist()}", p.q_max)
-        if p.reference_levels in (None, "table"):
-            h_ref = np.array(op.h_s, dtype=float)
-        else:
-            h_ref = four_tank_equilibrium(params, q_ref)
-        return NonlinearFourTank(params, h_ref, q_ref, q_max)
-
-    def four_tank_parameters(self) -> FourTankParameters:
-        p = self.cfg.plant
-        return p.to_core(gamma_a=p.gamma[0], gamma_b=p.gamma[1],
-                         flow_scale=1.0 / 3600.0 if p.flow_unit == "m3/h" else 1.0)
-
-    def four_tank_points(self) -> list[OperatingPoint]:
-        return [o.to_core() for o in self.cfg.plant.operating_points]
+        kind = PLANTS[p.kind]
+        own = kind.section.model_fields
+        for other in PLANTS.values():
+            for key, info in other.section.model_fields.items():
+                if key not in own and getattr(p, key) != info.default:
+                    raise ConfigError(f"plant.{key}", f"no {key} with plant.kind: {p.kind} (a "
+                                      f"key of plant.kind: {other.name})", getattr(p, key))
+        if p.simulate != "linear" and not kind.simulates:
+            able = ", ".join(k for k, v in PLANTS.items() if v.simulates)
+            raise ConfigError("plant.simulate", f"linear (a nonlinear plant exists only for "
+                              f"plant.kind: {able})", p.simulate)
+        section = kind.section.model_construct(**{k: getattr(p, k) for k in own})
+        plant = kind.resolve(section, simulate=p.simulate,
+                             switching=self.cfg.switching is not None)
+        if plant.B.shape[1] == 0:
+            raise ConfigError("plant.B", "at least one input column (m >= 1)",
+                              f"shape {plant.B.shape}")
+        require_usable_input_matrix(plant.B)  # rank (Assumption A3), conditioning, scale
+        self.plant_kind, self.plant_spec = kind, plant
+        self.A, self.B = plant.A, plant.B
+        self.simulated_plant = plant.simulated
 
     def _switching(self, N: int) -> None:
         sw = self.cfg.switching

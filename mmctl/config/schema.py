@@ -2,29 +2,28 @@
 
 pydantic checks the shapes; the consistency checks that need the dimensions (n, m, N) are in
 :mod:`mmctl.config.resolved`. Each setting is defined once: a section that configures a core
-object (:class:`MPCCfg`, :class:`SimulationCfg`, :class:`ISMCfg`, :class:`PlantCfg`,
-:class:`OperatingPointCfg`) is a :class:`CoreSection` that names its core dataclass, takes its
+object (:class:`MPCCfg`, :class:`SimulationCfg`, :class:`ISMCfg`, a plant kind's section such
+as :class:`mmctl.plants.four_tank.FourTankSection`) is a
+:class:`~mmctl.fields.CoreSection` that names its core dataclass, takes its
 defaults from it (:func:`core_defaults`) and builds it with :meth:`CoreSection.to_core`, which
 copies the fields shared by name and requires the few ``derived`` ones (arrays computed by
 :class:`~mmctl.config.resolved.Config`, or what :func:`mmctl.build.build` decides from the
 controller kind). The section's keys the core does not take are listed as ``config_only``;
 tests/test_settings.py checks that every field of the core dataclass has a source and that
-shared defaults agree.
+shared defaults agree. ``plant:`` is :class:`PlantBase` plus the keys every plant kind of
+:data:`mmctl.plants.PLANTS` declares in its own section (:data:`PlantCfg`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import re
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, Field, create_model, model_validator
 
-from mmctl.config.types import Amplitudes, Box, Boxes, Matrices, Matrix, Weight
 from mmctl.core.controllers import CONTROLLERS
 from mmctl.core.ism import ISMLaw
-from mmctl.core.models import FourTankParameters, OperatingPoint
 from mmctl.core.settings import (
     CostDiscretization,
     MPCSettings,
@@ -33,9 +32,22 @@ from mmctl.core.settings import (
     Terminal,
 )
 from mmctl.core.uncertainty import Mismatch, NoiseKind, NoiseSpec, RandomSwitching
+from mmctl.fields import (
+    Amplitudes,
+    Box,
+    Boxes,
+    CoreSection,
+    Finite,
+    Int,
+    Matrices,
+    NonNeg,
+    Positive,
+    Strict,
+    Weight,
+    core_defaults,
+)
+from mmctl.plants import PLANTS
 
-MAX_STATES = 200
-MAX_MODELS = 256
 MAX_HORIZON = 200  # mpc.Np: at 1000 a run needed 2.4 GB and 75 s per sample
 MAX_FINE_STEPS = 2_000_000_000
 # n * N * Np: the rows of the stacked predictions of all models; with m <= n the condensed
@@ -46,13 +58,6 @@ MAX_SCENARIO_VARIABLES = 3_000
 MAX_TRACE_BYTES = 20 * 10**9  # refused beyond this (or the free disk) unless --force
 TRACE_KEYS = "simulation.duration, simulation.step, simulation.record_every"
 
-def _no_bool(v: Any) -> Any:
-    if isinstance(v, bool):  # pydantic's lax mode would read true as 1
-        raise ValueError("an integer (not true/false)")
-    return v
-
-
-Int = Annotated[int, BeforeValidator(_no_bool)]
 MAX_SEED = 2**64 - 1
 
 
@@ -70,69 +75,6 @@ def _seed(v: Any) -> Any:
 
 
 Seed = Annotated[Int, AfterValidator(_seed)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_default=True)
-
-
-def core_defaults(cls: type) -> dict[str, Any]:
-    """name -> default of each field of the core dataclass ``cls`` that has one (the defaults
-    of the config keys of the same name: written once, in the core)."""
-    return {f.name: f.default for f in dataclasses.fields(cls)
-            if f.default is not dataclasses.MISSING}
-
-
-class CoreSection(_Strict):
-    """A section that configures one core dataclass, ``core``.
-
-    Every field of ``core`` is either a key of this section of the same name (copied as it is,
-    a list as a tuple) or one of ``derived`` (name -> where its value comes from, passed to
-    :meth:`to_core`); every key of this section is either a field of ``core`` or one of
-    ``config_only`` (name -> why the core does not take it).
-    """
-
-    core: ClassVar[type]
-    derived: ClassVar[dict[str, str]] = {}
-    config_only: ClassVar[dict[str, str]] = {}
-
-    def to_core(self, **values: Any) -> Any:
-        """``core`` built from the fields shared by name and ``values``: every derived field,
-        and any shared one whose value the caller decides instead (e.g. mpc.formulation forced
-        to full)."""
-        names = [f.name for f in dataclasses.fields(self.core)]
-        missing = [k for k in self.derived if k not in values]
-        unknown = [k for k in values if k not in names]
-        if missing or unknown:
-            raise TypeError(f"{type(self).__name__}.to_core: derived fields missing {missing}, "
-                            f"not fields of {self.core.__name__} {unknown}")
-        shared = {k: _frozen(getattr(self, k)) for k in names if k not in values}
-        return self.core(**shared, **values)
-
-
-def _frozen(value: Any) -> Any:
-    return tuple(value) if isinstance(value, list) else value
-
-
-class OperatingPointCfg(CoreSection):
-    """One row of Table I."""
-
-    core: ClassVar[type] = OperatingPoint
-
-    h_lin: list[Finite] = Field(min_length=2, max_length=2, description=(
-        "Levels of tanks 1 and 2 (m) at which Table I linearises the plant."))
-    q_lin: list[Finite] = Field(min_length=2, max_length=2, description=(
-        "Pump flows of the linearisation (`plant.flow_unit`), Table I."))
-    h_s: list[Positive] = Field(min_length=4, max_length=4, description=(
-        "Steady-state levels of the four tanks (m): they give the model's A (Section IV)."))
-    q_s: list[Finite] = Field(min_length=2, max_length=2, description=(
-        "Steady-state pump flows (`plant.flow_unit`); with `plant.simulate: nonlinear`, "
-        "u = q - q_s around the reference row."))
-
-
 class MismatchCfg(CoreSection):
     """plant.mismatch: the simulated A^a are perturbed by a seeded E^a, ||E^a|| = relative ||A^a||."""
 
@@ -143,72 +85,45 @@ class MismatchCfg(CoreSection):
         "(B unchanged). Needs `seed`."))
 
 
-class PlantCfg(CoreSection):
-    """The plant; for four_tank its physical parameters are a :class:`FourTankParameters`."""
+class PlantBase(Strict):
+    """The keys of ``plant:`` every plant kind has; each kind's own keys are added from the
+    registry (:data:`mmctl.plants.PLANTS`) into :data:`PlantCfg`, and a key of another kind is
+    refused by :class:`~mmctl.config.Config`."""
 
-    core: ClassVar[type] = FourTankParameters
-    derived: ClassVar[dict[str, str]] = {
-        "gamma_a": "plant.gamma[0]", "gamma_b": "plant.gamma[1]",
-        "flow_scale": "plant.flow_unit (1/3600 for m3/h, 1 for m3/s)",
-    }
-    config_only: ClassVar[dict[str, str]] = {
-        "kind": "which plant", "A": "linear: Config.A", "B": "linear: Config.B",
-        "gamma": "gamma_a, gamma_b", "flow_unit": "flow_scale",
-        "operating_points": "four_tank: OperatingPointCfg, then Config.A, Config.B",
-        "simulate": "Config.tank", "reference": "Config.tank and the schedule",
-        "reference_levels": "Config.tank", "q_max": "Config.tank",
-        "mismatch": "Experiment.A_true (drawn by build; core.uncertainty.perturbed_models)",
-        "true_A": "Config.true_A, Experiment.A_true (the simulated models, given)",
-    }
-
-    kind: Literal["linear", "four_tank"] = Field(description=(
-        "`linear`: the multi-model is given by `plant.A`, `plant.B`; `four_tank`: built from "
-        "the physical parameters and `plant.operating_points` (Section IV)."))
-    # linear
-    A: Matrices = Field(default=None, description=(
-        "linear: the models A^1..A^N of the multi-model (3)."))
-    B: Matrix = Field(default=None, description=(
-        "linear: the input matrix B, of full column rank (Assumption A3; checked by the `b-*` "
-        "findings)."))
-    # four_tank
-    S: Positive | None = Field(default=None, description=(
-        "four_tank: cross section of every tank, m^2."))
-    a: list[Positive] | None = Field(default=None, min_length=4, max_length=4, description=(
-        "four_tank: discharge areas a_1..a_4, m^2."))
-    g: Positive = Field(default=9.81, description="four_tank: gravity, m/s^2.")
-    gamma: list[Annotated[float, Field(gt=0, lt=1)]] | None = Field(
-        default=None, min_length=2, max_length=2, description=(
-            "four_tank: [gamma_a, gamma_b], the ratios of the three-way valves of pumps a "
-            "and b.")
-    )
-    flow_unit: Literal["m3/h", "m3/s"] = Field(default="m3/h", description=(
-        "four_tank: the unit of the flows (the input unit); m3/h is the reading under which "
-        "the paper's numbers are consistent (docs/paper-notes.md)."))
-    operating_points: list[OperatingPointCfg] | None = Field(
-        default=None, min_length=1, description=(
-            "four_tank: the rows of Table I, one model each (N rows give N models)."))
-    # what the closed loop integrates: the multi-model itself, or (four_tank) the physical tanks
+    kind: Literal[tuple(PLANTS)] = Field(description=(
+        "The plant kind (a plant module of `mmctl/plants/`): `linear`: the multi-model is given by "
+        "`plant.A`, `plant.B`; `four_tank`: built from the physical parameters and "
+        "`plant.operating_points` (Section IV)."))
     simulate: Literal["linear", "nonlinear"] = Field(default="linear", description=(
         "What the closed loop integrates: `linear` the multi-model itself; `nonlinear` "
         "(four_tank only) the tank equations S h' = -a sqrt(2 g h) + inflow, pumps saturated "
         "to [0, `q_max`], levels >= 0, while the controller keeps the linear models; then "
         "`plant.reference` and `plant.q_max` are required and `switching` is not allowed."))
-    reference: Int | None = Field(default=None, ge=1, description=(
-        "nonlinear: the operating point (1-based row of `plant.operating_points`) around "
-        "which x = h - h_ref and u = q - q_s."))
-    reference_levels: Literal["table", "equilibrium"] | None = Field(
-        default=None, description=(
-            "nonlinear: h_ref is the row's printed levels (`table`, also when absent) or the "
-            "levels at which q_s holds the tanks at rest (`equilibrium`)."))
-    q_max: list[Positive] | None = Field(default=None, min_length=2, max_length=2, description=(
-        "nonlinear: the limits of the two pumps (`plant.flow_unit`)."))
     # the simulated models differ from the controller's: a seeded perturbation, or given
     mismatch: MismatchCfg | None = Field(default=None, description=(
         "The simulated models differ from the controller's by a seeded perturbation; not with "
         "`plant.simulate: nonlinear`."))
-    true_A: Matrices = Field(default=None, description=("The simulated models, given (instead of "
-                                     "`plant.mismatch`); the controller keeps `plant.A`. Not "
-                                     "with `plant.simulate: nonlinear`."))
+    true_A: Matrices = Field(default=None, description=(
+        "The simulated models, given (instead of `plant.mismatch`); the controller keeps "
+        "`plant.A`. Not with `plant.simulate: nonlinear`."))
+
+
+def _plant_model() -> type[PlantBase]:
+    """``plant:``: :class:`PlantBase` and the keys of every kind's section. A key two kinds
+    declare must be the same declaration (one meaning per key)."""
+    fields: dict = {}
+    owner: dict[str, str] = {}
+    for kind in PLANTS.values():
+        for name, info in kind.section.model_fields.items():
+            if name in PlantBase.model_fields or (name in fields and fields[name][1] != info):
+                raise TypeError(f"plant.{name}: declared by plant kinds {owner.get(name)} and "
+                                f"{kind.name} differently (or a key every kind has)")
+            fields[name] = (info.annotation, info)
+            owner[name] = kind.name
+    return create_model("PlantCfg", __base__=PlantBase, __module__=__name__, **fields)
+
+
+PlantCfg = _plant_model()
 
 
 _NOISE = core_defaults(NoiseSpec)
@@ -237,7 +152,7 @@ class NoiseCfg(CoreSection):
         "delta (Assumption A2) at every fine step."))
 
 
-class DisturbanceCfg(_Strict):
+class DisturbanceCfg(Strict):
     expr: list[str] = Field(default_factory=list, description=(
         "The matched disturbance phi(t, x): m expressions in `t` (s), the state `x1`..`xn` "
         "(1-based) and `norm(x)` (||x||_2): numbers, `pi`, `e`, `+ - * / **`, `sin cos tan exp "
@@ -274,7 +189,7 @@ class RandomSwitchingCfg(CoreSection):
         "The model active from t = 0 (1-based); absent: the first of `models`."))
 
 
-class SwitchingCfg(_Strict):
+class SwitchingCfg(Strict):
     times: list[NonNeg] | None = Field(default=None, min_length=1, description=(
         "alpha(t) = `models[i]` from `times[i]` (s). No `switching` section: model 1 "
         "throughout."))
@@ -451,7 +366,7 @@ def uses_ism(kind: str) -> bool:
     return CONTROLLERS[kind].uses_ism
 
 
-class ControllerCfg(_Strict):
+class ControllerCfg(Strict):
     """Which controller runs (the paper's is ism_minmax); the others are baselines.
 
     ``nominal_model`` is read by the nominal kinds only and ``scenario_cost`` (``mean``: the
@@ -476,7 +391,7 @@ class ControllerCfg(_Strict):
         "kinds."))
 
 
-class RawConfig(_Strict):
+class RawConfig(Strict):
     name: str = Field(min_length=1, max_length=200, description=(
         "The run's name (the run folder is named after it)."))
     seed: Seed | None = Field(default=None, description=(

@@ -40,20 +40,6 @@ def _quiet_numerics() -> Iterator[None]:
         yield
 
 
-def _model_key(cfg: Config, a: int) -> str:
-    """The config key that defines model a (0-based, as list items are named in messages)."""
-    if cfg.cfg.plant.kind == "four_tank":
-        return f"plant.operating_points[{a}]"
-    return f"plant.A[{a}]" if cfg.N > 1 or _is_list_of_matrices(cfg.cfg.plant.A) else "plant.A"
-
-
-def _is_list_of_matrices(value) -> bool:
-    try:
-        return np.ndim(np.array(value, dtype=float)) == 3
-    except (ValueError, TypeError):
-        return False
-
-
 def design_findings(cfg: Config, exp: Experiment) -> tuple[bool, list[Finding]]:
     """Design the controller as ``run`` does; on failure, name the model(s) that fail.
 
@@ -105,7 +91,7 @@ def _per_model_design(cfg: Config, exp: Experiment) -> list[Finding]:
             Qbar, S = cost_weights(Abar, Bplus, st.Q[a : a + 1], st.R[a : a + 1])
         else:
             Abar, Qbar, S = Aa, st.Q[a : a + 1], np.zeros((1, cfg.n, cfg.m))
-        key = _model_key(cfg, a)
+        key = cfg.plant_kind.model_key(cfg.plant_spec, a)
         try:
             with _quiet_numerics():
                 care_of_model(Abar[0], B, Qbar[0], S[0], st.R[a], a + 1, sliding)

@@ -180,14 +180,14 @@ def plant_info(cfg: Config) -> tuple[list[np.ndarray] | None, list[np.ndarray] |
     """
     c = cfg.cfg
     tcs = eigs = None
-    if c.plant.kind == "four_tank":
-        p = cfg.four_tank_parameters()
-        tcs = [four_tank_time_constants(p, op.h_s) for op in cfg.four_tank_points()]
+    if "points" in cfg.plant_spec.details:  # the four-tank: per operating point
+        p = cfg.plant_spec.details["parameters"]
+        tcs = [four_tank_time_constants(p, op.h_s) for op in cfg.plant_spec.details["points"]]
     else:
         eigs = [np.linalg.eigvals(Ai) for Ai in cfg.A]
     tank = None
-    if cfg.tank is not None:
-        tk = cfg.tank
+    if cfg.simulated_plant is not None:
+        tk = cfg.simulated_plant
         matched, unmatched = tk.drift()
         tank = TankInfo(c.plant.reference, c.plant.reference_levels or "table", tk.h_ref,
                         tk.q_ref, tk.q_max, matched, float(np.linalg.norm(unmatched)))

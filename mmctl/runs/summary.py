@@ -95,7 +95,7 @@ def build_summary(cfg: Config, exp: Experiment, result: SimulationResult, *, pro
         "status_reasons": status_reasons(status, warnings),
         "mmctl_version": __version__,
         "controller": cfg.cfg.controller.kind,
-        "plant": "nonlinear" if cfg.tank is not None else "linear",
+        "plant": "nonlinear" if cfg.simulated_plant is not None else "linear",
         **metric_values(result),
         "sliding_loss_threshold": threshold,
         "status_counts": result.status_counts,

@@ -16,13 +16,11 @@ import yaml
 
 from mmctl._version import __version__
 from mmctl.core.controller import ControllerStep
+from mmctl.plants import INPUT_UNIT, STATE_UNIT, Signal
+from mmctl.plants import PLANTS as PLANT_KINDS
 
 FORMAT_VERSION = 2
 STR = h5py.string_dtype("utf-8")
-STATE_UNIT = "state unit"  # what a plant without declared units gets
-INPUT_UNIT = "input unit"
-
-Signal = tuple[tuple[str, ...], str, str]  # (dims, units template, description)
 
 #                name: (dims, units, description)
 FINE_SIGNALS: dict[str, Signal] = {
@@ -42,16 +40,11 @@ OPTIONAL_SIGNALS: dict[str, Signal] = {
     "d": (("t", "state"), "{x}/s", "unmatched disturbance d(t, x) as applied: x' = A x + "
           "B (u + phi) + d (disturbance.unmatched)"),
 }
-# The signals of a simulated plant, by the plant's name (``Plant.name`` of mmctl.core.plants,
-# whose ``extras`` are these names, in this order): the datasets of the group ``plant``, rows
-# aligned with ``t``. A plant adds its signals here, in one line.
+# The signals of a simulated plant, by the plant's name: the datasets of the group ``plant``,
+# rows aligned with ``t``, as each plant kind declares them (``signals`` of its entry of
+# mmctl.plants.PLANTS; in the order of the ``extras`` of its step, mmctl.core.plants).
 PLANTS: dict[str, dict[str, Signal]] = {
-    "four_tank": {
-        "h": (("t", "state"), "m", "tank levels h (absolute, >= 0) of the nonlinear plant"),
-        "q": (("t", "input"), "{u}", "pump flows q, saturated to [0, q_max] (absolute)"),
-        "q_out": (("t", "state"), "{u}", "tank outflows a_i sqrt(2 g h_i) (absolute)"),
-    },
-}
+    name: dict(kind.signals) for name, kind in PLANT_KINDS.items() if kind.signals}
 DEFAULT_PLANT = "four_tank"  # the plant of the traces that do not name theirs (all, so far)
 # the mpc group: t, x and one dataset per ControllerStep field (a test checks the table)
 MPC_SIGNALS: dict[str, Signal] = {
@@ -200,7 +193,8 @@ def config_attrs(cfg) -> dict:
     return {"x_lower": cfg.x_lower, "x_upper": cfg.x_upper, "u_lower": cfg.u_lower,
             "u_upper": cfg.u_upper, "u0_lower": cfg.u0_lower, "u0_upper": cfg.u0_upper,
             "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed,
-            "controller_kind": cfg.cfg.controller.kind, **plant_units(cfg.cfg.plant)}
+            "controller_kind": cfg.cfg.controller.kind,
+            "state_unit": cfg.plant_spec.state_unit, "input_unit": cfg.plant_spec.input_unit}
 
 
 def config_signals(cfg) -> tuple[str, ...]:
@@ -209,11 +203,9 @@ def config_signals(cfg) -> tuple[str, ...]:
 
 
 def config_plant_attrs(cfg) -> dict | None:
-    """The ``plant`` group's attributes of a run of ``cfg`` (None: a linear plant)."""
-    if cfg.tank is None:
-        return None
-    return {"h_ref": cfg.tank.h_ref, "q_ref": cfg.tank.q_ref, "q_max": cfg.tank.q_max,
-            "flow_unit": cfg.cfg.plant.flow_unit, "h_unit": "m"}
+    """The ``plant`` group's attributes of a run of ``cfg`` (None: no simulated plant), as its
+    plant kind gives them (:attr:`mmctl.plants.ResolvedPlant.trace_attrs`)."""
+    return cfg.plant_spec.trace_attrs
 
 
 def config_plant(config_yaml: str) -> dict:

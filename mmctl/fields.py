@@ -1,21 +1,87 @@
-"""The value types of the configuration schema that plain pydantic types do not say: matrices,
-weights, boxes and positive amplitudes.
+"""The value types of configuration sections, below the config and plant packages that use
+them (a plant module declares its own section with them, :mod:`mmctl.plants`).
 
-Each is an ``Annotated`` type whose validator checks the *form* of a value (numbers in a
-rectangular nested list, the keys of a box, a weight's three forms) and owns the error a user
-sees (``plant.A: expected numbers in a regular (rectangular) nested list, got ...``). The value
-itself is kept as written (lists, mappings), so the resolved ``config.yaml`` and the config
-hash are those of the file. What depends on the plant's dimensions (n x n, N boxes, m
-amplitudes) is checked when :class:`~mmctl.config.Config` turns the values into arrays
-(:mod:`mmctl.config.arrays`), which names the entry (``mpc.Q.per_model[1]``).
+Scalars: :data:`Int` (no true/false for 1/0), :data:`Finite`, :data:`Positive`,
+:data:`NonNeg`. Arrays and boxes (the types plain pydantic does not say): :data:`Matrix`,
+:data:`Matrices`, :data:`Weight`, :data:`Box`, :data:`Boxes`, :data:`Amplitudes`: each
+``Annotated`` type's validator checks the *form* of a value (numbers in a rectangular nested
+list, the keys of a box, a weight's three forms) and owns the error a user sees (``plant.A:
+expected numbers in a regular (rectangular) nested list, got ...``). The value itself is kept
+as written (lists, mappings), so the resolved ``config.yaml`` and the config hash are those of
+the file; what depends on the plant's dimensions (n x n, N boxes, m amplitudes) is checked
+when :class:`~mmctl.config.Config` turns the values into arrays (:mod:`mmctl.config.arrays`),
+which names the entry (``mpc.Q.per_model[1]``). Sections: :class:`Strict` (unknown keys
+refused) and :class:`CoreSection` (a section that configures one core dataclass).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from typing import Annotated
+from typing import Annotated, Any, ClassVar
 
-from pydantic import BeforeValidator, Field
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+
+from mmctl.errors import ConfigError
+
+
+def _no_bool(v: Any) -> Any:
+    if isinstance(v, bool):  # pydantic's lax mode would read true as 1
+        raise ValueError("an integer (not true/false)")
+    return v
+
+
+Int = Annotated[int, BeforeValidator(_no_bool)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class Strict(BaseModel):
+    """A section whose unknown keys are refused and whose defaults are validated."""
+
+    model_config = ConfigDict(extra="forbid", validate_default=True)
+
+
+def core_defaults(cls: type) -> dict[str, Any]:
+    """name -> default of each field of the core dataclass ``cls`` that has one (the defaults
+    of the config keys of the same name: written once, in the core)."""
+    return {f.name: f.default for f in dataclasses.fields(cls)
+            if f.default is not dataclasses.MISSING}
+
+
+class CoreSection(Strict):
+    """A section that configures one core dataclass, ``core``.
+
+    Every field of ``core`` is either a key of this section of the same name (copied as it is,
+    a list as a tuple) or one of ``derived`` (name -> where its value comes from, passed to
+    :meth:`to_core`); every key of this section is either a field of ``core`` or one of
+    ``config_only`` (name -> why the core does not take it).
+    """
+
+    core: ClassVar[type]
+    derived: ClassVar[dict[str, str]] = {}
+    config_only: ClassVar[dict[str, str]] = {}
+
+    def to_core(self, **values: Any) -> Any:
+        """``core`` built from the fields shared by name and ``values``: every derived field,
+        and any shared one whose value the caller decides instead (e.g. mpc.formulation forced
+        to full)."""
+        names = [f.name for f in dataclasses.fields(self.core)]
+        missing = [k for k in self.derived if k not in values]
+        unknown = [k for k in values if k not in names]
+        if missing or unknown:
+            raise TypeError(f"{type(self).__name__}.to_core: derived fields missing {missing}, "
+                            f"not fields of {self.core.__name__} {unknown}")
+        shared = {k: _frozen(getattr(self, k)) for k in names if k not in values}
+        return self.core(**shared, **values)
+
+
+def _frozen(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value
+
+
 
 _NUMBERS = "numbers in a regular (rectangular) nested list"
 
@@ -150,3 +216,15 @@ Boxes = Annotated[object, BeforeValidator(_boxes),
 Amplitudes = Annotated[object, BeforeValidator(_amplitudes),
                        Field(json_schema_extra={"doc_type": "number > 0 or list of m"})]
 """A positive number or one per input (``disturbance.noise.std``, ``amplitude``)."""
+
+
+def as_array(value: object, key: str) -> np.ndarray:
+    """A validated matrix value (:data:`Matrix`, :data:`Matrices`, or any nested list of
+    numbers) as a float array; a ConfigError on ``key`` when it is not rectangular or finite."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (ValueError, TypeError, OverflowError):
+        raise ConfigError(key, _NUMBERS, value) from None
+    if arr.size and not np.all(np.isfinite(arr)):
+        raise ConfigError(key, "finite numbers", value)
+    return arr

@@ -1,4 +1,4 @@
-"""mmctl.config.types: the schema's matrix, weight, box and amplitude types own their errors
+"""mmctl.fields: the schema's matrix, weight, box and amplitude types own their errors
 and keep the value as written (so config.yaml and the config hash are the file's)."""
 
 from __future__ import annotations
