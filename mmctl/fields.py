@@ -125,7 +125,7 @@ def _weight(v: object) -> object:
     if isinstance(v, dict):
         if set(v) != {"per_model"}:
             raise ValueError("a weight: a scalar, a diagonal, a matrix, or {per_model: [W1, ..., "
-                             f"WN]}} (a mapping with keys {sorted(map(str, v))})")
+                             "WN]} (a mapping has the one key per_model)")
         items = v["per_model"]
         if not isinstance(items, list) or not items:
             raise ValueError("{per_model: [W1, ..., WN]}: a list of weights")
@@ -165,10 +165,7 @@ def _box(v: object) -> object:
         return v
     if not isinstance(v, dict):
         raise ValueError("a mapping {lower: [...], upper: [...]}")
-    extra = sorted(map(str, set(v) - {"lower", "upper"}))
-    if extra:
-        raise ValueError(f"only the keys lower and upper (not {extra[0]})")
-    for side in ("lower", "upper"):
+    for side in ("lower", "upper"):  # another key is refused by name where N and k are known
         _bound(side, v.get(side))
     return v
 

@@ -32,7 +32,6 @@ def _with(path: str, value):
     ("mpc.Q", {"per_model": "x"}, "a list of weights"),
     ("mpc.R", [[float("inf")]], "finite numbers"),
     ("mpc.u_bounds", [-1, 1], "a mapping {lower: [...], upper: [...]}"),
-    ("mpc.u_bounds", {"lower": -1, "hi": 1}, "only the keys lower and upper (not hi)"),
     ("mpc.x_bounds", {"lower": ["a"]}, "lower: a number or a list of numbers"),
     ("mpc.x_bounds", [], "or a list of N of them"),
     ("mpc.u0_bounds", {"upper": [float("nan")]}, "not NaN"),
@@ -52,6 +51,14 @@ def test_noise_amplitudes_are_positive_finite_numbers(value):
     with pytest.raises(ConfigError) as info:
         validate(d)
     assert str(info.value).startswith("disturbance.noise.std: expected a positive number")
+
+
+def test_a_box_with_another_key_names_it():
+    with pytest.raises(ConfigError) as info:
+        validate(_with("mpc.u_bounds", {"lower": -1, "hi\r": 1}))
+    msg = str(info.value)
+    assert msg.startswith("mpc.u_bounds.") and "only the keys lower and upper" in msg
+    assert "\r" not in msg and "\n" not in msg  # one line, whatever the key
 
 
 def test_values_are_kept_as_written():
