@@ -94,7 +94,13 @@ def sweep(
         grid = add_seeds(grid, seed_list)
     if not grid and random is None:
         raise ConfigError("-p", "at least one -p KEY=V1,V2, --seeds or a --sweep-file", None)
-    spec = build_sweep(base, grid, random)
+    source = " and ".join(w for w, given in (("-p", param), ("--sweep-file", sweep_file))
+                          if given) or "--seeds"
+    spec = build_sweep(base, grid, random, source)
+    if spec.repeated:
+        typer.echo(f"mmctl: note: {spec.repeated} random draw(s) repeat an earlier draw of the "
+                   "same grid point (choice/randint sample with replacement): each distinct "
+                   "config runs once (sweep.yaml repeated_draws)", err=True)
     if dry_run:
         for r in spec.runs:
             note = f"  [{r.error}]" if r.error else ""

@@ -232,7 +232,7 @@ def sweep_file_sections(data: Any) -> tuple[dict[str, list[Any]], dict | None, l
         grid[str(key)] = vals
     random = data.get("random")
     if random is not None:
-        random = _check_random(random)
+        random = check_random(random)
     seeds = None
     if data.get("seeds") is not None:
         seeds = parse_seeds(data["seeds"], "seeds")
@@ -264,9 +264,14 @@ def load_sweep_file(path: str | Path, key: str = "--sweep-file") -> Any:
 
 
 _DISTS = ("uniform", "loguniform", "randint", "choice")
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1  # numpy's integers draw 64-bit integers
 
 
-def _check_random(r: Any) -> dict:
+def check_random(r: Any) -> dict:
+    """A sweep file's (or the API's) ``random`` section, checked: ``samples`` (1..MAX_RUNS),
+    ``seed`` (>= 0), ``params`` (key -> one distribution with valid bounds); a ConfigError
+    naming the key otherwise."""
+    check_size(r, "random")
     if not isinstance(r, dict):
         raise ConfigError("random", "a mapping with samples, seed and params", r)
     extra = set(r) - {"samples", "seed", "params"}
@@ -299,6 +304,12 @@ def _check_random(r: Any) -> dict:
             raise ConfigError(f"{k}.loguniform", "positive bounds", args)
         if kind == "randint" and not all(float(a).is_integer() for a in args):
             raise ConfigError(f"{k}.randint", "integer bounds", args)
+        if kind == "randint" and not all(INT64_MIN <= int(a) <= INT64_MAX - 1 for a in args):
+            raise ConfigError(f"{k}.randint", "integer bounds in [-2**63, 2**63 - 2] (a 64-bit "
+                              "integer; the upper bound is included)", args)
+        if kind == "uniform" and not math.isfinite(float(args[1]) - float(args[0])):
+            raise ConfigError(f"{k}.uniform", "bounds whose difference high - low is a finite "
+                              "number", args)
     return {"samples": samples, "seed": seed, "params": {str(k): v for k, v in params.items()}}
 
 

@@ -48,6 +48,7 @@ class SweepSpec:
     random: dict | None
     runs: list[RunSpec] = field(default_factory=list)
     fingerprint: str = ""
+    repeated: int = 0  # random draws that repeated an earlier draw (deduplicated: run once)
 
     @property
     def keys(self) -> list[str]:
@@ -64,6 +65,7 @@ class SweepSpec:
             "keys": self.keys,
             "grid": self.grid,
             "random": self.random,
+            "repeated_draws": self.repeated,
             "runs": [{"id": r.run_id, "name": r.name, "dir": r.dirname,
                       "overrides": r.overrides} for r in self.runs],
             "base": self.base,
@@ -146,9 +148,16 @@ def config_hash(raw: dict) -> str:
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
-def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> SweepSpec:
+def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None,
+                source: str = "the grid") -> SweepSpec:
     """The runs of a sweep: the grid crossed with the random samples, each run's config
     validated (an invalid one is a run with an ``error``, not an exception).
+
+    Random draws are made with replacement (``choice``, ``randint``), so two draws may be
+    equal: a draw that repeats an earlier one of the same grid point gives the same resolved
+    config, and is **deduplicated** (run once, under the first draw's name and folder; the
+    run's id is its config's hash, which names one run). ``SweepSpec.repeated`` counts the
+    draws so merged (sweep.yaml ``repeated_draws``; ``mmctl sweep`` says so).
 
     Parameters
     ----------
@@ -158,6 +167,8 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
         Key -> values (the last key varies fastest).
     random
         A checked ``random`` section, or None.
+    source
+        Where the grid came from, named in an error (``-p``, ``--sweep-file``, ``params``).
 
     Returns
     -------
@@ -168,7 +179,7 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
     ------
     ConfigError
         On a key both in the grid and in ``random.params``, more than :data:`MAX_RUNS` runs, or
-        two runs with the same resolved config.
+        two grid points (or two different draws) with the same resolved config.
     """
     if random:
         clash = set(grid) & set(random["params"])
@@ -178,8 +189,9 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
     # the run count is the product of the value counts: checked before anything is built
     total = math.prod(len(v) for v in grid.values()) * (random["samples"] if random else 1)
     if total > MAX_RUNS:
-        raise ConfigError("-p", f"at most {MAX_RUNS} runs (the run-count cap; the grid is the "
-                          "product of the value counts, --seeds included)", total)
+        raise ConfigError(source, f"at most {MAX_RUNS} runs (the run-count cap; the grid is the "
+                          "product of the value counts, --seeds included, times "
+                          "random.samples)", total)
     points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] \
         if grid else [{}]
     draws = draw_samples(random) if random else [{}]
@@ -187,9 +199,10 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
     names = {k: short_names(list(v)) for k, v in grid.items()}
     for k in (random["params"] if random else {}):
         names[k] = short_names([d[k] for d in draws])
-    seen: dict[str, int] = {}
-    for i, (p, d) in enumerate(itertools.product(points, draws)):
+    seen: dict[str, tuple[int, int, str]] = {}  # run id -> (its index, grid point, name)
+    for j, (p, d) in enumerate(itertools.product(points, draws)):
         ov = {**p, **d}
+        i = len(spec.runs)
         raw = json.loads(json.dumps(base))
         error = None
         try:
@@ -201,9 +214,18 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
         rid = config_hash(resolved)
         name = ",".join(f"{k}={names[k][format_value(v)]}" for k, v in ov.items()) or "base"
         if rid in seen:
-            raise ConfigError("-p", "runs with different resolved configs (two runs are identical: "
-                              f"{name} and run {seen[rid]})", None)
-        seen[rid] = i
+            first, point, other = seen[rid]
+            same_point = bool(random) and point == j // len(draws)
+            earlier = spec.runs[first].overrides
+            if same_point and all(format_value(earlier.get(k)) == format_value(v)
+                                  for k, v in d.items()):
+                spec.repeated += 1  # a draw with replacement repeated: the run is made once
+                continue
+            key, what = ("random.params", "two different random draws") if same_point else \
+                (source, f"two points of {source}")
+            raise ConfigError(key, f"runs with different resolved configs ({what} give the "
+                              f"same config: {name} and {other})", None)
+        seen[rid] = (i, j // len(draws), name)
         dirname = f"{i:04d}-{_safe(name)}-{rid[:8]}"
         spec.runs.append(RunSpec(i, ov, name, rid, dirname, error))
     spec.fingerprint = hashlib.sha256(
@@ -255,7 +277,7 @@ def grow(spec: SweepSpec, old: dict) -> SweepSpec:
         d = r.dirname if r.dirname not in used else f"{r.dirname}-{r.run_id[8:12]}"
         used.add(d)
         out.append(replace(r, dirname=d))
-    return SweepSpec(spec.base, spec.grid, spec.random, out, spec.fingerprint)
+    return SweepSpec(spec.base, spec.grid, spec.random, out, spec.fingerprint, spec.repeated)
 
 
 def _safe(name: str) -> str:
