@@ -21,7 +21,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mmctl._io import strict
-from mmctl.config import Config, apply_overrides, parse_yaml, read_yaml, set_path, validate
+from mmctl.config import (
+    Config,
+    apply_overrides,
+    check_size,
+    parse_yaml,
+    read_yaml,
+    set_path,
+    validate,
+)
 from mmctl.errors import ConfigError, TraceError
 from mmctl.runs.pipeline import blas_threads, execute
 from mmctl.runs.pipeline import run as write_run
@@ -34,6 +42,66 @@ if TYPE_CHECKING:  # pragma: no cover
     from mmctl.trace import Trace
 
 ConfigSource = Config | str | Path | dict
+
+
+def _arg(value: Any, key: str, types: type | tuple[type, ...], expected: str) -> Any:
+    """``value`` when it is of ``types`` (a bool is no int); else a :class:`ConfigError` on the
+    argument ``key``. Every public function checks its arguments before any work, so that a
+    wrong type is one line, never a TypeError from deep inside (the API's error contract)."""
+    allowed = types if isinstance(types, tuple) else (types,)
+    if (isinstance(value, bool) and bool not in allowed) or not isinstance(value, allowed):
+        raise ConfigError(key, expected, _shown(value))
+    return value
+
+
+def _shown(value: Any) -> Any:
+    """A value as an error shows it: numbers, text and short lists as they are, anything else
+    by its type's name."""
+    if isinstance(value, (str, int, float, bool, type(None))):
+        return value
+    return type(value).__name__
+
+
+def _path_arg(value: Any, key: str) -> Path:
+    """A path argument (str or Path, not empty, no NUL byte) as a Path."""
+    _arg(value, key, (str, Path), "a path (str or pathlib.Path)")
+    text = str(value)
+    if not text or "\0" in text:
+        raise ConfigError(key, "a non-empty path without NUL bytes", text[:80])
+    return Path(value)
+
+
+def _paths_arg(value: Any, key: str) -> Path | list[Path]:
+    """A sweep folder, or a non-empty list (or tuple) of them."""
+    if isinstance(value, (list, tuple)):
+        if not value:
+            raise ConfigError(key, "a sweep folder or a non-empty list of them", "[]")
+        return [_path_arg(v, f"{key}[{i}]") for i, v in enumerate(value)]
+    return _path_arg(value, key)
+
+
+def _by_arg(by: Any) -> list[str] | str | None:
+    """``by``: None, comma-separated text, or a list (or tuple) of str."""
+    if by is None or isinstance(by, str):
+        return by
+    if isinstance(by, (list, tuple)) and all(isinstance(b, str) for b in by):
+        return list(by)
+    raise ConfigError("by", "None, swept keys as a list of str, or comma-separated text",
+                      _shown(by))
+
+
+def _workers_arg(workers: Any) -> int:
+    """``workers``: a whole number >= 1 (0 or -1 would run nothing)."""
+    _arg(workers, "workers", int, "a whole number of worker processes >= 1")
+    if workers < 1:
+        raise ConfigError("workers", "a whole number of worker processes >= 1", workers)
+    return workers
+
+
+def _flags(**flags: Any) -> None:
+    """Each keyword argument must be True or False."""
+    for key, flag in flags.items():
+        _arg(flag, key, bool, "True or False")
 
 
 def load_config(source: ConfigSource, overrides: dict[str, Any] | list[str] | None = None) -> Config:
@@ -54,11 +122,20 @@ def load_config(source: ConfigSource, overrides: dict[str, Any] | list[str] | No
     ConfigError
         Naming the key, what was expected and what was given.
     """
+    if overrides is not None and not isinstance(overrides, (dict, list, tuple)):
+        raise ConfigError("overrides", "a mapping of dotted keys to values, or a list of "
+                          "KEY=VALUE strings", _shown(overrides))
+    if isinstance(overrides, (list, tuple)) and not all(isinstance(o, str) for o in overrides):
+        raise ConfigError("overrides", "a list of KEY=VALUE strings",
+                          next(_shown(o) for o in overrides if not isinstance(o, str)))
+    if isinstance(overrides, dict):
+        check_size(overrides, "overrides")  # before any copy: a deep or huge value is one line
     if isinstance(source, Config):
         if not overrides:
             return source
         data = copy.deepcopy(source.raw)
     elif isinstance(source, dict):
+        check_size(source, "<config>")
         data = copy.deepcopy(source)
     elif isinstance(source, Path) or (isinstance(source, str) and _looks_like_path(source)):
         data = read_yaml(source)
@@ -163,6 +240,9 @@ def run(config: ConfigSource, out: str | Path | None = None, plots: bool = True,
     runs/). Raises :class:`mmctl.RunError` when ``out`` is taken, a :class:`ConfigError`
     when the estimated trace exceeds the free disk or MAX_TRACE_BYTES (``force``: run
     anyway)."""
+    if out is not None:
+        out = _path_arg(out, "out")
+    _flags(plots=plots, overwrite=overwrite, force=force)
     cfg = load_config(config)
     outcome = write_run(cfg, None if out is None else Path(out), plots=plots, overwrite=overwrite,
                         force=force)
@@ -195,7 +275,9 @@ def open_trace(path: str | Path, *, lazy: bool = False, key: str = "path") -> Tr
     """
     from mmctl.trace import read_trace  # lazy: h5py
 
-    path = Path(path)
+    _arg(key, "key", str, "the name of the path in messages (a str)")
+    path = _path_arg(path, key)
+    _flags(lazy=lazy)
     p = path / "traces.h5" if path.is_dir() else path
     if not p.is_file():
         raise TraceError(f"{key}: {path} is not a traces.h5 file or a run folder that holds one")
@@ -216,18 +298,53 @@ def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path,
     over the config key ``seed``: ``10`` for seeds 0..9, ``"10:20"`` or ``range(10, 20)`` for
     10..19, as ``--seeds``). Writes ``out`` (sweep.yaml, one run directory per run,
     summary.csv) and returns summary.csv's table (one row per run)."""
-    from mmctl.study.grammar import add_seeds, parse_seeds
+    from mmctl.study.grammar import add_seeds, check_random, parse_seeds
     from mmctl.study.spec import build_sweep
     from mmctl.study.sweep import run_sweep
 
-    base = _base(config)
-    grid = {str(k): list(v) for k, v in (params or {}).items()}
+    out = _path_arg(out, "out")
+    workers = _workers_arg(workers)
+    if executor not in ("local", "dask"):
+        raise ConfigError("executor", '"local" or "dask"', _shown(executor))
+    if scheduler is not None:
+        _arg(scheduler, "scheduler", str, "None or a Dask scheduler address (str)")
+        if executor != "dask":
+            raise ConfigError("scheduler", 'executor="dask"', executor)
+    _flags(resume=resume, plots=plots)
+    grid = _grid_arg(params)
+    if random is not None:
+        random = check_random(random)
     if seeds is not None:
         grid = add_seeds(grid, parse_seeds(seeds, "seeds"), "seeds")
-    spec = build_sweep(base, grid, random)
-    res = run_sweep(spec, Path(out), "<python>", workers=workers, executor=executor,
+    if not grid and random is None:
+        raise ConfigError("params", "at least one swept key (in params, random or seeds)",
+                          _shown(params))
+    spec = build_sweep(_base(config), grid, random, "params")
+    res = run_sweep(spec, out, "<python>", workers=workers, executor=executor,
                     scheduler=scheduler, resume=resume, plots=plots)
     return _csv(res.out / "summary.csv")
+
+
+def _grid_arg(params: Any) -> dict[str, list]:
+    """``params`` of :func:`sweep`: None, or a mapping dotted key (str) -> a non-empty list (or
+    tuple) of values."""
+    if params is None:
+        return {}
+    if not isinstance(params, dict):
+        raise ConfigError("params", "a mapping of dotted keys to lists of values, or None",
+                          _shown(params))
+    check_size(params, "params")
+    grid = {}
+    for k, v in params.items():
+        if not isinstance(k, str) or not k:
+            raise ConfigError("params", "dotted keys as non-empty str", _shown(k))
+        if isinstance(v, tuple):
+            v = list(v)
+        if not isinstance(v, list) or not v:
+            raise ConfigError(f"params.{k}", "a non-empty list of values",
+                              v if isinstance(v, list) else _shown(v))
+        grid[k] = v
+    return grid
 
 
 def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
@@ -265,6 +382,11 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
     from mmctl.study.stats import ensemble_stats, stats_markdown
     from mmctl.study.table import write_csv
 
+    sweep_dir = _paths_arg(sweep_dir, "sweep_dir")
+    by = _by_arg(by)
+    _flags(write=write)
+    if out is not None:
+        out = _path_arg(out, "out")
     several = isinstance(sweep_dir, (list, tuple)) and len(sweep_dir) > 1
     table, by = sweep_rows(sweep_dir, by)
     rows = ensemble_stats(table, by)
@@ -298,6 +420,9 @@ def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str
     resampling). A list of sweep folders is one ensemble (see :func:`sweep_rows`)."""
     from mmctl.study.ensemble import read_ensemble
 
+    _arg(points, "points", int, "a whole number of grid times in 2..10**7")
+    if not 2 <= points <= 10**7:
+        raise ConfigError("points", "a whole number of grid times in 2..10**7", points)
     rows, by = sweep_rows(sweep_dir, by)
     first = Path(sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
     return read_ensemble(first, rows, by=by, points=points)
@@ -313,6 +438,8 @@ def sweep_rows(sweep_dir: str | Path | list[str | Path],
     from mmctl.study.stats import SWEEP_KEY, default_by, swept_keys
     from mmctl.study.table import load_rows, load_sweeps
 
+    sweep_dir = _paths_arg(sweep_dir, "sweep_dir")
+    by = _by_arg(by)
     if not isinstance(sweep_dir, (list, tuple)):
         return load_rows(Path(sweep_dir)), by
     if len(sweep_dir) == 1:
@@ -329,8 +456,17 @@ def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, wo
     compare.md/csv, overlay figures) and returns the metrics table (one row per controller)."""
     from mmctl.study.compare import parse_kinds, run_compare
 
+    if isinstance(controllers, str):
+        controllers = [controllers]
+    if not isinstance(controllers, (list, tuple)) or not controllers or not all(
+            isinstance(c, str) for c in controllers):
+        raise ConfigError("controllers", "a non-empty list of controller kinds (str)",
+                          _shown(controllers))
+    out = _path_arg(out, "out")
+    workers = _workers_arg(workers)
+    _flags(resume=resume)
     kinds = parse_kinds(",".join(controllers))
-    res = run_compare(_base(config), kinds, Path(out), "<python>", workers=workers,
+    res = run_compare(_base(config), kinds, out, "<python>", workers=workers,
                       resume=resume)
     return _csv(res.out / "compare.csv")
 
