@@ -67,8 +67,10 @@ INPUT_TOL = 1e-6  # u = u0 + u1 may leave U by this much (solver tolerance) befo
 
 # the warning codes that make a finished run ``degraded`` (``diverged`` overrides them); every
 # other code only warns (docs/status.md)
-DEGRADING = ("samples_failed", "samples_fallback", "input_left_U", "sliding_mode_lost",
-             "state_constraints_violated", "not_regulated")
+DEGRADING = ("phi_not_finite", "samples_failed", "samples_fallback", "input_left_U",
+             "sliding_mode_lost", "state_constraints_violated", "not_regulated")
+#: the codes that say why a run diverged, beside ``diverged`` (status_reasons lists them first)
+DIVERGING = ("phi_not_finite",)
 
 
 # (the MPC samples' status, the warning code, what those samples did), in the order they warn
@@ -88,12 +90,13 @@ def status_reasons(status: str, warnings: list[dict]) -> list[str]:
     """The warning codes that made a run ``status`` (empty for ``ok``): ``diverged`` for a
     diverged run, else the :data:`DEGRADING` codes among ``warnings``, in their order; for a
     run that stopped (``interrupted``, ``failed``) its ``interrupted``/``run_failed`` code.
-    summary.csv's and compare's ``why`` column."""
+    A diverged run whose phi was not finite says so first: ``phi_not_finite, diverged``
+    (the cause, then what followed). summary.csv's and compare's ``why`` column."""
     codes = [w.get("code", "") for w in warnings if isinstance(w, dict)]
     if status == "ok":
         return []
     if status == "diverged":
-        return ["diverged"]
+        return [c for c in codes if c in DIVERGING] + ["diverged"]
     if status == "degraded":
         return [c for c in codes if c in DEGRADING]
     return [c for c in codes if c in ("interrupted", "run_failed")] or [status]
@@ -123,6 +126,12 @@ def assess(result, *, sliding_threshold: float, input_tol: float = INPUT_TOL,
         warnings.append({"code": code, "message": message})
 
     diverged = result.status == "diverged"
+    bad_phi = int(getattr(result, "phi_nonfinite_steps", 0) or 0)
+    if bad_phi:
+        at = result.phi_nonfinite_at
+        warn("phi_not_finite", f"the matched disturbance phi (disturbance.expr plus noise) was "
+             f"not finite (NaN or infinite) at {bad_phi} fine step(s), first at t = {at:g} s: "
+             "Assumption A2 cannot hold and max_norm_phi, a2_margin are undefined (null)")
     if diverged:
         warn("diverged", f"the run diverged at t = {result.diverged_at:g} s (state or input "
              "beyond simulation.divergence_bound or not finite); the trace stops there")
@@ -148,10 +157,10 @@ def assess(result, *, sliding_threshold: float, input_tol: float = INPUT_TOL,
     ratio = final_to_initial(result)
     if not diverged and ratio is not None and not ratio <= reg.fraction:
         warn("not_regulated", f"the state was not regulated: ||x(T)|| = "
-             f"{float(np.linalg.norm(result.x_final)):.3g} is {ratio:.3g} x ||x0|| = "
+             f"{norm(result.x_final):.3g} is {ratio:.3g} x ||x0|| = "
              f"{result.norm_x0:.3g}, above simulation.regulation.fraction = {reg.fraction:g}")
     gamma, delta = bound
-    if (gamma > 0 or delta > 0) and result.a2_margin > 0:
+    if (gamma > 0 or delta > 0) and not bad_phi and result.a2_margin > 0:
         warn("assumption_a2_violated", f"Assumption A2 did not hold: max over the fine steps of "
              f"||phi|| - (gamma ||x|| + delta) = {result.a2_margin:.3g} > 0 (max ||phi|| = "
              f"{result.max_norm_phi:.3g}; disturbance.gamma = {gamma:g}, disturbance.delta = "
@@ -166,6 +175,14 @@ def final_to_initial(result) -> float | None:
     """||x(T)|| / ||x0|| of a simulation result (None when x0 = 0)."""
     if not result.norm_x0 > 0:
         return None
-    return float(np.linalg.norm(result.x_final)) / result.norm_x0
+    return norm(result.x_final) / result.norm_x0
+
+
+def norm(x) -> float:
+    """||x||_2 without numpy's overflow warning: a diverged state (entries near 1e300) has an
+    infinite norm (its ratio is then infinite, and the summary writes null), not a
+    RuntimeWarning on stderr."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.linalg.norm(x))
 
 

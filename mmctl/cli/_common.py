@@ -180,9 +180,35 @@ def require_out_for_several(paths: Sequence[Path], out: Path | None, what: str) 
                           None)
 
 
+def numeric_warnings_once() -> None:
+    """numpy's and scipy's RuntimeWarnings (``overflow encountered in dot``, ``invalid value``)
+    as one line on stderr, the first one only: an overflowing phi or a mismatch of 1e300 makes
+    dozens of them, each with a file name and a line of numpy's source. What became
+    non-finite is said by the run's status (``phi_not_finite``, ``diverged``) and the findings
+    of ``validate``; other warnings are shown as Python shows them."""
+    import warnings
+
+    previous = warnings.showwarning
+    shown: list[str] = []
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if not issubclass(category, RuntimeWarning):
+            previous(message, category, filename, lineno, file, line)
+            return
+        if not shown:
+            shown.append(str(message))
+            with contextlib.suppress(OSError, ValueError):
+                typer.echo(f"warning: numerics: {' '.join(str(message).split())} (a value beyond "
+                           "the floating-point range: the status and findings say what is not "
+                           "finite; later such reports are not shown)", err=True)
+
+    warnings.showwarning = show
+
+
 def main() -> None:
     """Console-script entry point (``mmctl``, ``python -m mmctl``)."""
     quiet_h5py_unraisable()  # h5py's errors while collecting a full disk's objects
+    numeric_warnings_once()
     try:
         app()
     except KeyboardInterrupt:

@@ -224,7 +224,10 @@ def info(config: ConfigArg, set_: SetOpt = None) -> None:
         f"{zero}; at x0: {'yes' if d.prop2_at_x0 else 'NO'} "
         f"(|x0| = {d.norm_x0:.4g}: gain |x0| + offset = {d.beta_x0:.4g}, required "
         f"{d.beta_required_x0:.4g}, cap {d.beta_max:g})")
-    if d.sup_phi is not None:
+    if d.sup_phi is not None and not np.isfinite(d.sup_phi):
+        out(f"disturbance: sampled max ||phi(t)||_2 on [0, {d.phi_horizon:g}] s = {d.sup_phi:.4f}: "
+            "NOT FINITE, no bound holds (disturbance-nonfinite)")
+    elif d.sup_phi is not None:
         flag = "within" if d.sup_phi <= d.delta else "EXCEEDS"
         cap = "below" if d.sup_phi < d.beta_max else "NOT below"
         out(f"disturbance: sampled max ||phi(t)||_2 on [0, {d.phi_horizon:g}] s = {d.sup_phi:.4f}, "

@@ -103,8 +103,10 @@ def empty_buffers(rows: int, n: int, m: int, ne: int, nd: int) -> Buffers:
 
 # the entries of the metric accumulator ``acc`` (float64 array of length N_ACC)
 (ACC_ISE, ACC_MAX_S, ACC_VIOL, ACC_VIOL_ALL, ACC_EFFORT, ACC_EFFORT_U0, ACC_UVIOL, ACC_LOST,
- ACC_PHI_SUP, ACC_A2, ACC_CLIPPED, ACC_EXCESS, ACC_EXCESS_T, ACC_OUT_T) = range(14)
-N_ACC = 14
+ ACC_PHI_SUP, ACC_A2, ACC_CLIPPED, ACC_EXCESS, ACC_EXCESS_T, ACC_OUT_T, ACC_PHI_BAD,
+ ACC_PHI_BAD_T) = range(16)
+N_ACC = 16
+PHI_HUGE = 1.0e154  # ||phi||^2 above this (rare): phi is checked component by component
 
 
 def new_accumulator() -> np.ndarray:
@@ -115,6 +117,7 @@ def new_accumulator() -> np.ndarray:
     acc[ACC_A2] = -np.inf
     acc[ACC_EXCESS_T] = -1.0
     acc[ACC_OUT_T] = -1.0
+    acc[ACC_PHI_BAD_T] = -1.0
     return acc
 
 
@@ -145,7 +148,12 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     acc[ACC_EXCESS] = max over components of the active model's box violation beyond x0's own
     (x_k outside [lo, hi] of model alpha by more than ``lim.v0[alpha, k]``) and
     acc[ACC_EXCESS_T] the time of that maximum (-1: none above 0), acc[ACC_OUT_T] = the time
-    of the last step whose ||x||^2 exceeds ``lim.settle2`` (-1: none).
+    of the last step whose ||x||^2 exceeds ``lim.settle2`` (-1: none), acc[ACC_PHI_BAD] += 1
+    per step whose phi (expression plus noise) is not finite and acc[ACC_PHI_BAD_T] the time of
+    the first (-1: none): such a step sets acc[ACC_PHI_SUP] and acc[ACC_A2] to NaN (no max
+    ||phi|| and no A2 margin exist) and is not clipped (nothing finite to clip to). A finite
+    phi whose squared norm overflows is measured and clipped with its norm taken scaled by
+    its largest component.
 
     Returns -1, or the index of the first step whose state is not finite or exceeds
     ``lim.bound`` in absolute value (the loop stops there, before recording that step).
@@ -209,6 +217,8 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     excess = acc[ACC_EXCESS]
     excess_t = acc[ACC_EXCESS_T]
     out_t = acc[ACC_OUT_T]
+    bad_phi = acc[ACC_PHI_BAD]
+    bad_phi_t = acc[ACC_PHI_BAD_T]
     r = 0
     countdown = j0  # steps until the next recorded one
     stop = -1
@@ -254,9 +264,30 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
                 p = p + noise[j, i]
             ph[i] = p
             pp += p * p
-        if per_step or (clip and pp > near):
+        finite = True
+        nbig = 0.0  # ||phi|| taken scaled, when pp overflowed (0: not needed)
+        if not pp <= PHI_HUGE:  # rare: a huge or non-finite phi (also NaN)
+            big = 0.0
+            for i in range(m):
+                if not abs(ph[i]) <= 1.7976931348623157e308:
+                    finite = False
+                elif abs(ph[i]) > big:
+                    big = abs(ph[i])
+            if not finite:
+                bad_phi += 1.0
+                if bad_phi_t < 0.0:
+                    bad_phi_t = t[j]
+                ppmax = np.nan
+                a2max = np.nan
+            elif pp > 1.7976931348623157e308:
+                q2 = 0.0
+                for i in range(m):
+                    q = ph[i] / big
+                    q2 += q * q
+                nbig = big * np.sqrt(q2)
+        if finite and (per_step or (clip and pp > near)):
             a2 = gamma * np.sqrt(xx) + delta if per_step else delta
-            nphi = np.sqrt(pp)
+            nphi = nbig if nbig > 0.0 else np.sqrt(pp)
             if clip and nphi > a2:
                 c = a2 / nphi
                 for _ in range(8):  # the scaled norm may exceed a2 by a few ulps: shrink
@@ -275,7 +306,7 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
                 clipped += 1.0
             if per_step and nphi - a2 > a2max:
                 a2max = nphi - a2
-        if pp > ppmax:
+        if pp > ppmax:  # (never once ppmax is NaN: a non-finite phi stays the answer)
             ppmax = pp
         for k in range(nd):
             if d_prog[k, 0] < d_prog[k, 1]:
@@ -326,6 +357,8 @@ def fine_steps(plant, ism, lim, dist, buf, acc, x, int_u0, u0, tau, t, alpha, ph
     if not per_step and phisup - delta > a2max:  # max_j sqrt(pp_j) - delta, exactly
         a2max = phisup - delta
     acc[ACC_A2] = a2max
+    acc[ACC_PHI_BAD] = bad_phi
+    acc[ACC_PHI_BAD_T] = bad_phi_t
     acc[ACC_CLIPPED] = clipped
     acc[ACC_EXCESS] = excess
     acc[ACC_EXCESS_T] = excess_t

@@ -41,6 +41,8 @@ from mmctl.core.kernel import (
     ACC_LOST,
     ACC_MAX_S,
     ACC_OUT_T,
+    ACC_PHI_BAD,
+    ACC_PHI_BAD_T,
     ACC_PHI_SUP,
     ACC_UVIOL,
     ACC_VIOL,
@@ -115,6 +117,10 @@ class SimulationResult:
     max_norm_phi: float = 0.0  # max ||phi|| of the applied phi over every fine step
     a2_margin: float = -np.inf  # max of ||phi|| - (gamma ||x|| + delta) over every fine step
     clipped_steps: int = 0  # fine steps whose phi was clipped to the A2 bound
+    # fine steps whose phi (expression plus noise) was not finite, and the first one's time
+    # (then max_norm_phi and a2_margin are NaN: there is no maximum of a NaN)
+    phi_nonfinite_steps: int = 0
+    phi_nonfinite_at: float | None = None
     # beyond x0's own violation: max over every fine step of how far x is outside the active
     # model's box (per component, less what x0 violated that box by), and when (None: never)
     max_box_excess: float = 0.0
@@ -311,7 +317,9 @@ def simulate(
         controller_time=ctrl_time, fine_time=fine_time, status=status, diverged_at=diverged_at,
         max_input_violation=float(acc[ACC_UVIOL]), sliding_lost_at=lost_at,
         max_norm_phi=float(np.sqrt(acc[ACC_PHI_SUP])), a2_margin=float(acc[ACC_A2]),
-        clipped_steps=int(acc[ACC_CLIPPED]), max_box_excess=float(acc[ACC_EXCESS]),
+        clipped_steps=int(acc[ACC_CLIPPED]), phi_nonfinite_steps=int(acc[ACC_PHI_BAD]),
+        phi_nonfinite_at=float(acc[ACC_PHI_BAD_T]) if acc[ACC_PHI_BAD_T] >= 0 else None,
+        max_box_excess=float(acc[ACC_EXCESS]),
         box_excess_at=float(acc[ACC_EXCESS_T]) if acc[ACC_EXCESS_T] >= 0 else None,
         settling_time=settling, norm_x0=norm_x0, ism_enabled=bool(ism.enabled),
         extra={"kernel": kernel_name, "jit_time": jit_time},

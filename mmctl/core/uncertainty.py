@@ -135,7 +135,8 @@ class NoiseGenerator:
         m = self.m
         if self.kind == "white":
             out = self.rng.standard_normal((K, m))
-            out *= self.std
+            with np.errstate(over="ignore"):  # a huge std: infinite noise, said by the run
+                out *= self.std  # (phi_not_finite)
             return out
         if self.kind == "band_limited":
             from scipy.signal import lfilter  # lazy: scipy is heavy, only this kind needs it

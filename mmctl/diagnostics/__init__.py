@@ -29,7 +29,7 @@ from mmctl.config import uses_ism
 from mmctl.core.ism import left_inverse
 from mmctl.diagnostics.boxes import input_box_findings, mode_checks, unrecoverable_findings, x0_box_findings
 from mmctl.diagnostics.design import design_findings, same_dynamics
-from mmctl.diagnostics.disturbance import delta_findings, uncertainty
+from mmctl.diagnostics.disturbance import delta_findings, nonfinite_findings, uncertainty
 from mmctl.diagnostics.findings import CODES, Finding, Severity
 from mmctl.diagnostics.info import Diagnostics, ModeCheck, TankInfo, UncertaintyInfo, plant_info
 from mmctl.diagnostics.proposition2 import (
@@ -78,11 +78,12 @@ def diagnose(cfg: Config) -> Diagnostics:
     sup = sup_disturbance_norm(exp, horizon) if c.disturbance and c.disturbance.expr else None
 
     design_ok, findings = design_findings(cfg, exp)
-    if ism_active:
-        findings += proposition2_findings(p2, sup)
+    if ism_active:  # (a sup that is not finite is said by disturbance-nonfinite)
+        findings += proposition2_findings(p2, sup if sup is None or np.isfinite(sup) else None)
     findings += delta_findings(cfg, exp, sup, delta, horizon)
     unc, found = uncertainty(cfg, exp, ism_active=ism_active, gamma=gamma, Bplus=Bplus,
                              max_bpa=max_bpa, horizon=horizon)
+    findings += nonfinite_findings(exp, sup, unc.phi_state_gain, horizon)
     findings += found
     u0_key, u0_inside, found = input_box_findings(cfg, ism_active=ism_active,
                                                   beta_max=p2.beta_max)

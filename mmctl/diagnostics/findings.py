@@ -30,6 +30,8 @@ CODES: dict[str, str] = {
     "disturbance-delta": "warning: the sampled sup||phi(t)|| exceeds disturbance.delta",
     "disturbance-gamma": "warning: a state-dependent phi(t, x) exceeds gamma ||x|| + delta at "
                          "sampled states (its state gain exceeds disturbance.gamma)",
+    "disturbance-nonfinite": "warning: phi(t, x) is NaN or infinite at sampled times or states "
+                             "(a run that meets such a point diverges: phi_not_finite)",
     "ism-gain-phi-state": "warning: ism.gain is below max||B+ A^a|| + the state gain that "
                           "phi(t, x) shows at sampled states",
     "ism-gain-mismatch": "warning: ism.gain is below max||B+ A_true^a|| + gamma of the "

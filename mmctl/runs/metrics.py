@@ -12,9 +12,9 @@ if TYPE_CHECKING:  # kept light: sweep and the CLI import this module at start-u
 
 
 def _norm(x) -> float:
-    import numpy as np
+    from mmctl.status import norm  # numpy: this module stays light to import
 
-    return float(np.linalg.norm(x))
+    return norm(x)
 
 
 def _ratio(r: SimulationResult) -> float | None:

@@ -175,7 +175,8 @@ def uncertainty_summary(cfg: Config, result: SimulationResult) -> dict:
         "delta": d.delta if d is not None else 0.0,
         "max_norm_phi": result.max_norm_phi,
         "a2_margin": result.a2_margin,
-        "a2_holds": bool(result.a2_margin <= 0.0),
+        "a2_holds": bool(result.a2_margin <= 0.0),  # False for a NaN margin (phi not finite)
+        "phi_nonfinite_steps": result.phi_nonfinite_steps,
         "state_dependent": cfg.state_dependent,
         "unmatched": bool(cfg.unmatched),
     }
