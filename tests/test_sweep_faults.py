@@ -206,7 +206,8 @@ def test_full_disk_during_a_sweep_is_one_line_per_failed_run(tmp_path, small_dis
     cmd = [*PY, "sweep", str(cfg), "-p", "mpc.Np=2,3,4,5", "--out", str(out), "--no-plots",
            "--workers", "2"]
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    assert res.returncode == 1, res.stdout + res.stderr
+    # a storage error is the system's fault: exit 3, as for run (issue 20 item 15; was 1)
+    assert res.returncode == 3, res.stdout + res.stderr
     assert "Traceback" not in res.stderr and "Exception ignored" not in res.stderr
     failed = [r for r in summary_rows(out) if r["status"].startswith("failed")]
     # a run fails on the full disk while writing, or is refused before it starts because its

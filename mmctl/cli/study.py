@@ -133,6 +133,12 @@ def sweep(
     for r in bad[:10]:
         why = f" ({r['why'].replace(',', ', ')})" if r.get("why") else ""
         typer.echo(f"  {r['name']}: {r['status']}{why}")
+    system = [r for r in bad if "StorageError:" in r["status"]]
+    if system:  # a full disk, permissions: the system's fault, exit 3 (as run)
+        typer.echo(f"mmctl: system error: {len(system)} run(s) stopped on a storage error of "
+                   f"the system (a full disk, permissions; the first: {system[0]['name']}, as "
+                   "said above): --resume reruns them once it is solved", err=True)
+        raise typer.Exit(3)
     if bad:
         raise typer.Exit(1)
 

@@ -136,7 +136,9 @@ def _allowed(n: int) -> str:
 def _check(node: ast.AST, depth: int, n: int) -> Node:
     """The folded tree of ``node``, every node checked against the grammar."""
     if depth > MAX_DEPTH:
-        raise ExpressionError(f"expression nested deeper than {MAX_DEPTH}")
+        raise ExpressionError(f"expression deeper than {MAX_DEPTH} levels (each operator and "
+                              "call is a level, a chain a + b + c + ... one per operator: "
+                              "shorten it)")
     if isinstance(node, ast.Constant):
         if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
             raise ExpressionError(f"only numbers are allowed as constants, got {node.value!r}")
@@ -217,7 +219,8 @@ def _check_exponent(node: ast.AST) -> None:
         and not isinstance(value.value, bool)
     ):
         if abs(float(value.value)) > MAX_EXPONENT:
-            raise ExpressionError(f"exponent {sign * float(value.value):g} exceeds {MAX_EXPONENT:g}")
+            raise ExpressionError(f"exponent {sign * float(value.value)!r} is beyond the limit "
+                                  f"|exponent| <= {MAX_EXPONENT:g}")
         return
     raise ExpressionError("exponents must be numbers (e.g. t**2), not expressions")
 

@@ -171,10 +171,30 @@ def _exchange(a: Path, b: Path) -> bool:
     raise OSError(err, os.strerror(err), str(b))
 
 
+NAME_MAX = 255  # bytes per path component (Linux, macOS)
+
+
+def check_out_name(out: Path) -> None:
+    """Refuse an ``--out`` with a component longer than the filesystem takes (a
+    :class:`RunError`, exit 2: the input, not the system)."""
+    longest = max((len(os.fsencode(p)) for p in Path(out).parts), default=0)
+    if longest > NAME_MAX:
+        raise RunError(f"--out: expected folder names of at most {NAME_MAX} bytes each (the "
+                       f"filesystem's limit), got one of {longest} bytes")
+
+
 def _mkdir(out: Path) -> None:
+    """Create ``out``; a name the filesystem refuses as too long, or a symbolic link that
+    points nowhere, is the input's fault (a :class:`RunError`, exit 2), anything else the
+    system's (a :class:`StorageError`, exit 3)."""
+    if out.is_symlink() and not out.exists():
+        raise RunError(f"--out: {out} is a symbolic link to {os.readlink(out)}, which does not "
+                       "exist: remove the link or choose another --out")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # the system (permissions, a full disk), not the input: exit 3
+        if exc.errno == errno.ENAMETOOLONG:
+            check_out_name(out)
         raise StorageError(f"cannot create the run directory {out}: {exc.strerror}",
                            exc.errno) from None
 
@@ -211,6 +231,8 @@ def claim(out: Path | None, name: str, overwrite: bool = False) -> Target:
     StorageError
         When the folder cannot be created.
     """
+    if out is not None:
+        check_out_name(out)
     if out is None:
         out = fresh_run_dir(name)
     if overwrite and out.is_symlink():
@@ -311,19 +333,36 @@ def check_trace_size(cfg: Config, out: Path | None, force: bool = False) -> int:
     Raises
     ------
     ConfigError
-        When the trace would exceed the cap or the free space.
+        When the trace would exceed the cap or the whole filesystem (the configuration asks
+        for too much).
+    StorageError
+        When it would fit the filesystem but not its free space (the disk is full: the
+        system's state, exit 3), or the filesystem holds no files at all (``/proc``).
     """
     size = cfg.trace_bytes()
+    if out is not None:
+        check_out_name(out)
     if force:
         return size
     where = Path(out) if out is not None else Path("runs")
     where = where.absolute()
     while not where.exists() and where != where.parent:
         where = where.parent
-    free = shutil.disk_usage(where).free
-    for limit, what in ((MAX_TRACE_BYTES, f"the cap of {MAX_TRACE_BYTES / 1e9:g} GB"),
-                        (free, f"the free disk at {where} ({free / 1e9:.3g} GB)")):
-        if size > limit:
-            raise ConfigError(TRACE_KEYS, f"a trace within {what}, or --force",
-                              f"an estimated trace of {size / 1e9:.3g} GB")
-    return size
+    usage = shutil.disk_usage(where)
+    free = usage.free
+    if size > MAX_TRACE_BYTES:
+        raise ConfigError(TRACE_KEYS, f"a trace within the cap of {MAX_TRACE_BYTES / 1e9:g} GB, "
+                          "or --force", f"an estimated trace of {size / 1e9:.3g} GB")
+    if size <= free:
+        return size
+    if usage.total == 0:
+        raise StorageError(f"--out: the filesystem at {where} holds no files (0 bytes in all: "
+                           "a pseudo filesystem such as /proc?): choose another --out",
+                           errno.ENOSPC)
+    if size > usage.total:
+        raise ConfigError(TRACE_KEYS, f"a trace within the whole filesystem at {where} "
+                          f"({usage.total / 1e9:.3g} GB), or --force",
+                          f"an estimated trace of {size / 1e9:.3g} GB")
+    raise StorageError(f"No space left for the run at {where}: {free / 1e9:.3g} GB free, the "
+                       f"estimated trace is {size / 1e9:.3g} GB (free some space, choose "
+                       "another --out, or --force)", errno.ENOSPC)

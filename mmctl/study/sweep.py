@@ -30,6 +30,7 @@ from typing import Any
 
 from mmctl._io import write_json, write_text
 from mmctl.errors import Interrupted, RunError, one_line
+from mmctl.runs.directory import check_out_name
 from mmctl.runs.provenance import static_provenance
 from mmctl.study.executors import DaskExecutor, Executor, LocalExecutor
 from mmctl.study.resume import needs_run, resumed_spec, run_state, verify_run
@@ -280,6 +281,7 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
         When summary.csv could not be written (the runs are on disk).
     """
     out = Path(out)
+    check_out_name(out)  # a name too long is the input's fault (exit 2), not the system's
     sweep_file = out / "sweep.yaml"
     if out.exists() and not out.is_dir():
         raise RunError(f"{out} exists and is not a folder: choose another --out")
