@@ -14,7 +14,7 @@ import pytest
 from mmctl import plots
 from mmctl.config import MAX_HORIZON, TRACE_KEYS, load
 from mmctl.config import resolved as config_mod  # where Config checks the caps
-from mmctl.errors import ConfigError
+from mmctl.errors import ConfigError, StorageError
 from mmctl.runs.directory import check_trace_size
 from mmctl.trace import read_trace
 
@@ -114,9 +114,14 @@ def test_a_trace_beyond_the_free_disk_is_refused(tmp_path, monkeypatch):
 
     cfg = load(PAPER)
     monkeypatch.setattr(shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(10**9, 10**9 - 10**5, 10**5))
-    with pytest.raises(ConfigError, match="free disk"):
+    # it would fit the filesystem, not its free space: the disk is full, the system's state
+    # (a StorageError, exit 3: issue 20 item 15); beyond the whole filesystem it is the config's
+    with pytest.raises(StorageError, match="No space left for the run"):
         check_trace_size(cfg, tmp_path / "new" / "run")
     check_trace_size(cfg, tmp_path / "new" / "run", force=True)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(10**5, 0, 10**5))
+    with pytest.raises(ConfigError, match="within the whole filesystem"):
+        check_trace_size(cfg, tmp_path / "new" / "run")
 
 
 def test_np_is_capped():
