@@ -94,7 +94,13 @@ def sweep(
         grid = add_seeds(grid, seed_list)
     if not grid and random is None:
         raise ConfigError("-p", "at least one -p KEY=V1,V2, --seeds or a --sweep-file", None)
-    spec = build_sweep(base, grid, random)
+    source = " and ".join(w for w, given in (("-p", param), ("--sweep-file", sweep_file))
+                          if given) or "--seeds"
+    spec = build_sweep(base, grid, random, source)
+    if spec.repeated:
+        typer.echo(f"mmctl: note: {spec.repeated} random draw(s) repeat an earlier draw of the "
+                   "same grid point (choice/randint sample with replacement): each distinct "
+                   "config runs once (sweep.yaml repeated_draws)", err=True)
     if dry_run:
         for r in spec.runs:
             note = f"  [{r.error}]" if r.error else ""
@@ -127,6 +133,12 @@ def sweep(
     for r in bad[:10]:
         why = f" ({r['why'].replace(',', ', ')})" if r.get("why") else ""
         typer.echo(f"  {r['name']}: {r['status']}{why}")
+    system = [r for r in bad if "StorageError:" in r["status"]]
+    if system:  # a full disk, permissions: the system's fault, exit 3 (as run)
+        typer.echo(f"mmctl: system error: {len(system)} run(s) stopped on a storage error of "
+                   f"the system (a full disk, permissions; the first: {system[0]['name']}, as "
+                   "said above): --resume reruns them once it is solved", err=True)
+        raise typer.Exit(3)
     if bad:
         raise typer.Exit(1)
 
