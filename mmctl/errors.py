@@ -133,6 +133,27 @@ class Interrupted(Exception):  # noqa: N818 - it is the event, not an error
         self.note = ""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, as SIGINT raises :class:`KeyboardInterrupt`
+    (the console script installs it first thing: :mod:`mmctl._entry`): every place that
+    survives a Ctrl-C survives a SIGTERM the same way (``except Exception`` does not swallow
+    it), and the command ends with exit code 143 and a line saying what was interrupted.
+    ``signal`` is ``"SIGTERM"`` (:func:`signal_name`)."""
+
+    signal = "SIGTERM"
+
+
+def signal_name(exc: BaseException) -> str:
+    """The signal that ``exc`` stands for: ``SIGTERM`` (:class:`Terminated`, an
+    :class:`Interrupted` of SIGTERM) or ``SIGINT`` (KeyboardInterrupt, Interrupted)."""
+    return getattr(exc, "signal", None) or "SIGINT"
+
+
+def signal_exit(exc: BaseException) -> int:
+    """The exit code of a command stopped by ``exc``: 143 for SIGTERM, 130 for SIGINT."""
+    return 143 if signal_name(exc) == "SIGTERM" else 130
+
+
 def one_line(exc: BaseException) -> str:
     """An exception as ``Type: message`` on one line (its message may hold newlines).
 

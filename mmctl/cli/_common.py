@@ -18,8 +18,16 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
+from mmctl._entry import sigterm_raises
 from mmctl._version import __version__
-from mmctl.errors import ConfigError, MmctlError, quiet_h5py_unraisable
+from mmctl.errors import (
+    ConfigError,
+    Interrupted,
+    MmctlError,
+    quiet_h5py_unraisable,
+    signal_exit,
+    signal_name,
+)
 
 os.environ.setdefault("MPLBACKEND", "Agg")  # the CLI only saves figures, never shows them
 
@@ -46,8 +54,14 @@ F = TypeVar("F", bound=Callable[..., Any])
 def clean_errors(fn: F) -> F:
     """One line and an exit code for every error: 2 for the input (``mmctl: config error:
     ...``, ``trace error``, ``run error``, ...: the category says what failed), 3 for the system
-    (disk full, I/O, permissions); a closed pipe (``mmctl info ... | head -1``) ends quietly
-    with 0, as Unix tools do.
+    (disk full, I/O, permissions), 130/143 and a line (:func:`stopped_line`) for SIGINT/SIGTERM
+    where the command does not handle them itself (SIGTERM raises inside a command:
+    :func:`mmctl._entry.sigterm_raises`).
+
+    While the command runs, standard output and standard error are guarded
+    (:class:`GuardedStream`): a reader that went away (``mmctl sweep ... | head -1``) or a full
+    device (``2>/dev/full``) stops only the printing, never the work, and the exit code is the
+    work's (a sweep with a failed run still exits 1).
 
     Parameters
     ----------
@@ -62,22 +76,106 @@ def clean_errors(fn: F) -> F:
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except BrokenPipeError:
-            _quiet_pipe()
-        except MmctlError as exc:
-            _fail(f"mmctl: {exc.category}: {exc}", 2)
-        except OSError as exc:  # the system, not the input: disk full, permissions, ...
-            _fail(f"mmctl: system error: {exc}", 3)
+        _PHASE.clear()
+        with guarded_output():
+            try:
+                with sigterm_raises():
+                    return fn(*args, **kwargs)
+            except BrokenPipeError:  # a write outside the guarded streams (a library's own)
+                _quiet_pipe()
+            except MmctlError as exc:
+                _fail(f"mmctl: {exc.category}: {exc}", 2)
+            except (KeyboardInterrupt, Interrupted) as exc:  # not handled by the command itself
+                _fail(stopped_line(exc), signal_exit(exc))
+            except OSError as exc:  # the system, not the input: disk full, permissions, ...
+                _fail(f"mmctl: system error: {exc}", 3)
 
     return wrapper  # type: ignore[return-value]
+
+
+#: the phase of a run before anything is written, for :func:`phase`
+STARTING = ("while starting (imports, reading and checking the configuration): nothing was "
+            "written")
+_PHASE: list[str] = []  # what the command is doing now (phase), for stopped_line
+
+
+def phase(text: str) -> None:
+    """Say what the command is doing now, and what it has kept: the line of a SIGINT or SIGTERM
+    that ends it there (:func:`stopped_line`). ``text`` follows "stopped by SIGTERM"."""
+    _PHASE[:] = [text]
+
+
+def stopped_line(exc: BaseException) -> str:
+    """``mmctl: stopped by SIGTERM`` and what the command was doing (:func:`phase`)."""
+    note = getattr(exc, "note", "") or (_PHASE[0] if _PHASE else "")
+    return f"mmctl: stopped by {signal_name(exc)}" + (f" {note}" if note else "")
+
+
+class GuardedStream:
+    """A standard stream whose reader may go away: a write or a flush that fails (EPIPE: the
+    reader of a pipe closed it; ENOSPC: ``/dev/full``; EIO: a closed terminal) points the file
+    descriptor at ``/dev/null`` and drops this and every later write, so that the command goes
+    on and Python's flush at exit stays quiet. Everything else is the wrapped stream's.
+
+    Parameters
+    ----------
+    stream : text stream
+        ``sys.stdout`` or ``sys.stderr``.
+    """
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.lost: str | None = None  # why the output is dropped (the first failure)
+
+    def write(self, text: str) -> int:
+        if not isinstance(text, str):  # a text stream (click tells text from binary this way)
+            raise TypeError(f"write() argument must be str, not {type(text).__name__}")
+        if self.lost is None:
+            try:
+                self._stream.write(text)
+            except OSError as exc:
+                self._lose(exc)
+        return len(text)
+
+    def flush(self) -> None:
+        if self.lost is None:
+            try:
+                self._stream.flush()
+            except OSError as exc:
+                self._lose(exc)
+
+    def _lose(self, exc: OSError) -> None:
+        self.lost = exc.strerror or type(exc).__name__
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+            os.close(devnull)
+        with contextlib.suppress(OSError, ValueError):
+            self._stream.flush()  # what was buffered goes to /dev/null now
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+@contextlib.contextmanager
+def guarded_output():
+    """``sys.stdout`` and ``sys.stderr`` as :class:`GuardedStream` for the ``with`` block (the
+    previous streams come back at its end; nested blocks keep the outer guard)."""
+    saved = sys.stdout, sys.stderr
+    if not isinstance(sys.stdout, GuardedStream):
+        sys.stdout = GuardedStream(sys.stdout)
+    if not isinstance(sys.stderr, GuardedStream):
+        sys.stderr = GuardedStream(sys.stderr)
+    try:
+        yield
+    finally:
+        sys.stdout, sys.stderr = saved
 
 
 def _fail(line: str, code: int) -> None:
     try:
         typer.echo(line, err=True)
-    except BrokenPipeError:
+    except OSError:
         pass
     trace = sys.modules.get("mmctl.trace")  # never imported here: it loads h5py
     if trace is not None and getattr(trace, "UNCLEAN", None):
@@ -181,13 +279,15 @@ def require_out_for_several(paths: Sequence[Path], out: Path | None, what: str) 
 
 
 def main() -> None:
-    """Console-script entry point (``mmctl``, ``python -m mmctl``)."""
+    """The command-line interface (the console script enters through :mod:`mmctl._entry`,
+    which catches SIGTERM first)."""
     quiet_h5py_unraisable()  # h5py's errors while collecting a full disk's objects
     try:
         app()
-    except KeyboardInterrupt:
-        typer.echo("mmctl: interrupted", err=True)
-        sys.exit(130)
+    except KeyboardInterrupt as exc:  # outside a command (typer's own parsing)
+        with contextlib.suppress(OSError):
+            typer.echo(stopped_line(exc), err=True)
+        sys.exit(signal_exit(exc))
     except BrokenPipeError:
         with contextlib.suppress(OSError, ValueError):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

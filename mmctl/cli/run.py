@@ -18,9 +18,9 @@ import numpy as np
 import typer
 
 import mmctl
-from mmctl.cli._common import ConfigArg, SetOpt, clean_errors
+from mmctl.cli._common import STARTING, ConfigArg, SetOpt, clean_errors, phase
 from mmctl.core.modes import format_eigenvalue
-from mmctl.errors import ConfigError, Interrupted
+from mmctl.errors import ConfigError, Interrupted, signal_exit, signal_name
 from mmctl.runs.metrics import RUN_METRICS
 
 
@@ -49,6 +49,7 @@ def run(
     permissions), 130/143 when interrupted by SIGINT/SIGTERM (the partial trace is kept as
     traces.h5.partial, marked incomplete).
     """
+    phase(STARTING)  # a signal before the run itself: nothing was written
     # lazy: the API and the configuration layer load pydantic, yaml and the numerics
     from mmctl.api import run as do_run  # the API's run: the CLI is a thin layer over it
     from mmctl.config import load
@@ -70,9 +71,8 @@ def run(
     try:
         outcome = do_run(cfg, out, plots=not no_plots, overwrite=overwrite, force=force)
     except (KeyboardInterrupt, Interrupted) as exc:
-        reason = exc.signal if isinstance(exc, Interrupted) else "SIGINT"
-        typer.echo(f"mmctl: stopped by {reason}: {_kept(exc)}", err=True)
-        raise typer.Exit(143 if reason == "SIGTERM" else 130) from None
+        typer.echo(f"mmctl: stopped by {signal_name(exc)}: {_kept(exc)}", err=True)
+        raise typer.Exit(signal_exit(exc)) from None
     s = outcome.summary
     counts = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items())
     typer.echo(f"run written to {outcome.out}: {s['status']}")

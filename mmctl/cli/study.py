@@ -9,7 +9,7 @@ of summary.csv). Those are imported inside the commands: they load pydantic and 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 
@@ -20,11 +20,18 @@ from mmctl.cli._common import (
     SetOpt,
     clean_errors,
     csv_list,
+    phase,
     refuse_with,
     require_out_for_several,
 )
 from mmctl.core.controllers import CONTROLLERS
-from mmctl.errors import ConfigError, Interrupted
+from mmctl.errors import ConfigError, Interrupted, signal_exit, signal_name
+
+WorkerTimeoutOpt = Annotated[float, typer.Option(
+    "--worker-timeout", min=1.0, help="Seconds without a heartbeat from a busy local worker "
+    "(stopped by SIGSTOP, or hung) after which it is killed and its run fails as 'worker timed "
+    "out'; the other runs go on.")]
+WORKER_TIMEOUT = 120.0  # the default of --worker-timeout (mmctl.study.executors.WORKER_TIMEOUT)
 
 
 @clean_errors
@@ -50,6 +57,7 @@ def sweep(
     seeds: Annotated[str | None, typer.Option("--seeds", help="An ensemble: K runs (seeds "
                      "0..K-1) or A:B (seeds A..B-1) of the config key seed, crossed with the "
                      "-p grid.")] = None,
+    worker_timeout: WorkerTimeoutOpt = WORKER_TIMEOUT,
 ) -> None:
     """Run a parameter study: the grid product of the -p lists (and/or a sweep file), times
     --seeds.
@@ -58,6 +66,7 @@ def sweep(
     (docs/status.md); 2 for bad input. --seeds on a config without a random element warns
     (its runs are identical).
     """
+    phase(BUILDING)  # a signal from here to the first run: nothing was written
     # lazy: the configuration layer and the sweep grammar load pydantic and yaml
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.study.grammar import (
@@ -112,12 +121,10 @@ def sweep(
     try:
         res = run_sweep(spec, out, str(config), workers=workers, executor=executor,
                         scheduler=scheduler, resume=resume, fail_fast=fail_fast,
-                        retry_failed=retry_failed, plots=not no_plots)
-    except Interrupted as exc:
-        reason = str(exc)
-        typer.echo(f"mmctl: sweep stopped by {reason}: summary.csv in {out} says what is on disk; "
-                   "complete it with --resume", err=True)
-        raise typer.Exit(143 if reason == "SIGTERM" else 130) from None
+                        retry_failed=retry_failed, plots=not no_plots,
+                        worker_timeout=worker_timeout)
+    except (Interrupted, KeyboardInterrupt) as exc:
+        _stopped(exc, out)
     for name, why in res.damaged:
         typer.echo(f"mmctl: note: {name} was damaged ({why}): rerun", err=True)
     bad = [r for r in res.rows if r["status"] != "ok"]
@@ -129,6 +136,25 @@ def sweep(
         typer.echo(f"  {r['name']}: {r['status']}{why}")
     if bad:
         raise typer.Exit(1)
+
+
+BUILDING = ("while the sweep was built (imports, the configuration, every run's resolved config): "
+            "nothing was written")
+
+
+def _stopped(exc: BaseException, out: Path) -> NoReturn:
+    """The line of a sweep (or a comparison) that SIGINT or SIGTERM stopped, and its exit code:
+    between runs (:class:`~mmctl.errors.Interrupted`: summary.csv says what is on disk), or
+    while the sweep was set up (its folder checked, its workers started)."""
+    if isinstance(exc, Interrupted):
+        what = f": summary.csv in {out} says what is on disk; complete it with --resume"
+    elif (out / "sweep.yaml").is_file():
+        what = (f" while the sweep was set up: sweep.yaml in {out} records it; complete it with "
+                "--resume")
+    else:
+        what = " while the sweep was set up (its folder checked, its workers started): nothing was written"
+    typer.echo(f"mmctl: sweep stopped by {signal_name(exc)}{what}", err=True)
+    raise typer.Exit(signal_exit(exc)) from None
 
 
 def _warn_without_random_element(base_cfg, grid: dict, random: dict | None, k: int) -> None:
@@ -164,6 +190,7 @@ def compare(
     run_figures: Annotated[bool, typer.Option("--run-figures", help="Also draw Fig. 1-4 of "
                            "every run.")] = False,
     format_: Annotated[str, typer.Option("--format", help="png,pdf,svg")] = "png",
+    worker_timeout: WorkerTimeoutOpt = WORKER_TIMEOUT,
 ) -> None:
     """Run several controllers on the same plant, disturbance and schedule; write overlay
     figures (compare_x, _u0, _u, _s, _J, and _h, _q for the nonlinear plant) and a metrics
@@ -171,6 +198,7 @@ def compare(
 
     Exit code 0 when every controller finished ok, 1 when one was degraded, diverged or failed.
     """
+    phase(BUILDING.replace("sweep", "comparison", 1))
     # lazy: the configuration layer and the studies load pydantic and yaml
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.study.compare import markdown_table, parse_kinds, run_compare
@@ -183,8 +211,12 @@ def compare(
         from mmctl.runs.directory import fresh_run_dir
 
         out = fresh_run_dir(f"compare-{cfg.name}")
-    res = run_compare(base, kinds, out, str(config), workers=workers, resume=resume,
-                      run_figures=run_figures, formats=formats)
+    try:
+        res = run_compare(base, kinds, out, str(config), workers=workers, resume=resume,
+                          run_figures=run_figures, formats=formats,
+                          worker_timeout=worker_timeout)
+    except (Interrupted, KeyboardInterrupt) as exc:
+        _stopped(exc, out)
     typer.echo(f"comparison written to {res.out}")
     typer.echo(markdown_table(res.rows), nl=False)
     for p in res.figures:

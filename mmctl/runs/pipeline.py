@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 from mmctl._io import strict, write_json
 from mmctl.config import Config, to_yaml
-from mmctl.errors import Interrupted, RunError, StorageError
+from mmctl.errors import Interrupted, RunError, StorageError, signal_name
 from mmctl.runs.directory import Target, check_trace_size, claim
 from mmctl.runs.provenance import provenance
 from mmctl.runs.summary import RunRecord, build_summary, stopped_summary
@@ -352,7 +352,7 @@ def _write_run_signals(designed: Execution, target: Target, config_yaml: str, pr
         try:
             _draw_figures(out)
         except (KeyboardInterrupt, Interrupted) as exc:  # the run itself is complete
-            sig = exc.signal if isinstance(exc, Interrupted) else "SIGINT"
+            sig = signal_name(exc)
             summary["plot_error"] = f"interrupted by {sig} while drawing the figures"
             warnings.append({"code": "no_figures", "message": f"no figures ({summary['plot_error']}"
                              "); redraw them with mmctl plot"})

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 from mmctl._version import __version__
 from mmctl.config import Config
 from mmctl.core.settings import sliding_loss_threshold
-from mmctl.errors import Interrupted
+from mmctl.errors import Interrupted, signal_name
 from mmctl.runs.metrics import RUN_METRICS, metric_values
 from mmctl.status import RunStatus, assess, status_reasons
 
@@ -141,7 +141,7 @@ def stopped_summary(cfg: Config, exc: BaseException, prov: dict) -> dict:
     """
     interrupted = isinstance(exc, (KeyboardInterrupt, Interrupted))
     status = RunStatus.INTERRUPTED if interrupted else RunStatus.FAILED
-    error = (exc.signal if isinstance(exc, Interrupted) else "SIGINT") if interrupted else \
+    error = signal_name(exc) if interrupted else \
         (str(exc) or type(exc).__name__)
     return {"name": cfg.name, "status": status.value, "error": error,
             "warnings": [{"code": "interrupted" if interrupted else "run_failed",

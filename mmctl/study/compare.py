@@ -29,6 +29,7 @@ from mmctl.config import CONTROLLER_KINDS, set_path, uses_ism, validate
 from mmctl.errors import ConfigError
 from mmctl.runs.metrics import RUN_METRICS
 from mmctl.status import has_results
+from mmctl.study.executors import WORKER_TIMEOUT
 from mmctl.study.spec import build_sweep
 from mmctl.study.sweep import run_sweep
 from mmctl.study.table import SAMPLE_STATUSES, write_csv
@@ -70,7 +71,7 @@ def parse_kinds(text: str) -> list[str]:
 
 def run_compare(base: dict, kinds: list[str], out: Path, config_path: str, *, workers: int = 1,
                 resume: bool = False, run_figures: bool = False, formats=("png",),
-                stream=None) -> CompareResult:
+                stream=None, worker_timeout: float = WORKER_TIMEOUT) -> CompareResult:
     """Run ``kinds`` on ``base`` into ``out`` (a sweep folder), then tabulate and overlay."""
     spec = build_sweep(base, {"controller.kind": list(kinds)}, None)  # validates every variant
     for r in spec.runs:  # every variant must be valid before anything runs: raise its error
@@ -79,7 +80,7 @@ def run_compare(base: dict, kinds: list[str], out: Path, config_path: str, *, wo
             set_path(raw, "controller.kind", r.overrides["controller.kind"])
             validate(raw)
     res = run_sweep(spec, out, config_path, workers=workers, resume=resume, plots=run_figures,
-                    stream=stream)
+                    stream=stream, worker_timeout=worker_timeout)
     rows = [table_row(r) for r in res.rows]
     write_tables(out, rows)
     figures = overlay_figures(out, res.rows, formats)

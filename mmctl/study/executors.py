@@ -14,6 +14,7 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -67,8 +68,26 @@ def _worker_init(parent: int) -> None:
         os._exit(1)
 
 
-def _worker_main(conn, parent: int, log_dir: str | None = None) -> None:
-    """A pool worker: runs one task at a time, received on ``conn``, and sends its result back.
+HEARTBEAT_EVERY = 1.0  # seconds between a worker's heartbeats
+WORKER_TIMEOUT = 120.0  # seconds without a heartbeat after which a busy worker is killed
+
+
+def _heartbeat(beat) -> None:
+    """Write the time (CLOCK_MONOTONIC, the same in every process) into ``beat`` every
+    :data:`HEARTBEAT_EVERY` seconds, from a daemon thread: it stops when the process is stopped
+    (SIGSTOP), or hangs in code that holds the interpreter (a C call that never returns)."""
+    def loop() -> None:
+        pause = threading.Event()
+        while True:
+            beat.value = time.monotonic()
+            pause.wait(HEARTBEAT_EVERY)
+
+    threading.Thread(target=loop, name="mmctl-heartbeat", daemon=True).start()
+
+
+def _worker_main(conn, parent: int, log_dir: str | None = None, beat=None) -> None:
+    """A pool worker: runs one task at a time, received on ``conn``, and sends its result back;
+    a thread beats into ``beat`` (:func:`_heartbeat`) while the process lives and runs.
 
     SIGINT and SIGTERM never raise here: outside a run they are only noted (the sweep
     process decides what stops), inside one ``rundir.graceful_stop`` turns them into a stop
@@ -82,6 +101,8 @@ def _worker_main(conn, parent: int, log_dir: str | None = None) -> None:
     signal.signal(signal.SIGTERM, note)
     _worker_init(parent)
     _redirect_stderr(log_dir)
+    if beat is not None:
+        _heartbeat(beat)
     while True:
         try:
             msg = conn.recv()
@@ -120,6 +141,7 @@ def _redirect_stderr(log_dir: str | None) -> None:
 class _Worker:
     proc: Any
     conn: Any
+    beat: Any = None  # the worker's last heartbeat (a shared double: time.monotonic())
     task: tuple | None = None  # (tag, fn, args) while busy
 
 
@@ -129,12 +151,26 @@ class LocalExecutor(Executor):
 
     Its own small pool rather than ``concurrent.futures``: a worker that dies (kill -9, a
     segfault) fails only the run it held, is replaced, and the queued runs go on; nothing waits
-    on a queue lock a dead process may hold, so the sweep always ends.
+    on a queue lock a dead process may hold, so the sweep always ends. A busy worker whose
+    heartbeat (:func:`_heartbeat`) is ``timeout`` seconds old (stopped by SIGSTOP, or hung) is
+    killed: its run fails as "worker timed out", and the queued runs go on.
+
+    Parameters
+    ----------
+    workers : int
+        The pool's size.
+    log_dir : Path, optional
+        Where each worker writes its stderr (``worker-<pid>.log``).
+    timeout : float
+        Seconds without a heartbeat after which a busy worker is killed
+        (:data:`WORKER_TIMEOUT` by default; ``sweep --worker-timeout``).
     """
 
     RELAY_EVERY = 0.5  # seconds between the signals relayed to busy workers after a stop
 
-    def __init__(self, workers: int, log_dir: Path | None = None) -> None:
+    def __init__(self, workers: int, log_dir: Path | None = None,
+                 timeout: float = WORKER_TIMEOUT) -> None:
+        self._timeout = timeout
         self._log_dir = None if log_dir is None else str(log_dir)
         self._ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
         self._size = workers
@@ -147,11 +183,12 @@ class LocalExecutor(Executor):
 
     def _start(self) -> _Worker:
         parent_conn, child_conn = self._ctx.Pipe()
-        proc = self._ctx.Process(target=_worker_main, args=(child_conn, os.getpid(), self._log_dir),
-                                 daemon=True)
+        beat = self._ctx.RawValue("d", time.monotonic())
+        proc = self._ctx.Process(target=_worker_main,
+                                 args=(child_conn, os.getpid(), self._log_dir, beat), daemon=True)
         proc.start()
         child_conn.close()
-        return _Worker(proc, parent_conn)
+        return _Worker(proc, parent_conn, beat)
 
     def submit(self, tag: Any, fn: Callable, *args: Any) -> None:
         self._queue.append((tag, fn, args))
@@ -200,6 +237,9 @@ class LocalExecutor(Executor):
             ready = set(wait(waitables, timeout=self.RELAY_EVERY))
             for w in list(self._busy):
                 if w.conn not in ready and w.proc.sentinel not in ready:
+                    silent = time.monotonic() - w.beat.value
+                    if silent > self._timeout:
+                        yield self._timed_out(w, silent)
                     continue
                 result = None
                 try:
@@ -219,6 +259,20 @@ class LocalExecutor(Executor):
                 yield tag, {"status": "failed", "error": f"worker died ({_exit_text(w.proc.exitcode)})",
                             "worker_died": True}
 
+    def _timed_out(self, w: _Worker, silent: float) -> tuple[Any, dict]:
+        """Kill a busy worker whose heartbeat stopped; its run's failed summary."""
+        why = _process_state(w.proc.pid)
+        with contextlib.suppress(OSError):
+            os.kill(w.proc.pid, signal.SIGKILL)  # a stopped process dies of SIGKILL too
+        w.proc.join(timeout=5)
+        self._busy.remove(w)
+        self._discard(w)
+        tag = w.task[0]
+        w.task = None
+        return tag, {"status": "failed", "worker_died": True,
+                     "error": f"worker timed out: no heartbeat for {silent:.0f} s (--worker-timeout "
+                              f"{self._timeout:g}; {why}); killed"}
+
     def shutdown(self, cancel: bool) -> None:
         for w in self._idle + self._busy:
             with contextlib.suppress(OSError, ValueError):
@@ -231,6 +285,16 @@ class LocalExecutor(Executor):
             with contextlib.suppress(OSError):
                 w.conn.close()
         self._idle, self._busy = [], []
+
+
+def _process_state(pid: int) -> str:
+    """Why a process may have stopped beating, from its state in /proc (Linux)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return "it hung"
+    return {"T": "it was stopped (SIGSTOP)", "t": "it was stopped by a debugger",
+            "D": "it waited on the disk", "Z": "it had died"}.get(state, "it hung")
 
 
 def _exit_text(code: int | None) -> str:

@@ -31,7 +31,7 @@ from typing import Any
 from mmctl._io import write_json, write_text
 from mmctl.errors import Interrupted, RunError, one_line
 from mmctl.runs.provenance import static_provenance
-from mmctl.study.executors import DaskExecutor, Executor, LocalExecutor
+from mmctl.study.executors import WORKER_TIMEOUT, DaskExecutor, Executor, LocalExecutor
 from mmctl.study.resume import needs_run, resumed_spec, run_state, verify_run
 from mmctl.study.spec import RunSpec, SweepSpec
 from mmctl.study.table import row_for, write_csv
@@ -212,27 +212,35 @@ class Reporter:
             self._progress.start()
 
     def update(self, r: RunSpec, row: dict) -> None:
+        """One run finished: a line (or the progress bar advanced). A stream that fails (its
+        reader went away, a full device) ends the progress, never the sweep."""
         self.done += 1
-        if self._progress is not None:
-            self._progress.advance(self._task)
-            if row["status"] != "ok":
-                self._progress.console.print(f"[red]{r.name}: {row['status']}[/red]")
+        if self.stream is None:
             return
-        elapsed = time.perf_counter() - self._t0
-        eta = elapsed / self.done * (self.total - self.done)
-        why = "" if row["status"] in ("ok", "not run") else f": {row['status'][:300]}"
-        print(f"[{self.done}/{self.total}] {row['status'].split(':')[0]} {r.name}{why} "
-              f"(elapsed {elapsed:.1f} s, eta {eta:.1f} s)", file=self.stream, flush=True)
+        try:
+            if self._progress is not None:
+                self._progress.advance(self._task)
+                if row["status"] != "ok":
+                    self._progress.console.print(f"[red]{r.name}: {row['status']}[/red]")
+                return
+            elapsed = time.perf_counter() - self._t0
+            eta = elapsed / self.done * (self.total - self.done)
+            why = "" if row["status"] in ("ok", "not run") else f": {row['status'][:300]}"
+            print(f"[{self.done}/{self.total}] {row['status'].split(':')[0]} {r.name}{why} "
+                  f"(elapsed {elapsed:.1f} s, eta {eta:.1f} s)", file=self.stream, flush=True)
+        except OSError:
+            self.stream = None
 
     def close(self) -> None:
         if self._progress is not None:
-            self._progress.stop()
+            with contextlib.suppress(OSError):
+                self._progress.stop()
 
 
 def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
               executor: str = "local", scheduler: str | None = None, resume: bool = False,
               fail_fast: bool = False, retry_failed: bool = False, plots: bool = True,
-              stream=None) -> SweepResult:
+              stream=None, worker_timeout: float = WORKER_TIMEOUT) -> SweepResult:
     """Run (or, with ``resume``, complete) a sweep in ``out``.
 
     The executor is started before any file of the sweep is written: a failed start (no dask,
@@ -264,6 +272,9 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
         Draw each run's figures.
     stream
         Where progress goes (standard error by default).
+    worker_timeout
+        Seconds without a heartbeat after which a local worker is killed and its run failed
+        ("worker timed out"; :data:`~mmctl.study.executors.WORKER_TIMEOUT` by default).
 
     Returns
     -------
@@ -317,7 +328,7 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
 
 
 def _start_executor(workers: int, executor: str, scheduler: str | None, out: Path,
-                    base: dict | None = None) -> Executor:
+                    base: dict | None = None, timeout: float = WORKER_TIMEOUT) -> Executor:
     """Started only when something is to run: a resume of a finished sweep needs no cluster.
     The local pool's workers are forked from this process after :func:`preload` (Linux)."""
     if executor == "dask":
@@ -325,7 +336,7 @@ def _start_executor(workers: int, executor: str, scheduler: str | None, out: Pat
     if base is not None and sys.platform.startswith("linux"):
         preload(base)
     try:
-        return LocalExecutor(workers, out / ".logs")
+        return LocalExecutor(workers, out / ".logs", timeout)
     except OSError as exc:
         raise RunError(f"cannot start the worker processes: {one_line(exc)}") from None
 
