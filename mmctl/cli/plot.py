@@ -107,8 +107,25 @@ def plot(
         raise ConfigError("--fig", f"figures {drawn} ({no[0].title}, needs a trace of "
                           f"{no[0].plants})", fig)
     dest = out or (path if path.is_dir() else path.parent)
+    run_dir = path if path.is_dir() else path.parent
     for p in save_figures(trace, dest, figs, formats):
         typer.echo(str(p))
+    if dest.resolve() == run_dir.resolve():
+        _tidy_run_dir(run_dir, complete=not fig and "png" in formats)
+
+
+def _tidy_run_dir(run_dir: Path, complete: bool) -> None:
+    """After figures were drawn into a run's own folder: remove the figure folders of dead
+    processes a killed run left (``.figures.partial-PID``), and, when every figure was drawn as
+    the run draws them (``complete``), clear the run's ``plot_error`` (summary.json)."""
+    from mmctl.runs.directory import remove_stale_partials  # lazy: pydantic (the config layer)
+    from mmctl.runs.pipeline import figures_drawn
+
+    for p in remove_stale_partials(run_dir):
+        typer.echo(f"mmctl: note: removed {p}, the figure folder of a killed run", err=True)
+    if complete and (run_dir / "traces.h5").is_file() and figures_drawn(run_dir):
+        typer.echo(f"mmctl: note: {run_dir / 'summary.json'}: plot_error cleared (every figure "
+                   "is drawn)", err=True)
 
 
 def _open_trace(path: Path) -> Trace:

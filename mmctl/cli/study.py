@@ -129,6 +129,7 @@ def sweep(
         typer.echo(f"mmctl: note: {name} was damaged ({why}): rerun", err=True)
     bad = [r for r in res.rows if r["status"] != "ok"]
     damaged = f"; {len(res.damaged)} damaged, rerun" if res.damaged else ""
+    damaged += f"; figures completed for {res.redrawn}" if res.redrawn else ""
     typer.echo(f"sweep written to {res.out}: {len(res.rows) - len(bad)} ok, {len(bad)} not ok "
                f"({res.ran} run now, {res.skipped} already done{damaged})")
     for r in bad[:10]:

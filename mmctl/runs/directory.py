@@ -280,12 +280,63 @@ def _lock_dir(path: Path) -> int | None:
 
 
 def _is_run_dir(path: Path) -> bool:
-    """Only what mmctl writes, and a summary or a trace (a lone config.yaml is the user's)."""
-    names = {p.name for p in path.iterdir()}
+    """Only what mmctl writes, and a summary or a trace (a lone config.yaml is the user's);
+    what mmctl wrote includes the figure folders of a killed run (:data:`PARTIAL_FIGURES`)."""
+    names = {p.name for p in path.iterdir() if not _partial_figures(p)}
     allowed = set(RUN_MARKERS) | figure_files()
     allowed |= {"summary.json.tmp"}
     evidence = {"summary.json", "traces.h5", "traces.h5.partial"}
     return bool(names & evidence) and names <= allowed
+
+
+#: the folder a run's figures were drawn into before they were moved in place (mmctl up to
+#: 0.x drew them in a helper process): ``RUN/.figures.partial-PID``; a SIGKILL left it behind
+PARTIAL_FIGURES = re.compile(r"\.figures\.partial-(\d+)")
+
+
+def _partial_figures(p: Path) -> int | None:
+    """The PID of a figure folder a killed run left (:data:`PARTIAL_FIGURES`: a real folder,
+    not a symbolic link), or None."""
+    m = PARTIAL_FIGURES.fullmatch(p.name)
+    if m is None or p.is_symlink() or not p.is_dir():
+        return None
+    return int(m.group(1))
+
+
+def remove_stale_partials(run_dir: Path) -> list[Path]:
+    """Remove the figure folders (:data:`PARTIAL_FIGURES`) of processes that are gone (a live
+    PID's folder is its own, still being drawn).
+
+    Parameters
+    ----------
+    run_dir
+        A run's folder.
+
+    Returns
+    -------
+    list of Path
+        The folders removed.
+    """
+    removed = []
+    for p in sorted(run_dir.iterdir()) if run_dir.is_dir() else []:
+        pid = _partial_figures(p)
+        if pid is None or _alive(pid):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except PermissionError:  # another user's live process
+        return True
+    except (ProcessLookupError, OverflowError, ValueError):  # gone (or no PID at all)
+        return False
+    return True
 
 
 def check_trace_size(cfg: Config, out: Path | None, force: bool = False) -> int:

@@ -389,10 +389,101 @@ def _draw_figures(out: Path) -> None:
     save_figures(read_trace(out / "traces.h5", lazy=True), out)
 
 
+def figures_incomplete(run_dir: Path, summary: dict) -> bool:
+    """Whether a complete run that drew (or was drawing) its figures lacks some: its
+    summary.json has a ``plot_error`` (a run writes one before it draws and clears it once its
+    figures are saved: a kill in between leaves it), or some of its PNG figures are there but
+    not every one that applies to its trace. A run made with ``--no-plots`` has neither.
+
+    Parameters
+    ----------
+    run_dir
+        A complete run's folder.
+    summary
+        Its summary.json.
+
+    Returns
+    -------
+    bool
+        True when :func:`complete_figures` has something to do.
+    """
+    if summary.get("plot_error"):
+        return True
+    from mmctl.plots import FIGURES  # matplotlib stays unloaded: the registry only
+
+    present = {name for name in FIGURES if (run_dir / f"{name}.png").is_file()}
+    if not present or present == set(FIGURES):
+        return False
+    from mmctl.trace import read_trace  # h5py
+
+    try:
+        trace = read_trace(run_dir / "traces.h5", lazy=True)
+    except Exception:  # an unreadable trace: --resume's verification says so, not this
+        return False
+    return any(spec.applies(trace) for name, spec in FIGURES.items() if name not in present)
+
+
+def complete_figures(run_dir: Path) -> dict:
+    """Draw every figure of a complete run again (a kill may have left one half written) and
+    clear its ``plot_error`` and ``no_figures`` warning in summary.json; stale figure folders of
+    dead processes go (:func:`~mmctl.runs.directory.remove_stale_partials`). What ``sweep
+    --resume`` does for a complete run whose figures are incomplete (:func:`figures_incomplete`).
+
+    Parameters
+    ----------
+    run_dir
+        A complete run's folder (the caller holds the run's lock, or the run is finished).
+
+    Returns
+    -------
+    dict
+        The run's summary as written now: without ``plot_error`` when the figures were drawn,
+        with the new error otherwise (never raised: the run itself stays complete).
+    """
+    from mmctl.runs.directory import remove_stale_partials
+
+    summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    remove_stale_partials(run_dir)
+    try:
+        _draw_figures(run_dir)
+    except Exception as exc:
+        error = f"{type(exc).__name__}: {exc}"
+        summary["plot_error"] = error
+        summary["warnings"] = [*_without_no_figures(summary),
+                               {"code": "no_figures", "message": f"no figures ({error}); redraw "
+                                "them with mmctl plot"}]
+    else:
+        summary.pop("plot_error", None)
+        summary["warnings"] = _without_no_figures(summary)
+    with contextlib.suppress(OSError):
+        write_json(run_dir / "summary.json", summary)
+    return summary
+
+
+def figures_drawn(run_dir: Path) -> bool:
+    """After ``mmctl plot RUN`` drew every figure of a run into its folder: clear the run's
+    ``plot_error`` and ``no_figures`` warning (summary.json). Whether it had one."""
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    if not isinstance(summary, dict) or "plot_error" not in summary:
+        return False
+    summary.pop("plot_error")
+    summary["warnings"] = _without_no_figures(summary)
+    write_json(run_dir / "summary.json", summary)
+    return True
+
+
+def _without_no_figures(summary: dict) -> list:
+    return [w for w in summary.get("warnings") or []
+            if not (isinstance(w, dict) and w.get("code") == "no_figures")]
+
+
 def _as_interrupt(exc: BaseException, writer) -> BaseException:
-    """A KeyboardInterrupt as the Interrupted("SIGINT") it is, with the trace it left."""
-    if isinstance(exc, KeyboardInterrupt):
-        exc = Interrupted("SIGINT")
+    """A KeyboardInterrupt as the Interrupted("SIGINT") (or "SIGTERM") it is, with the trace it left."""
+    if isinstance(exc, KeyboardInterrupt):  # SIGINT, or SIGTERM (errors.Terminated)
+        exc = Interrupted(signal_name(exc))
     if isinstance(exc, Interrupted) and writer is not None:
         exc.kept = writer.partial
     return exc

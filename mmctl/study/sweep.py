@@ -100,6 +100,23 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
             return _failed(out, one_line(exc), t0)
 
 
+def redraw_one(out: str, lock: str) -> dict:
+    """Complete the figures of a complete run (``--resume``; executed in a worker): every
+    figure drawn again and ``plot_error`` cleared (:func:`mmctl.runs.pipeline.complete_figures`).
+    Never raises: a failure is the run's new ``plot_error``; the run itself stays complete."""
+    from mmctl.runs.pipeline import complete_figures
+
+    out_p = Path(out)
+    with run_lock(Path(lock)):
+        state, summary = run_state(out_p)
+        if state != "complete":  # changed since the sweep looked: its row says what it is now
+            return summary or {"status": "interrupted", "error": "gone"}
+        try:
+            return complete_figures(out_p)
+        except Exception as exc:
+            return {**summary, "plot_error": one_line(exc)}
+
+
 _PROVENANCE: list[dict] = []  # the static provenance of this worker process (see below)
 
 
@@ -178,6 +195,7 @@ class SweepResult:
     ran: int
     skipped: int
     damaged: list[tuple[str, str]] = field(default_factory=list)  # (run name, why), rerun
+    redrawn: int = 0  # complete runs whose missing figures --resume drew
 
     @property
     def all_ok(self) -> bool:
@@ -308,13 +326,15 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
             if not got:
                 raise RunError(f"another mmctl sweep is running in {out}")
             plan = [needs_run(r, out, retry_failed) for r in spec.runs]
-            ex = _start_executor(workers, executor, scheduler, out, spec.base) \
-                if any(p[0] for p in plan) else None
+            redraw = [r for r, (needed, _, summary) in zip(spec.runs, plan, strict=True)
+                      if plots and not needed and _lacks_figures(out / r.dirname, summary)]
+            ex = _start_executor(workers, executor, scheduler, out, spec.base, worker_timeout) \
+                if any(p[0] for p in plan) or redraw else None
             created = []  # the sweep's folder is in use from here on
             try:
                 write_text(sweep_file, spec.to_yaml(config_path))
                 return _execute(spec, out, ex, plan, fail_fast=fail_fast, plots=plots,
-                                stream=stream)
+                                stream=stream, redraw=redraw)
             finally:
                 if ex is not None:
                     ex.shutdown(cancel=True)
@@ -349,10 +369,21 @@ def _disk_row(spec: SweepSpec, r: RunSpec, out: Path) -> dict:
     return row_for(spec, r, summary if state in ("complete", "failed") else None)
 
 
+def _lacks_figures(run_dir: Path, summary: dict | None) -> bool:
+    """A run ``--resume`` keeps, complete, whose figures are incomplete
+    (:func:`mmctl.runs.pipeline.figures_incomplete`)."""
+    from mmctl.runs.pipeline import figures_incomplete
+    from mmctl.status import FINISHED
+
+    return summary is not None and summary.get("status") in FINISHED and \
+        figures_incomplete(run_dir, summary)
+
+
 def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple], *,
-             fail_fast: bool, plots: bool, stream) -> SweepResult:
+             fail_fast: bool, plots: bool, stream, redraw: list[RunSpec] = ()) -> SweepResult:
     """Clear the runs of ``plan`` to rerun, run them on ``ex`` and keep summary.csv up to date
-    (at most every :data:`FLUSH_EVERY` seconds, and once at the end)."""
+    (at most every :data:`FLUSH_EVERY` seconds, and once at the end); complete the figures of
+    the kept runs of ``redraw`` (:func:`redraw_one`)."""
     rows: dict[int, dict] = {}
     todo: list[RunSpec] = []
     damaged: list[tuple[str, str]] = []
@@ -381,11 +412,11 @@ def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple],
             unwritten.clear()
         flushed[0] = time.monotonic()
 
-    def result(ran: int) -> SweepResult:
+    def result(ran: int, redrawn: int = 0) -> SweepResult:
         if unwritten:
             raise OSError(f"summary.csv could not be written ({unwritten[0]}); the runs are on "
                           "disk: --resume writes it")
-        return SweepResult(out, [rows[i] for i in sorted(rows)], ran, skipped, damaged)
+        return SweepResult(out, [rows[i] for i in sorted(rows)], ran, skipped, damaged, redrawn)
 
     for r in list(todo):
         # clear what a killed sweep left half-written (or what failed verification), after
@@ -405,9 +436,9 @@ def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple],
                 else:
                     shutil.rmtree(d)
     flush()
-    if not todo or ex is None:
+    if not (todo or redraw) or ex is None:
         return result(0)
-    reporter = Reporter(len(todo), stream)
+    reporter = Reporter(len(todo) + len(redraw), stream)
     stopped: list[str] = []
     previous: dict = {}
 
@@ -420,18 +451,26 @@ def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple],
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
-    ran = 0
-    by_index = {r.index: r for r in todo}
+    ran = redrawn = 0
+    by_index = {r.index: r for r in [*todo, *redraw]}
+    redrawing = {r.index for r in redraw}
     try:
         for r in todo:
             ex.submit(r.index, run_one, spec.base, r.overrides, str(out / r.dirname),
                       str(out / ".locks" / f"{r.dirname}.lock"), plots)
+        for r in redraw:
+            ex.submit(r.index, redraw_one, str(out / r.dirname),
+                      str(out / ".locks" / f"{r.dirname}.lock"))
         for idx, summary in ex.as_completed():
             r = by_index[idx]
             if summary.pop("worker_died", False):
-                summary = _record_dead_worker(out, r, summary)
+                summary = _record_dead_worker(out, r, summary) if idx not in redrawing else \
+                    (run_state(out / r.dirname)[1] or summary)
             rows[idx] = row_for(spec, r, summary)
-            ran += summary.get("status") != "interrupted"
+            if idx in redrawing:
+                redrawn += not summary.get("plot_error")
+            else:
+                ran += summary.get("status") != "interrupted"
             flush(soon=True)
             reporter.update(r, rows[idx])
             if fail_fast and rows[idx]["status"] != "ok" and not stopped:
@@ -444,14 +483,14 @@ def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple],
             signal.signal(sig, h)
     if stopped:
         # summary.csv from what is on disk (a failure the disk could not record stays)
-        for r in todo:
+        for r in [*todo, *redraw]:
             row = _disk_row(spec, r, out)
             if row["status"] != "not run" or not rows[r.index]["status"].startswith("failed"):
                 rows[r.index] = row
         flush()
         if stopped[0]:
             raise Interrupted(stopped[0])
-    return result(ran)
+    return result(ran, redrawn)
 
 
 def _record_dead_worker(out: Path, r: RunSpec, summary: dict) -> dict:
