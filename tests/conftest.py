@@ -152,3 +152,32 @@ def simulate(raw: dict):
     exp = build(validate(raw))
     rec = MemoryRecorder()
     return exp, rec, exp.run(rec)
+
+
+@pytest.fixture(scope="session")
+def tiny_sweep(tmp_path_factory) -> Path:
+    """A finished sweep of TINY over mpc.Np = 4, 5 (no figures), made once per session by the
+    real CLI; tests copy it (:func:`sweep_copy`) before planting files in it."""
+    import yaml
+    from typer.testing import CliRunner
+
+    from mmctl.cli import app
+
+    where = tmp_path_factory.mktemp("tiny_sweep")
+    cfg = where / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(TINY))
+    out = where / "S"
+    res = CliRunner().invoke(app, ["sweep", str(cfg), "-p", "mpc.Np=4,5", "--no-plots",
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+@pytest.fixture
+def sweep_copy(tiny_sweep, tmp_path) -> Path:
+    """A private copy of :func:`tiny_sweep` (``tmp_path/S``); its base config is
+    ``tmp_path/tiny.yaml``."""
+    import shutil
+
+    shutil.copy(tiny_sweep.parent / "tiny.yaml", tmp_path / "tiny.yaml")
+    return Path(shutil.copytree(tiny_sweep, tmp_path / "S", symlinks=True))

@@ -69,9 +69,18 @@ def clean_errors(fn: F) -> F:
         except MmctlError as exc:
             _fail(f"mmctl: {exc.category}: {exc}", 2)
         except OSError as exc:  # the system, not the input: disk full, permissions, ...
+            if _unsafe(exc):  # a link planted where mmctl writes, a FIFO where it reads
+                _fail(f"mmctl: unsafe file: {exc}", 2)
             _fail(f"mmctl: system error: {exc}", 3)
 
     return wrapper  # type: ignore[return-value]
+
+
+def _unsafe(exc: OSError) -> bool:
+    """Whether ``exc`` is :class:`mmctl._io.UnsafeFileError` but "unreadable" (the system's
+    refusal): a file of the input, not the system (mmctl._io loads numpy: not imported here)."""
+    io = sys.modules.get("mmctl._io")
+    return io is not None and isinstance(exc, io.UnsafeFileError) and exc.problem != "unreadable"
 
 
 def _fail(line: str, code: int) -> None:

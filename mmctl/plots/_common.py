@@ -123,9 +123,23 @@ def release(fig: Figure) -> None:
 
 
 def savefig(fig: Figure, p: Path, fmt: str) -> None:
-    """Save ``fig`` as ``p`` in format ``fmt`` at :data:`DPI`."""
-    # fast zlib level for PNG: a quarter of the encoding time, files about 1.5 times larger
-    fig.savefig(p, dpi=DPI, **({"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}))
+    """Save ``fig`` as ``p`` in format ``fmt`` at :data:`DPI`, atomically
+    (:func:`mmctl._io.atomic_open`: a reader finds the old figure or the new one, and a
+    symbolic link planted at ``p`` or at a temporary name is never written through).
+
+    Raises
+    ------
+    mmctl._io.UnsafeFileError
+        When ``p`` is a symbolic link.
+    OSError
+        When the file cannot be written (no temporary is left behind).
+    """
+    from mmctl._io import atomic_open
+
+    with atomic_open(p, "wb") as fh:
+        # fast zlib level for PNG: a quarter of the encoding time, files about 1.5 times larger
+        fig.savefig(fh, format=fmt, dpi=DPI,
+                    **({"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}))
 
 
 def save(fig: Figure, path: str | Path, formats: Sequence[str] = ("png",)) -> list[Path]:

@@ -22,6 +22,7 @@ resampled runs of a group; the quantiles are numpy's default (linear) method ove
 
 from __future__ import annotations
 
+import sys
 import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from mmctl._io import check_regular
 from mmctl.errors import ConfigError, TraceError
 from mmctl.status import has_results
 from mmctl.study.stats import QUANTILES, check_by, group_rows, swept_keys
@@ -124,6 +126,25 @@ def resample(blocks: Iterable[dict[str, np.ndarray]], grid: np.ndarray) -> RunOn
     return RunOnGrid(hold_x.out[:, 0], hold_u0.out, s)
 
 
+def run_folder(sweep_dir: Path, cell: str, roots: Sequence[Path] | None = None) -> Path | None:
+    """The run folder summary.csv's ``dir`` cell names, if it is one inside the sweep folder:
+    a relative path without ``..`` that resolves (symbolic links followed) to a folder
+    strictly inside ``sweep_dir``. With ``roots`` (merged sweep folders, whose cells
+    :func:`mmctl.study.table.load_sweeps` made absolute) an absolute path without ``..``
+    inside one of them. None for any other cell: its run is not read (a hostile summary.csv
+    cannot make mmctl read files elsewhere)."""
+    p = Path(cell)
+    if not cell or ".." in p.parts or (p.is_absolute() and roots is None):
+        return None
+    path = sweep_dir / p
+    real = path.resolve()
+    for root in roots if roots is not None else [sweep_dir]:
+        r = Path(root).resolve()
+        if real != r and real.is_relative_to(r):
+            return path
+    return None
+
+
 def iter_blocks(path: str | Path, keys: Sequence[str] = KEYS,
                 rows: int = BLOCK_ROWS) -> Iterator[dict[str, np.ndarray]]:
     """The fine-step signals ``keys`` of a trace file in aligned blocks of at most ``rows``
@@ -138,7 +159,9 @@ def iter_blocks(path: str | Path, keys: Sequence[str] = KEYS,
 def trace_info(path: str | Path) -> dict:
     """(without reading the signals) ``span`` (first, last recorded time, or None when empty),
     ``m`` (inputs), and the root attributes an ensemble figure shows (``u0_lower``,
-    ``u0_upper``, ``state_unit``, ``input_unit``)."""
+    ``u0_upper``, ``state_unit``, ``input_unit``). A path that is not a regular file (a FIFO
+    would block h5py) raises :class:`mmctl._io.UnsafeFileError` (an OSError)."""
+    check_regular(path, sys.maxsize)  # a trace of any size is read in blocks
     with h5py.File(path, "r") as f:
         for k in KEYS:
             if k not in f:
@@ -226,7 +249,8 @@ class Ensemble:
 
 
 def read_ensemble(sweep_dir: str | Path, rows: Sequence[dict], by: Sequence[str] | str | None = None,
-                  points: int = GRID_POINTS, block_rows: int = BLOCK_ROWS) -> Ensemble:
+                  points: int = GRID_POINTS, block_rows: int = BLOCK_ROWS,
+                  roots: Sequence[Path] | None = None) -> Ensemble:
     """The ensemble of a sweep folder from its summary.csv ``rows``.
 
     Parameters
@@ -241,6 +265,10 @@ def read_ensemble(sweep_dir: str | Path, rows: Sequence[dict], by: Sequence[str]
         Points of the common time grid (at least 2).
     block_rows
         Rows of a trace read at once (memory per trace).
+    roots
+        The sweep folders of merged ``rows`` (their ``dir`` cells absolute); None: ``rows``
+        are ``sweep_dir``'s own. A run whose ``dir`` is not a folder inside them
+        (:func:`run_folder`) is skipped, not read.
 
     Raises
     ------
@@ -257,10 +285,16 @@ def read_ensemble(sweep_dir: str | Path, rows: Sequence[dict], by: Sequence[str]
     keys = check_by(by, swept_keys(list(rows[0]) if rows else []))
     skipped: list[tuple[str, str]] = []
     info: dict[str, dict] = {}  # run dir -> trace_info
+    folders: dict[str, Path] = {}  # run dir -> its folder (checked: run_folder)
     for r in rows:
         if not has_results(r.get("status", "")):
             continue
-        path = sweep_dir / r.get("dir", "") / "traces.h5"
+        folder = run_folder(sweep_dir, r.get("dir", ""), roots)
+        if folder is None:
+            skipped.append((r.get("name", ""), f"its dir {r.get('dir', '')!r} is not a folder "
+                            "inside the sweep folder: not read"))
+            continue
+        path = folder / "traces.h5"
         try:
             i = trace_info(path)
         except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
@@ -271,6 +305,7 @@ def read_ensemble(sweep_dir: str | Path, rows: Sequence[dict], by: Sequence[str]
             skipped.append((r.get("name", ""), "an empty trace"))
             continue
         info[r["dir"]] = i
+        folders[r["dir"]] = folder
     if not info:
         raise TraceError(f"SWEEP: no run of {sweep_dir} has a readable trace to draw"
                          + (f" ({skipped[0][0]}: {skipped[0][1]})" if skipped else ""))
@@ -288,7 +323,7 @@ def read_ensemble(sweep_dir: str | Path, rows: Sequence[dict], by: Sequence[str]
 
     groups = []
     for g in group_rows([r for r in rows if r.get("dir") in info], keys):
-        runs = [resample(iter_blocks(sweep_dir / r["dir"] / "traces.h5", KEYS, block_rows), grid)
+        runs = [resample(iter_blocks(folders[r["dir"]] / "traces.h5", KEYS, block_rows), grid)
                 for r in g.rows]
         nx = np.stack([r.norm_x for r in runs])
         own = info[g.rows[0]["dir"]]

@@ -107,8 +107,9 @@ def _redirect_stderr(log_dir: str | None) -> None:
         return
     try:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
-        fd = os.open(Path(log_dir) / f"worker-{os.getpid()}.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND,
-                     0o644)
+        # O_NOFOLLOW: the name is guessable, a symbolic link planted there is not written through
+        fd = os.open(Path(log_dir) / f"worker-{os.getpid()}.log",
+                     os.O_WRONLY | os.O_CREAT | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0), 0o644)
     except OSError:
         fd = os.open(os.devnull, os.O_WRONLY)
     sys.stderr.flush()

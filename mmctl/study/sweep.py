@@ -15,11 +15,13 @@ Safety:
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
 import shutil
 import signal
+import stat
 import sys
 import threading
 import time
@@ -28,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mmctl._io import write_json, write_text
+from mmctl._io import UnsafeFileError, write_json, write_text
 from mmctl.errors import Interrupted, RunError, one_line
 from mmctl.runs.provenance import static_provenance
 from mmctl.study.executors import DaskExecutor, Executor, LocalExecutor
@@ -55,9 +57,25 @@ def run_lock(path: Path, blocking: bool = True) -> Iterator[bool]:
     ------
     bool
         Whether the lock is held (always True when ``blocking``).
+
+    Raises
+    ------
+    RunError
+        When ``path`` is a symbolic link (never followed: a dangling one would create its
+        target) or not a regular file.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) |
+                     getattr(os, "O_NONBLOCK", 0), 0o644)
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            raise
+        raise RunError(f"{path} is a symbolic link: mmctl does not follow links in its sweep "
+                       "folders; remove it") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise RunError(f"{path} is not a regular file: remove it")
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
@@ -360,6 +378,10 @@ def _execute(spec: SweepSpec, out: Path, ex: Executor | None, plan: list[tuple],
             return
         try:
             write_csv(out / "summary.csv", [rows[i] for i in sorted(rows)])
+        except UnsafeFileError as exc:  # a link planted at summary.csv: stop (the first flush
+            if exc.problem == "link":   # comes before any run)
+                raise
+            unwritten[:] = [one_line(exc)]
         except OSError as exc:  # a full disk: the rows stay in memory, the next flush retries
             unwritten[:] = [one_line(exc)]
         else:

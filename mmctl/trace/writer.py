@@ -107,10 +107,15 @@ class TraceWriter:
         self._f = None
         self._ensure_space(0)
         try:
-            self._f = h5py.File(self.partial, "w")
+            # "w-": created exclusively (O_CREAT | O_EXCL): a file or a symbolic link planted
+            # under this name is an error, never written through (the final name is reached by
+            # a rename, which replaces a link there instead of following it)
+            self._f = h5py.File(self.partial, "w-")
             self._create(root, vattrs, n=n, m=m, N=N, Np=Np, chunk=chunk, plant=plant)
         except Exception as exc:
-            err = self._fail(exc, "create")
+            in_way = self._f is None and (self.partial.is_symlink() or self.partial.exists())
+            err = self._fail(exc, "create", "; a file or symbolic link is in the way there (mmctl "
+                             "never writes through one): remove it" if in_way else "")
             self._abandon()
             raise err from None
 
