@@ -261,6 +261,18 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
     ConfigError
         A folder without a readable summary.csv, or a ``by`` key that is not swept.
     """
+    rows, _ = stats_tables(sweep_dir, by, write, out)
+    try:
+        import pandas as pd
+    except ImportError:
+        return rows
+    return pd.DataFrame(rows)
+
+
+def stats_tables(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
+                 write: bool = True, out: str | Path | None = None) -> tuple[list[dict], str]:
+    """:func:`stats` as (the rows of stats.csv, the text of stats.md): what ``mmctl summarize
+    --stats`` writes and prints (the text is not read back from the file)."""
     from mmctl._io import write_text
     from mmctl.study.stats import ensemble_stats, stats_markdown
     from mmctl.study.table import write_csv
@@ -268,25 +280,22 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
     several = isinstance(sweep_dir, (list, tuple)) and len(sweep_dir) > 1
     table, by = sweep_rows(sweep_dir, by)
     rows = ensemble_stats(table, by)
+    dest = Path(out) if out is not None else Path(
+        sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
+    what = ", ".join(Path(d).resolve().name for d in sweep_dir) if several else \
+        dest.resolve().name
+    markdown = stats_markdown(rows, f"Ensemble statistics of {what}")
     if write:
-        dest = Path(out) if out is not None else Path(
-            sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
         if several and out is None:
             from mmctl.errors import ConfigError
 
             raise ConfigError("--out", "an output folder for the statistics of several sweep "
                               "folders", None)
         dest.mkdir(parents=True, exist_ok=True)
-        what = ", ".join(Path(d).resolve().name for d in sweep_dir) if several else \
-            dest.resolve().name
         if rows:
             write_csv(dest / "stats.csv", rows)
-        write_text(dest / "stats.md", stats_markdown(rows, f"Ensemble statistics of {what}"))
-    try:
-        import pandas as pd
-    except ImportError:
-        return rows
-    return pd.DataFrame(rows)
+        write_text(dest / "stats.md", markdown)
+    return rows, markdown
 
 
 def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
@@ -299,8 +308,10 @@ def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str
     from mmctl.study.ensemble import read_ensemble
 
     rows, by = sweep_rows(sweep_dir, by)
+    several = isinstance(sweep_dir, (list, tuple)) and len(sweep_dir) > 1
     first = Path(sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
-    return read_ensemble(first, rows, by=by, points=points)
+    roots = [Path(d) for d in sweep_dir] if several else None  # merged: dir cells absolute
+    return read_ensemble(first, rows, by=by, points=points, roots=roots)
 
 
 def sweep_rows(sweep_dir: str | Path | list[str | Path],
@@ -341,7 +352,17 @@ def _base(config: ConfigSource) -> dict:
 
 def _csv(path: Path) -> pandas.DataFrame:
     """The table the command writes (summary.csv, compare.csv), read back with its types."""
+    import csv
+    import io
+
+    from mmctl.study.table import read_table
     from mmctl.trace import require_extra
 
     pd = require_extra("pandas", "a study's table as a pandas DataFrame")
-    return pd.read_csv(path)
+    # read as mmctl reads its tables (a regular file within a cap, cells unescaped), then
+    # typed by pandas
+    header, body = read_table(path, str(path), f"a {path.name} written by mmctl", None)
+    buf = io.StringIO(newline="")
+    csv.writer(buf).writerows([header, *body])
+    buf.seek(0)
+    return pd.read_csv(buf)

@@ -8,7 +8,6 @@ does not need.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
@@ -149,11 +148,14 @@ def _print_profile(s: dict, t_cmd: float) -> None:
 
 
 def _warn_provenance(run_dir: Path) -> None:
+    from mmctl.runs.directory import read_summary
     from mmctl.runs.provenance import provenance  # lazy: pydantic (through the config layer)
 
-    try:
-        old = json.loads((run_dir / "summary.json").read_text()).get("provenance") or {}
-    except (OSError, ValueError):
+    summary, _ = read_summary(run_dir)  # a small regular file, or nothing to compare
+    if summary is None:
+        return
+    old = summary.get("provenance") or {}
+    if not isinstance(old, dict):
         return
     now = provenance(old.get("seed"))
     diffs = [k for k in ("mmctl_version", "python", "packages") if old.get(k) != now.get(k)]

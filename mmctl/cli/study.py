@@ -217,8 +217,7 @@ def summarize(
     from rich.table import Table
 
     # lazy: the API loads pydantic and yaml
-    from mmctl.api import stats as ensemble_stats
-    from mmctl.api import sweep_rows
+    from mmctl.api import stats_tables, sweep_rows
     from mmctl.study.run_table import changed_columns, sort_rows, summary_columns
 
     if by is not None and not stats:
@@ -232,10 +231,11 @@ def summarize(
                      "--all": all_})
         require_out_for_several(sweep_dirs, out, "statistics")
         dest = out or sweep_dirs[0]
-        if not len(ensemble_stats(sweep_dirs, by=by, write=True, out=out)):
+        rows, markdown = stats_tables(sweep_dirs, by=by, write=True, out=out)
+        if not rows:
             typer.echo("no runs")
             return
-        typer.echo((dest / "stats.md").read_text(encoding="utf-8"), nl=False)
+        typer.echo(markdown, nl=False)
         typer.echo(str(dest / "stats.csv"))
         typer.echo(str(dest / "stats.md"))
         return

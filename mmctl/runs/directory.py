@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-from mmctl._io import is_temporary
+from mmctl._io import UnsafeFileError, is_temporary, read_bytes
 from mmctl.config import MAX_TRACE_BYTES, TRACE_KEYS, Config
 from mmctl.errors import ConfigError, RunError, StorageError
 from mmctl.plots import figure_files
@@ -78,6 +78,36 @@ def fresh_run_dir(name: str, root: Path = Path("runs")) -> Path:
 
 
 RUN_MARKERS = ("config.yaml", "summary.json", "traces.h5", "traces.h5.partial")
+MAX_SUMMARY_BYTES = 2**20  # a summary.json larger than this is not read (one is ~3 KB)
+
+
+def read_summary(run_dir: str | Path) -> tuple[dict | None, str]:
+    """A run's summary.json, read only when it is a regular file of at most
+    :data:`MAX_SUMMARY_BYTES` (a FIFO would block the reader, ``/dev/zero`` never ends).
+
+    Parameters
+    ----------
+    run_dir
+        The run's folder.
+
+    Returns
+    -------
+    tuple of (dict or None, str)
+        The mapping and ``""``, or None and why not in a few words (``no summary.json``,
+        ``summary.json is a FIFO``, ``summary.json does not parse``, ...).
+    """
+    try:
+        data = read_bytes(Path(run_dir) / "summary.json", MAX_SUMMARY_BYTES)
+    except UnsafeFileError as exc:
+        return None, "no summary.json" if exc.problem == "missing" else \
+            f"summary.json is {exc.reason}"
+    try:
+        s = json.loads(data)
+    except (ValueError, RecursionError):  # not UTF-8, not JSON, nested too deeply
+        return None, "summary.json does not parse"
+    if not isinstance(s, dict):
+        return None, "summary.json is not a mapping"
+    return s, ""
 
 
 def run_is_complete(run_dir: str | Path) -> bool:
@@ -103,11 +133,8 @@ def run_is_complete(run_dir: str | Path) -> bool:
     run_dir = Path(run_dir)
     if not (run_dir / "traces.h5").is_file():
         return False
-    try:
-        s = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(s, dict) and s.get("status") in FINISHED
+    s, _ = read_summary(run_dir)
+    return s is not None and s.get("status") in FINISHED
 
 
 @dataclass

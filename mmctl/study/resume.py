@@ -10,19 +10,21 @@ grows it (:func:`resumed_spec`).
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from mmctl.config import get_path, parse_yaml
+from mmctl._io import UnsafeFileError, read_bytes
+from mmctl.config import get_path, parse_yaml, read_text_file
+from mmctl.config.files import MAX_FILE_BYTES
 from mmctl.errors import MmctlError, RunError, one_line
+from mmctl.runs.directory import read_summary as summary_and_why
 from mmctl.runs.directory import run_is_complete
 from mmctl.runs.metrics import RUN_METRICS
 from mmctl.status import FINISHED
-from mmctl.study.grammar import format_value
+from mmctl.study.grammar import MAX_RUNS, format_value
 from mmctl.study.spec import RunSpec, SweepChangedError, SweepSpec, config_hash, grow
 
 
@@ -52,17 +54,17 @@ def run_state(run_dir: Path) -> tuple[str, dict | None]:
 
 
 def read_summary(run_dir: Path) -> dict | None:
-    """The run's summary.json, or None when it is missing, unreadable or not a mapping."""
-    try:
-        s = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return s if isinstance(s, dict) else None
+    """The run's summary.json, or None when it is missing, not a small regular file
+    (:func:`mmctl.runs.directory.read_summary`), does not parse or is not a mapping."""
+    return summary_and_why(run_dir)[0]
 
 
 # what every summary.json of a finished (or diverged) run holds, and their JSON types
 REQUIRED = {"status": str, "samples": int, "status_counts": dict, "fine_steps": int,
             "warnings": list, **{m.name: (int, float, type(None)) for m in RUN_METRICS}}
+# sweep.yaml larger than this is not read: a config's cap (the base, the grid) and 1 KB per
+# run of the largest sweep (grammar.MAX_RUNS runs; a run's entry is ~130 bytes with one key)
+MAX_SWEEP_BYTES = MAX_FILE_BYTES + MAX_RUNS * 1024
 TRACE_READ_ROWS = 65536  # rows per read when a trace is checked (memory stays bounded)
 
 
@@ -91,9 +93,9 @@ def verify_run(run_dir: Path, expected_overrides: dict[str, Any],
     tuple of (bool, str)
         Whether the folder holds this run, complete, and why not ("" when it does).
     """
-    summary = read_summary(run_dir)
+    summary, why = summary_and_why(run_dir)
     if summary is None:
-        return False, "summary.json is missing, unreadable or not a mapping"
+        return False, why
     if summary.get("status") not in FINISHED:
         return False, f"summary.json status is {summary.get('status')!r}"
     for key, types in REQUIRED.items():
@@ -112,9 +114,9 @@ def verify_run(run_dir: Path, expected_overrides: dict[str, Any],
     if isinstance(trace_config, str) and trace_config.startswith("!"):
         return False, trace_config[1:]
     try:
-        on_disk = yaml.safe_load((run_dir / "config.yaml").read_text(encoding="utf-8"))
+        on_disk = yaml.safe_load(read_text_file(run_dir / "config.yaml", "config.yaml"))
         in_trace = yaml.safe_load(trace_config)
-    except (OSError, ValueError, yaml.YAMLError) as exc:
+    except (MmctlError, ValueError, yaml.YAMLError) as exc:
         return False, f"config.yaml or the trace's config does not read ({one_line(exc)[:120]})"
     if not isinstance(on_disk, dict) or on_disk != in_trace:
         return False, "the trace's config differs from config.yaml"
@@ -183,8 +185,12 @@ def read_sweep_yaml(path: Path) -> dict:
         Naming the file when it does not read, does not parse or is not such a mapping.
     """
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+        text = read_bytes(path, MAX_SWEEP_BYTES).decode("utf-8")
+    except UnsafeFileError as exc:
+        raise RunError(f"{path} is not a readable sweep file ({exc.reason}; expected a regular "
+                       f"file of at most {MAX_SWEEP_BYTES // 2**20} MB): restore it or choose "
+                       "another --out") from None
+    except UnicodeDecodeError as exc:
         raise RunError(f"{path} is not a readable sweep file ({one_line(exc)}): restore it or "
                        "choose another --out") from None
     try:
@@ -227,8 +233,10 @@ def needs_run(r: RunSpec, out: Path, retry_failed: bool) -> tuple[bool, str, dic
         return (False, "", summary) if ok else (True, why, None)
     if state == "failed" and not retry_failed:
         return False, "", summary
-    if state == "incomplete" and (d / "summary.json").exists() and summary is None:
-        return True, "summary.json is unreadable or not a mapping", None
+    if state == "incomplete" and summary is None:
+        _, why = summary_and_why(d)
+        if why != "no summary.json":
+            return True, why, None
     return True, "", None
 
 

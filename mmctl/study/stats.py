@@ -20,7 +20,7 @@ reads summary.csv and writes stats.csv and stats.md.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Sequence, Set
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +34,19 @@ QUANTILES = (0.05, 0.5, 0.95)
 STAT_COLUMNS = ("count", "mean", "std", "min", "q05", "q50", "q95", "max")
 FIXED = ("run_id", "name", "dir")  # summary.csv's first columns; the swept keys follow them
 SWEEP_KEY = "sweep"  # the column naming each run's sweep folder when several are merged
+
+
+SWEPT_PREFIX = "swept:"  # the column of a swept key named as one of a table's own columns
+
+
+def swept_column(key: str, taken: Set[str]) -> str:
+    """The column of swept key ``key`` in a table whose own columns are ``taken``: the key
+    itself, or ``swept:KEY`` when a column of that name is the table's own (a swept config
+    key ``name`` must not take over summary.csv's run-name column)."""
+    col = key
+    while col in taken:
+        col = SWEPT_PREFIX + col
+    return col
 
 
 def swept_keys(header: Sequence[str]) -> list[str]:
@@ -174,20 +187,25 @@ def ensemble_stats(rows: Sequence[dict], by: Sequence[str] | str | None = None,
     Returns
     -------
     list of dict
-        ``group`` (the group's label), one column per grouping key, ``metric``, ``runs``, the
+        ``group`` (the group's label), one column per grouping key (``swept:KEY`` for a key
+        named as a column of this table), ``metric``, ``runs``, the
         status fractions and :data:`STAT_COLUMNS`, in the order of the groups (first
         appearance in summary.csv) and of the metrics.
     """
     header = list(rows[0]) if rows else []
     keys = check_by(by, swept_keys(header))
     metrics = metric_columns(header) if metrics is None else list(metrics)
+    own = {"group", "metric", "runs", *(f"frac_{c}" for c in STATUS_CLASSES), *STAT_COLUMNS}
+    cols = {k: swept_column(k, own) for k in keys}  # a key named "count" is no statistic
     out = []
     for g in group_rows(rows, keys):
         fractions = status_fractions(g.rows)
         done = [r for r in g.rows if has_results(r.get("status", ""))]
+        values_of = {cols[k]: v for k, v in g.values.items()}
         for m in metrics:
             values = [v for r in done if (v := _number(r.get(m))) is not None]
-            out.append({"group": g.label, **g.values, "metric": m, **fractions, **describe(values)})
+            out.append({"group": g.label, **values_of, "metric": m, **fractions,
+                        **describe(values)})
     return out
 
 

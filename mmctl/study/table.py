@@ -1,5 +1,14 @@
 """summary.csv: a sweep's table of runs (one row per run: id, name, folder, swept values,
 status, metrics, warnings), its strict CSV writer (atomic) and its reader.
+
+Cells a spreadsheet would take for a formula (text starting with ``=``, ``+``, ``-``, ``@``,
+a tab or a carriage return: OWASP's "CSV injection") are written with a leading ``'``, as is
+text that starts with ``'`` itself; a number (``-0.5``, ``1e-05``, ``+3``) is written as it is.
+:func:`load_rows` removes that one leading ``'``: every table mmctl writes (summary.csv,
+compare.csv, stats.csv) reads back as it was written (:func:`escape_cell`).
+
+A swept key whose name is one of summary.csv's own columns (``name``, ``dir``, ``status``, a
+metric, ...) is written under the column ``swept:KEY`` (:func:`mmctl.study.stats.swept_column`).
 """
 
 from __future__ import annotations
@@ -7,17 +16,19 @@ from __future__ import annotations
 import csv
 import errno
 import io
+import os
+import re
 from pathlib import Path
 from typing import Any
 
-from mmctl._io import strict, write_text
+from mmctl._io import UnsafeFileError, read_bytes, strict, write_text
 from mmctl.errors import ConfigError, RunError, one_line
 from mmctl.runs.metrics import RUN_METRICS
 from mmctl.status import has_results, status_reasons
-from mmctl.study.grammar import format_value
+from mmctl.study.grammar import MAX_RUNS, format_value
 from mmctl.study.resume import read_sweep_yaml
 from mmctl.study.spec import RunSpec, SweepSpec
-from mmctl.study.stats import merge_rows
+from mmctl.study.stats import FIXED, SWEEP_KEY, merge_rows, swept_column
 
 SAMPLE_STATUSES = ("solved", "softened", "retried", "fallback", "failed")  # controller.STATUSES
 METRICS = (
@@ -26,6 +37,42 @@ METRICS = (
     "time_per_fine_step",
 )
 TIMING = ("wall_time", "time_per_sample", "time_per_fine_step")
+# summary.csv's own columns: a swept key of one of these names is written as swept:KEY
+OWN_COLUMNS = frozenset((*FIXED, SWEEP_KEY, "status", *METRICS, "warnings", "why"))
+# summary.csv (and compare.csv) larger than this is refused before it is read: 1 MB and 4 KB
+# per run of the largest sweep (grammar.MAX_RUNS runs; a row of the paper's sweep is ~0.6 KB)
+MAX_TABLE_BYTES = 2**20 + MAX_RUNS * 4096
+
+QUOTE = "'"  # the prefix of an escaped cell
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r", QUOTE)  # the cells escaped (unless numbers)
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+def escape_cell(v: object) -> object:
+    """A cell as written to a CSV table: text starting with ``=``, ``+``, ``-``, ``@``, a tab,
+    a carriage return or ``'`` gets a leading ``'`` (a spreadsheet shows it as text instead of
+    evaluating a formula), unless it is a number (``-0.5``, ``+3``, ``-1e-05``: kept as it is,
+    so that it stays a number). Anything else (numbers, None) is returned as it is.
+
+    Parameters
+    ----------
+    v
+        A cell (after :func:`mmctl._io.strict`).
+
+    Returns
+    -------
+    object
+        The cell to write; :func:`unescape_cell` undoes it.
+    """
+    if isinstance(v, str) and v.startswith(FORMULA_START) and not _NUMBER.fullmatch(v):
+        return QUOTE + v
+    return v
+
+
+def unescape_cell(text: str) -> str:
+    """A cell as read from a table mmctl wrote: without the leading ``'`` of
+    :func:`escape_cell`."""
+    return text[1:] if text.startswith(QUOTE) else text
 
 
 def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
@@ -43,14 +90,16 @@ def row_for(spec: SweepSpec, r: RunSpec, summary: dict | None) -> dict:
     Returns
     -------
     dict
-        ``run_id``, ``name``, ``dir``, the swept values (as :func:`format_value` writes them),
+        ``run_id``, ``name``, ``dir``, the swept values (as :func:`format_value` writes them,
+        under the key's name, or ``swept:KEY`` for a key named as a column of the table),
         ``status`` (``ok``, ``degraded``, ``diverged at t = ...``, ``failed: ...``, ``not run``
         or the run's config error), :data:`METRICS`, ``warnings`` and ``why``; the metrics
         are empty for a run without results.
     """
     row: dict[str, Any] = {"run_id": r.run_id, "name": r.name, "dir": r.dirname}
     for k in spec.keys:
-        row[k] = format_value(r.overrides[k]) if k in r.overrides else ""
+        row[swept_column(k, OWN_COLUMNS | row.keys())] = \
+            format_value(r.overrides[k]) if k in r.overrides else ""
     if r.error:
         row["status"] = r.error
     elif summary is None or summary.get("status") == "interrupted":
@@ -96,8 +145,8 @@ def write_csv(path: Path, rows: list[dict]) -> None:
         The table (summary.csv, compare.csv, stats.csv).
     rows
         Mappings column -> value with the same columns, in the order of the first row; every
-        cell goes through :func:`mmctl.runs.directory.strict` (a non-finite number or None is
-        an empty cell). No rows: nothing is written.
+        cell goes through :func:`mmctl._io.strict` (a non-finite number or None is an empty
+        cell) and :func:`escape_cell` (as does the header). No rows: nothing is written.
 
     Raises
     ------
@@ -108,16 +157,20 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     """
     if not rows:
         return
+    cols = list(rows[0])
     buf = io.StringIO(newline="")
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    w.writeheader()
-    w.writerows(strict(r) for r in rows)
+    w = csv.writer(buf)
+    w.writerow([escape_cell(c) for c in cols])
+    for r in rows:
+        cells = strict(r)
+        w.writerow([escape_cell(cells.get(c)) for c in cols])
     try:
         write_text(path, buf.getvalue(), newline="")
     except OSError as exc:
-        if exc.errno != errno.ENOSPC or not path.is_file():
+        if exc.errno != errno.ENOSPC or path.is_symlink() or not path.is_file():
             raise
-        with path.open("w", newline="", encoding="utf-8") as fh:
+        fd = os.open(path, os.O_WRONLY | os.O_TRUNC | getattr(os, "O_NOFOLLOW", 0))
+        with os.fdopen(fd, "w", newline="", encoding="utf-8") as fh:
             fh.write(buf.getvalue())
 
 
@@ -132,24 +185,19 @@ def load_rows(sweep_dir: Path) -> list[dict]:
     Returns
     -------
     list of dict
-        One mapping column -> cell text per run, in the table's order.
+        One mapping column -> cell text per run, in the table's order (cells unescaped:
+        :func:`unescape_cell`).
 
     Raises
     ------
     ConfigError
-        On ``SWEEP_DIR`` without summary.csv, or naming the file when it is not a well-formed
-        table (a short row, bytes that are not UTF-8, no header).
+        On ``SWEEP_DIR`` without summary.csv, or naming the file when it is not a regular file
+        of at most :data:`MAX_TABLE_BYTES` (a FIFO, a device, a huge file) or not a
+        well-formed table (a short row, bytes that are not UTF-8, no header).
     """
     path = Path(sweep_dir) / "summary.csv"
-    if not path.is_file():
-        raise ConfigError("SWEEP_DIR", "a sweep folder with summary.csv", str(sweep_dir))
-    try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            reader = csv.reader(fh)
-            header = next(reader, None)
-            body = list(reader)
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise ConfigError(str(path), "a readable UTF-8 summary.csv", one_line(exc)) from None
+    header, body = read_table(path, "SWEEP_DIR", "a sweep folder with summary.csv",
+                              str(sweep_dir))
     if not header or len(set(header)) != len(header) or not {"name", "status"} <= set(header):
         raise ConfigError(str(path), "a summary.csv with a header naming its columns (name, "
                           "status, ...)", ",".join(header or [])[:60])
@@ -161,6 +209,34 @@ def load_rows(sweep_dir: Path) -> list[dict]:
             raise ConfigError(str(path), f"{len(header)} cells in every row", f"{len(cells)} in line {line}")
         out.append(dict(zip(header, cells, strict=True)))
     return out
+
+
+def read_table(path: Path, key: str, expected: str, got: str) -> tuple[list[str], list[list[str]]]:
+    """(header, rows) of a CSV table mmctl wrote, its cells unescaped (:func:`unescape_cell`),
+    read whole once checked (a regular file of at most :data:`MAX_TABLE_BYTES`).
+
+    Raises
+    ------
+    ConfigError
+        On ``key`` (``expected``, ``got``) when the file is missing; naming the file when it is
+        not such a file, not UTF-8 or not CSV.
+    """
+    try:
+        text = read_bytes(path, MAX_TABLE_BYTES).decode("utf-8")
+    except UnsafeFileError as exc:
+        if exc.problem == "missing":
+            raise ConfigError(key, expected, got) from None
+        raise ConfigError(str(path), f"a regular {path.name} of at most "
+                          f"{MAX_TABLE_BYTES // 2**20} MB", exc.reason) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(path), f"a UTF-8 {path.name}", one_line(exc)) from None
+    try:
+        reader = csv.reader(io.StringIO(text, newline=""))
+        header = [unescape_cell(c) for c in next(reader, [])]
+        body = [[unescape_cell(c) for c in cells] for cells in reader]
+    except csv.Error as exc:
+        raise ConfigError(str(path), f"a well-formed {path.name}", one_line(exc)) from None
+    return header, body
 
 
 def load_sweeps(sweep_dirs: list[Path]) -> tuple[list[dict], bool]:
