@@ -221,3 +221,14 @@ def test_a_link_at_the_final_trace_is_replaced_not_followed(tmp_path):
     assert v.read_text() == PRECIOUS
     assert (run / "traces.h5").is_file() and not (run / "traces.h5").is_symlink()
     assert os.listdir(run) == ["traces.h5"]
+
+
+def test_a_link_at_the_locks_folder_is_refused(sweep_copy, tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    shutil.rmtree(sweep_copy / ".locks")
+    (sweep_copy / ".locks").symlink_to(elsewhere)
+    res = invoke("sweep", tmp_path / "tiny.yaml", "-p", "mpc.Np=4,5", "--no-plots", "--out",
+                 sweep_copy, "--resume")
+    one_error_line(res, 2, ".locks", "symbolic link")
+    assert not list(elsewhere.iterdir())

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -18,6 +19,27 @@ from mmctl.cli import app
 
 PY = [sys.executable, "-m", "mmctl"]
 TIMEOUT = 120  # s: a hang fails the test instead of hanging it
+
+
+def bounded(fn, timeout: float = TIMEOUT):
+    """``fn()`` in a daemon thread: its result, or a failure when it is not done within
+    ``timeout`` s (a read blocked on a FIFO fails the test instead of hanging it)."""
+    out: list = []
+
+    def target():
+        try:
+            out.append((True, fn()))
+        except BaseException as exc:  # re-raised in the test
+            out.append((False, exc))
+
+    t = threading.Thread(target=target, daemon=True)
+    t.start()
+    t.join(timeout)
+    assert out, f"{fn} still blocked after {timeout} s"
+    ok, value = out[0]
+    if not ok:
+        raise value
+    return value
 
 
 def run_cli(*args) -> subprocess.CompletedProcess:
@@ -99,8 +121,8 @@ def test_summarize_of_runs_is_bounded_by_the_summary_cap(sweep_copy):
     run = runs(sweep_copy)[0]
     assert run_is_complete(run)
     replace_with(run / "summary.json", "fifo")
-    assert not run_is_complete(run)
-    assert read_summary(run) == (None, "summary.json is a FIFO")
+    assert not bounded(lambda: run_is_complete(run))
+    assert bounded(lambda: read_summary(run)) == (None, "summary.json is a FIFO")
     (run / "summary.json").unlink()
     (run / "summary.json").write_text("[" * 100_000)  # deeper than the JSON parser goes
     assert read_summary(run) == (None, "summary.json does not parse")
@@ -126,7 +148,7 @@ def test_the_api_reads_tables_within_the_cap(sweep_copy):
     assert list(_csv(sweep_copy / "summary.csv")["mpc.Np"]) == [4, 5]
     replace_with(sweep_copy / "summary.csv", "fifo")
     with pytest.raises(ConfigError, match=r"summary\.csv"):
-        _csv(sweep_copy / "summary.csv")
+        bounded(lambda: _csv(sweep_copy / "summary.csv"))
 
 
 # ----------------------------------------------------------------- traces.h5

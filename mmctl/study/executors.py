@@ -107,6 +107,8 @@ def _redirect_stderr(log_dir: str | None) -> None:
         return
     try:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
+        if Path(log_dir).is_symlink():  # a planted link: log nowhere rather than elsewhere
+            raise OSError(f"{log_dir} is a symbolic link")
         # O_NOFOLLOW: the name is guessable, a symbolic link planted there is not written through
         fd = os.open(Path(log_dir) / f"worker-{os.getpid()}.log",
                      os.O_WRONLY | os.O_CREAT | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0), 0o644)

@@ -61,10 +61,13 @@ def run_lock(path: Path, blocking: bool = True) -> Iterator[bool]:
     Raises
     ------
     RunError
-        When ``path`` is a symbolic link (never followed: a dangling one would create its
-        target) or not a regular file.
+        When ``path`` or its folder is a symbolic link (never followed: a dangling one would
+        create its target) or ``path`` is not a regular file.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
+    if path.parent.is_symlink():
+        raise RunError(f"{path.parent} is a symbolic link: mmctl does not follow links in its "
+                       "sweep folders; remove it")
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) |
                      getattr(os, "O_NONBLOCK", 0), 0o644)
