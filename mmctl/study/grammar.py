@@ -315,6 +315,8 @@ def format_value(v: Any) -> str:
     str
         Its YAML flow-style text on one line.
     """
+    if type(v) is int:  # what YAML writes for an int (a seed of an ensemble: 100,000 of them)
+        return str(v)
     text = yaml.safe_dump(to_plain(v), default_flow_style=True, width=10_000).strip()
     return text.removesuffix("...").strip()
 

@@ -20,10 +20,11 @@ import numpy as np
 import yaml
 
 from mmctl._version import __version__
-from mmctl.config import set_path, validate
+from mmctl.config import MAX_SEED, set_path, validate
 from mmctl.errors import ConfigError, MmctlError
 from mmctl.runs.directory import safe_name
 from mmctl.study.grammar import MAX_RUNS, format_value, to_plain
+from mmctl.study.stats import SEED_KEY
 
 
 @dataclass(frozen=True)
@@ -188,17 +189,10 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
     for k in (random["params"] if random else {}):
         names[k] = short_names([d[k] for d in draws])
     seen: dict[str, int] = {}
+    resolve = _Resolver(base)
     for i, (p, d) in enumerate(itertools.product(points, draws)):
         ov = {**p, **d}
-        raw = json.loads(json.dumps(base))
-        error = None
-        try:
-            for k, v in ov.items():
-                set_path(raw, k, v)
-            resolved = validate(raw).raw
-        except MmctlError as exc:
-            resolved, error = raw, f"invalid config: {exc}"
-        rid = config_hash(resolved)
+        rid, error = resolve(ov)
         name = ",".join(f"{k}={names[k][format_value(v)]}" for k, v in ov.items()) or "base"
         if rid in seen:
             raise ConfigError("-p", "runs with different resolved configs (two runs are identical: "
@@ -211,6 +205,64 @@ def build_sweep(base: dict, grid: dict[str, list[Any]], random: dict | None) -> 
                    sort_keys=True, default=str).encode()
     ).hexdigest()[:16]
     return spec
+
+
+class _Resolver:
+    """A run's (id, config error) from its overrides: the id is :func:`config_hash` of its
+    resolved config (or of its raw mapping when that does not validate), the error
+    ``invalid config: ...`` or None.
+
+    An ensemble's runs differ only in the key ``seed``, and no check of a configuration
+    depends on the value of a valid seed (0..2**64 - 1): the seed only selects the streams
+    its random elements are drawn from (:func:`mmctl.core.uncertainty.stream`), and drawing
+    them never fails. So the runs that share every other override are validated once, with
+    the first of their seeds; every further seed reuses that outcome, its id hashed from the
+    same JSON text with the seed's digits in place (the same bytes :func:`config_hash` would
+    hash: tests/test_resource_bounds.py checks it run by run). A seed that is not such an
+    integer is validated on its own. ``validations`` counts the configs validated.
+    """
+
+    _MARK = "\x00mmctl-seed\x00"  # a text no config holds (YAML gives no NUL in a string)
+
+    def __init__(self, base: dict) -> None:
+        self.base = base
+        self.validations = 0
+        self._templates: dict[str, tuple[str | None, str | None, str | None]] = {}
+
+    def __call__(self, ov: dict[str, Any]) -> tuple[str, str | None]:
+        seed = ov.get(SEED_KEY)
+        if type(seed) is not int or not 0 <= seed <= MAX_SEED:
+            resolved, error = self._validate(ov)
+            return config_hash(resolved), error
+        rest = {k: v for k, v in ov.items() if k != SEED_KEY}
+        key = json.dumps(to_plain(rest), sort_keys=True, default=str)
+        if key not in self._templates:
+            resolved, error = self._validate(ov)
+            plain = to_plain(resolved)
+            head = tail = None
+            if isinstance(plain, dict) and plain.get(SEED_KEY) == seed:
+                text = json.dumps({**plain, SEED_KEY: self._MARK}, sort_keys=True, default=str)
+                parts = text.split(json.dumps(self._MARK))
+                if len(parts) == 2:
+                    head, tail = parts
+            self._templates[key] = (head, tail, error)
+            return config_hash(resolved), error
+        head, tail, error = self._templates[key]
+        if head is None:  # the seed is not where the template expects it: validate this run
+            resolved, error = self._validate(ov)
+            return config_hash(resolved), error
+        blob = f"{head}{seed}{tail}".encode()
+        return hashlib.sha256(blob).hexdigest()[:12], error
+
+    def _validate(self, ov: dict[str, Any]) -> tuple[dict, str | None]:
+        self.validations += 1
+        raw = json.loads(json.dumps(self.base))
+        try:
+            for k, v in ov.items():
+                set_path(raw, k, v)
+            return validate(raw).raw, None
+        except MmctlError as exc:
+            return raw, f"invalid config: {exc}"
 
 
 class SweepChangedError(ValueError):
