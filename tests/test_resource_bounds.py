@@ -7,7 +7,10 @@ cap on --workers. No wall time is asserted: the scaling is tested by counts and 
 from __future__ import annotations
 
 import copy
+import csv
+import io
 import json
+import tracemalloc
 from pathlib import Path
 
 from typer.testing import CliRunner
@@ -86,3 +89,85 @@ def test_a_dry_run_of_many_seeds_validates_once(monkeypatch):
     assert lines[-1].startswith("2000 runs, fingerprint") and len(lines) == 2001
     assert calls[0] == 1
     assert json.dumps(lines[1].split()[2]) == '"seed=1"'
+
+
+# --------------------------------------------------------------------- 11 (b) summarize
+def _summary_csv(folder: Path, rows: int, pad: int = 0) -> Path:
+    """A summary.csv of ``rows`` runs (a wide ``warnings`` column of ``pad`` characters that
+    the compact table does not print)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / "summary.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["run_id", "name", "dir", "seed", "status", "ise", "max_abs_s", "warnings"])
+        for i in range(rows):
+            w.writerow([f"{i:012x}", f"seed={i}", f"{i:05d}-seed={i}", i,
+                        "ok" if i % 3 else "degraded", 1.0 / (i + 1), i * 1e-9, "w" * pad])
+    return folder
+
+
+def test_b_summarize_prints_the_table_rich_draws():
+    """The streamed table is the one rich.table.Table drew (the same box, widths, folding)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from mmctl.study.run_table import column_widths, table_lines
+
+    cols = ["name", "status", "why"]
+    rows = [["a", "ok", ""], ["b" * 25 + " " + "c" * 5, "degraded", "not_regulated"],
+            ["x" * 130, "ok", "y"]]
+    for width in (None, 40):
+        t = Table(show_lines=False)
+        for c in cols:
+            t.add_column(c, overflow="fold")
+        for r in rows:
+            t.add_row(*r)
+        need = sum(min(max(len(c), *(len(r[i]) for r in rows)), 120) + 3
+                   for i, c in enumerate(cols)) + 1
+        console = Console(width=width or max(80, need), record=True, file=io.StringIO())
+        console.print(t)
+        ours = list(table_lines(cols, rows, column_widths(cols, rows, width)))
+        assert ours == console.export_text().splitlines(), width
+
+
+def test_b_the_table_is_drawn_row_by_row():
+    from mmctl.study.run_table import table_lines
+
+    def rows():
+        yield ["a", "ok"]
+        raise RuntimeError("the second row is not needed for the first lines")
+
+    lines = table_lines(["name", "status"], rows(), [4, 6])
+    assert [next(lines) for _ in range(4)][-1] == "│ a    │ ok     │"
+
+
+def test_b_summarize_keeps_only_the_printed_columns(tmp_path):
+    """10 MB more of a column the table does not print leave summarize's Python memory as it
+    was (it kept every cell of every row, then rich's rendering of the whole table)."""
+    def peak(folder: Path) -> int:
+        tracemalloc.start()
+        try:
+            res = runner.invoke(app, ["summarize", str(folder), "--sort", "ise"])
+            return tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+            assert res.exit_code == 0, res.output
+            lines = res.output.splitlines()
+            assert len(lines) == 2000 + 4 and lines[3].split("│")[1].strip() == "seed=1999"
+
+    narrow = _summary_csv(tmp_path / "n", 2000)
+    wide = _summary_csv(tmp_path / "w", 2000, pad=5000)
+    assert (wide / "summary.csv").stat().st_size > 10_000_000
+    peak(narrow)  # the modules summarize imports are not counted below
+    base = peak(narrow)
+    assert peak(wide) < 1.2 * base + 200_000, (base, peak(wide))
+
+
+def test_b_summarize_checks_columns_and_sort_as_before(tmp_path):
+    folder = _summary_csv(tmp_path / "s", 3)
+    for args, named in ((["--sort", "nope"], "--sort"), (["--columns", "nope"], "--columns")):
+        res = runner.invoke(app, ["summarize", str(folder), *args])
+        assert res.exit_code == 2 and named in res.output and len(res.output.splitlines()) == 1
+    res = runner.invoke(app, ["summarize", str(folder), "--columns", "name", "--sort", "ise"])
+    assert res.exit_code == 0 and [ln.split("│")[1].strip() for ln in
+                                   res.output.splitlines()[3:6]] == ["seed=2", "seed=1", "seed=0"]
+    assert "ise" not in res.output  # sorted by, not printed

@@ -8,6 +8,8 @@ of summary.csv). Those are imported inside the commands: they load pydantic and 
 
 from __future__ import annotations
 
+import shutil
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -213,13 +215,17 @@ def summarize(
 ) -> None:
     """Print a sweep's summary.csv as a table (compact by default: --columns, --all), or
     (--stats) the statistics of an ensemble. Several sweep folders are merged."""
-    from rich.console import Console
-    from rich.table import Table
-
     # lazy: the API loads pydantic and yaml
     from mmctl.api import stats as ensemble_stats
     from mmctl.api import sweep_rows
-    from mmctl.study.run_table import changed_columns, sort_rows, summary_columns
+    from mmctl.study.run_table import (
+        changed_at,
+        column_widths,
+        sort_cells,
+        summary_columns,
+        table_lines,
+    )
+    from mmctl.study.table import load_columns
 
     if by is not None and not stats:
         raise ConfigError("--by", "--stats (it groups the runs of an ensemble)", by)
@@ -239,11 +245,6 @@ def summarize(
         typer.echo(str(dest / "stats.csv"))
         typer.echo(str(dest / "stats.md"))
         return
-    rows, _ = sweep_rows(sweep_dirs)
-    if not rows:
-        typer.echo("no runs")
-        return
-    header = list(rows[0])
     asked = None
     if columns is not None:
         if all_:
@@ -251,27 +252,45 @@ def summarize(
         asked = csv_list(columns, "--columns")
         if not asked:
             raise ConfigError("--columns", "a comma-separated list of columns", columns)
-    cols = summary_columns(header, asked, all_)
-    if sort:
-        if sort not in rows[0]:
+
+    printed: list[int] = []  # how many of the columns read are printed (not --sort's own)
+
+    def choose(header: list[str]) -> list[str]:
+        """The printed columns, and the --sort column after them when it is not one."""
+        cols = summary_columns(header, asked, all_)
+        if sort and sort not in header:
             raise ConfigError("--sort", f"a column of summary.csv ({', '.join(header)})", sort)
-        rows = sort_rows(rows, sort)
+        printed.append(len(cols))
+        return [*cols, sort] if sort and sort not in cols else cols
+
+    # one folder: only the read columns' cells are kept, row by row (100,000 runs)
+    if len(sweep_dirs) == 1:
+        cols, rows = load_columns(sweep_dirs[0], choose)
+    else:
+        merged, _ = sweep_rows(sweep_dirs)
+        cols = choose(list(merged[0])) if merged else []
+        rows = [tuple(r[c] for c in cols) for r in merged]
+        del merged
+    if not rows:
+        typer.echo("no runs")
+        return
+    if sort:
+        rows = sort_cells(rows, cols.index(sort))
+    shown = list(range(printed[0]))
     if only_changed:
-        cols = changed_columns(rows, cols)
-    table = Table(show_lines=False)
-    for c in cols:
-        table.add_column(c, overflow="fold")
-    cells = [[_fmt(r[c]) for c in cols] for r in rows]
-    for line in cells:
-        table.add_row(*line)
+        shown = changed_at(rows, cols[:printed[0]])
+    header = [cols[i] for i in shown]
+    cells = rows  # formatted in place, row by row (the text of a row is read once)
+    for k, r in enumerate(rows):
+        cells[k] = [_fmt(r[i]) for i in shown]
     # a terminal: its width; a pipe or a file: as wide as the columns need (a cell folds
     # beyond 120 characters)
-    console = Console()
-    if not console.is_terminal:
-        need = sum(min(max([len(c), *(len(line[i]) for line in cells)]), 120) + 3
-                   for i, c in enumerate(cols))
-        console = Console(width=max(80, need + 1))
-    console.print(table)
+    width = shutil.get_terminal_size().columns if sys.stdout.isatty() else None
+    widths = column_widths(header, cells, width)
+    out_ = sys.stdout
+    for line in table_lines(header, cells, widths):
+        out_.write(line + "\n")
+    out_.flush()
 
 
 def _fmt(v: str) -> str:

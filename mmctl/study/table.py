@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import errno
 import io
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -140,27 +141,74 @@ def load_rows(sweep_dir: Path) -> list[dict]:
         On ``SWEEP_DIR`` without summary.csv, or naming the file when it is not a well-formed
         table (a short row, bytes that are not UTF-8, no header).
     """
+    cells = _cells(sweep_dir)
+    header = next(cells)
+    return [dict(zip(header, row, strict=True)) for row in cells]
+
+
+def load_columns(sweep_dir: Path, choose: Callable[[list[str]], list[str]]
+                 ) -> tuple[list[str], list[tuple[str, ...]]]:
+    """Some columns of a sweep folder's summary.csv, read row by row: only the cells of the
+    columns ``choose`` picks from the header are kept (as tuples), so memory grows with
+    those, not with the whole table (100,000 runs: docs/performance.md).
+
+    Parameters
+    ----------
+    sweep_dir
+        The sweep folder.
+    choose
+        The header -> the columns to keep (it may raise, e.g. on an unknown column).
+
+    Returns
+    -------
+    columns : list of str
+        What ``choose`` returned.
+    rows : list of tuple of str
+        Each row's cells of those columns, in the table's order.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`load_rows`.
+    """
+    cells = _cells(sweep_dir)
+    header = next(cells)
+    columns = choose(list(header))
+    at = [header.index(c) for c in columns]
+    return columns, [tuple(row[i] for i in at) for row in cells]
+
+
+def _cells(sweep_dir: Path) -> Iterator[list[str]]:
+    """summary.csv's header, then its rows (lists of cells; blank lines skipped), read one at
+    a time, each checked (:func:`load_rows` says what raises)."""
     path = Path(sweep_dir) / "summary.csv"
     if not path.is_file():
         raise ConfigError("SWEEP_DIR", "a sweep folder with summary.csv", str(sweep_dir))
-    try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            reader = csv.reader(fh)
-            header = next(reader, None)
-            body = list(reader)
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise ConfigError(str(path), "a readable UTF-8 summary.csv", one_line(exc)) from None
+
+    def read() -> Iterator[list[str]]:
+        try:
+            with path.open(newline="", encoding="utf-8") as fh:
+                yield from csv.reader(fh)
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise ConfigError(str(path), "a readable UTF-8 summary.csv", one_line(exc)) from None
+
+    lines = read()
+    header = next(lines, None)
     if not header or len(set(header)) != len(header) or not {"name", "status"} <= set(header):
         raise ConfigError(str(path), "a summary.csv with a header naming its columns (name, "
                           "status, ...)", ",".join(header or [])[:60])
-    out = []
-    for line, cells in enumerate(body, start=2):
-        if not cells:
-            continue
-        if len(cells) != len(header):
-            raise ConfigError(str(path), f"{len(header)} cells in every row", f"{len(cells)} in line {line}")
-        out.append(dict(zip(header, cells, strict=True)))
-    return out
+
+    def rows() -> Iterator[list[str]]:
+        yield header
+        for line, cells in enumerate(lines, start=2):
+            if not cells:
+                continue
+            if len(cells) != len(header):
+                raise ConfigError(str(path), f"{len(header)} cells in every row",
+                                  f"{len(cells)} in line {line}")
+            yield cells
+
+    return rows()
 
 
 def load_sweeps(sweep_dirs: list[Path]) -> tuple[list[dict], bool]:
