@@ -38,11 +38,16 @@ LIMITS: dict[str, str] = {
     "MAX_MODELS": "models N",
     "MAX_HORIZON": "`mpc.Np`",
     "MAX_PREDICTION_ROWS": "n · N · `mpc.Np`, the rows of the stacked predictions of all "
-                           "models (the condensed design stays under ~1 GB)",
+                           "models (the design's memory and time: the two limits below)",
     "MAX_SCENARIO_VARIABLES": "the scenario kinds' decision variables m + N m (`mpc.Np` − 1)",
     "MAX_FINE_STEPS": "fine steps of a run (`simulation.duration` / `simulation.step`) and "
                       "per sample (`mpc.Ts` / `simulation.step`)",
     "MAX_SWITCHES": "switches of `switching.random` (duration / the shortest dwell)",
+    "MAX_DESIGN_BYTES": "the estimated peak memory of the controller's design, 8 · 8 N nu "
+    "(`mpc.Np` n + nu) bytes with nu = m `mpc.Np` (measured; `mmctl.config.budget`), checked "
+    "before anything is built: by `validate`, `run`, `info`, a sweep and `mmctl.simulate`",
+    "MAX_DESIGN_FLOPS": "the estimated multiply-adds of the design, N `mpc.Np` nu² (2 ne + 6 m) "
+    "(ne = (n − m) N + m reduced, n N full): about a minute on one core",
     "MAX_TRACE_BYTES": "the estimated size of traces.h5 (also at most the free space of the "
                        "output folder's filesystem); `--force` runs anyway",
     "MAX_SEED": "`seed` (0..2^64 − 1: what numpy's `default_rng` and the trace take)",

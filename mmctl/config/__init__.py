@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import ValidationError
 
+from mmctl.config.budget import check_design_budget, design_estimate
 from mmctl.config.files import (
     check_size,
     parse_value,
@@ -30,6 +31,8 @@ from mmctl.config.overrides import apply_overrides, get_path, set_path, split_as
 from mmctl.config.resolved import Config, require_usable_input_matrix
 from mmctl.config.schema import (
     CONTROLLER_KINDS,
+    MAX_DESIGN_BYTES,
+    MAX_DESIGN_FLOPS,
     MAX_HORIZON,
     MAX_SCENARIO_VARIABLES,
     MAX_SEED,
@@ -43,8 +46,10 @@ from mmctl.config.schema import (
 from mmctl.errors import ConfigError
 
 __all__ = [
-    "CONTROLLER_KINDS", "MAX_HORIZON", "MAX_SCENARIO_VARIABLES", "MAX_SEED", "MAX_TRACE_BYTES",
-    "SCENARIO_KINDS", "TRACE_KEYS", "Config", "apply_overrides", "check_size", "get_path", "load",
+    "CONTROLLER_KINDS", "MAX_DESIGN_BYTES", "MAX_DESIGN_FLOPS", "MAX_HORIZON",
+    "MAX_SCENARIO_VARIABLES", "MAX_SEED", "MAX_TRACE_BYTES",
+    "SCENARIO_KINDS", "TRACE_KEYS", "Config", "apply_overrides", "check_design_budget",
+    "check_size", "design_estimate", "get_path", "load",
     "parse_value", "parse_yaml", "read_text_file", "read_yaml", "require_usable_input_matrix",
     "set_path", "split_assignment", "to_yaml", "uses_ism", "validate",
 ]
@@ -71,6 +76,7 @@ def validate(data: dict) -> Config:
             MemoryError) as exc:  # a check this module misses: still one line, never a traceback
         raise ConfigError("<config>", "a configuration mmctl can check",
                           f"{type(exc).__name__}: {exc}") from None
+    check_design_budget(config)  # before anything builds the design (issue 20, item 11)
     return config
 
 

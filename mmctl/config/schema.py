@@ -38,11 +38,16 @@ MAX_MODELS = 256
 MAX_HORIZON = 200  # mpc.Np: at 1000 a run needed 2.4 GB and 75 s per sample
 MAX_FINE_STEPS = 2_000_000_000
 # n * N * Np: the rows of the stacked predictions of all models; with m <= n the condensed
-# design holds about 8 * N * (Np n) * (Np m) bytes, which this keeps under ~1 GB
+# predictions hold about 8 * N * (Np n) * (Np m) bytes (the design's peak is ~8 times that:
+# MAX_DESIGN_BYTES below bounds it)
 MAX_PREDICTION_ROWS = 20_000
 # the scenario kinds' decision variables m + N m (Np - 1): dense matrices of them (~72 MB each)
 MAX_SCENARIO_VARIABLES = 3_000
 MAX_TRACE_BYTES = 20 * 10**9  # refused beyond this (or the free disk) unless --force
+# the controller's design (mmctl.config.budget.design_estimate): its memory, measured at 8 x
+# 8 N nu (Np n + nu) bytes (nu = m Np), and the multiply-adds of condensing every model
+MAX_DESIGN_BYTES = 10**9
+MAX_DESIGN_FLOPS = 10**11
 TRACE_KEYS = "simulation.duration, simulation.step, simulation.record_every"
 
 def _no_bool(v: Any) -> Any:
