@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 from mmctl._io import strict
 from mmctl.config import Config, apply_overrides, parse_yaml, read_yaml, set_path, validate
 from mmctl.errors import ConfigError, TraceError
+from mmctl.runs.directory import check_trace_memory
 from mmctl.runs.pipeline import blas_threads, execute
 from mmctl.runs.pipeline import run as write_run
 from mmctl.runs.provenance import provenance
@@ -125,15 +126,18 @@ class Result:
         return self._trace
 
 
-def simulate(config: ConfigSource) -> Result:
+def simulate(config: ConfigSource, *, force: bool = False) -> Result:
     """Design the controller and simulate the closed loop in memory (nothing is written).
 
     Returns a :class:`Result` whose ``summary`` is what summary.json would hold and whose
-    ``trace`` holds every recorded signal.
+    ``trace`` holds every recorded signal. Raises a :class:`ConfigError` naming the keys
+    that set the trace's size when the estimated trace exceeds MAX_TRACE_BYTES or the
+    memory available (``force``: simulate anyway), as :func:`run` does for the disk.
     """
     from mmctl.core.simulate import MemoryRecorder  # scipy: loaded when a run is made
 
     cfg = load_config(config)
+    check_trace_memory(cfg, force)
     prov = provenance(cfg.cfg.seed)
     t0 = time.perf_counter()
     with blas_threads():
@@ -216,10 +220,12 @@ def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path,
     over the config key ``seed``: ``10`` for seeds 0..9, ``"10:20"`` or ``range(10, 20)`` for
     10..19, as ``--seeds``). Writes ``out`` (sweep.yaml, one run directory per run,
     summary.csv) and returns summary.csv's table (one row per run)."""
+    from mmctl.study.executors import check_workers
     from mmctl.study.grammar import add_seeds, parse_seeds
     from mmctl.study.spec import build_sweep
     from mmctl.study.sweep import run_sweep
 
+    check_workers(workers, "workers", scheduler if executor == "dask" else None)
     base = _base(config)
     grid = {str(k): list(v) for k, v in (params or {}).items()}
     if seeds is not None:
@@ -328,8 +334,10 @@ def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, wo
     """``mmctl compare``: the controller kinds on the same problem; writes ``out`` (runs,
     compare.md/csv, overlay figures) and returns the metrics table (one row per controller)."""
     from mmctl.study.compare import parse_kinds, run_compare
+    from mmctl.study.executors import check_workers
 
     kinds = parse_kinds(",".join(controllers))
+    check_workers(workers, "workers")
     res = run_compare(_base(config), kinds, Path(out), "<python>", workers=workers,
                       resume=resume)
     return _csv(res.out / "compare.csv")

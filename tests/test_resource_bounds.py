@@ -13,6 +13,7 @@ import json
 import tracemalloc
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from mmctl.cli import app
@@ -171,3 +172,158 @@ def test_b_summarize_checks_columns_and_sort_as_before(tmp_path):
     assert res.exit_code == 0 and [ln.split("│")[1].strip() for ln in
                                    res.output.splitlines()[3:6]] == ["seed=2", "seed=1", "seed=0"]
     assert "ise" not in res.output  # sorted by, not printed
+
+
+# ------------------------------------------------------------- 11 (c) the design budget
+def _big(tmp_path: Path, n: int = 50, N: int = 4, Np: int = 100) -> Path:
+    """n = m states and inputs, N models, horizon Np (the red team's n = m = 50, N = 4,
+    Np = 100 by default: exactly at MAX_PREDICTION_ROWS)."""
+    eye = [[float(i == j) for j in range(n)] for i in range(n)]
+    A = [[[-1.0 if i == j else 0.01 * ((i + j + a) % 3) for j in range(n)] for i in range(n)]
+         for a in range(N)]
+    raw = {"name": "big", "plant": {"kind": "linear", "A": A, "B": eye}, "x0": [0.1] * n,
+           "ism": {"enabled": True, "gain": 3.0, "offset": 0.3, "beta_max": 0.5},
+           "mpc": {"Np": Np, "Ts": 0.1, "Q": 1.0, "R": 0.1,
+                   "x_bounds": {"lower": -1, "upper": 1}, "u_bounds": {"lower": -3, "upper": 3}},
+           "simulation": {"duration": 0.2, "step": 0.01, "record_every": 1}}
+    path = tmp_path / "big.yaml"
+    path.write_text(json.dumps(raw), encoding="utf-8")
+    return path
+
+
+def _no_design(monkeypatch):
+    """Make building the controller fail loudly: a refused config must never reach it."""
+    import mmctl.core.controller as controller
+
+    def boom(*args, **kwargs):
+        raise AssertionError("the design was built")
+
+    monkeypatch.setattr(controller, "condense", boom)
+
+
+@pytest.mark.parametrize("command", [["validate"], ["info"], ["run", "--no-plots"]])
+def test_c_a_design_beyond_the_budget_is_refused_before_it_is_built(tmp_path, monkeypatch,
+                                                                      command):
+    path = _big(tmp_path)
+    _no_design(monkeypatch)
+    args = [*command, str(path)] + (["--out", str(tmp_path / "r")] if "run" in command else [])
+    res = runner.invoke(app, args)
+    assert res.exit_code == 2, res.output
+    line = res.output.strip()
+    assert len(line.splitlines()) == 1 and "mpc.Np" in line and "MAX_DESIGN_BYTES" in line
+    assert "12.8 GB" in line and "n = 50, m = 50, N = 4" in line, line
+    assert not (tmp_path / "r").exists()
+
+
+def test_c_the_budget_follows_the_estimate(tmp_path, monkeypatch):
+    """Within the budget a design is built; a budget just below its estimate refuses it."""
+    from mmctl.config import budget, design_estimate, load
+
+    path = _big(tmp_path, n=6, N=2, Np=5)
+    est = design_estimate(load(path))
+    assert 0 < est.bytes < budget.MAX_DESIGN_BYTES and 0 < est.flops < budget.MAX_DESIGN_FLOPS
+    for name, value in (("MAX_DESIGN_BYTES", est.bytes), ("MAX_DESIGN_FLOPS", est.flops)):
+        monkeypatch.setattr(budget, name, value)
+        assert runner.invoke(app, ["validate", str(path)]).exit_code == 0
+        monkeypatch.setattr(budget, name, value - 1)
+        res = runner.invoke(app, ["validate", str(path)])
+        assert res.exit_code == 2 and "mpc.Np" in res.output, res.output
+        monkeypatch.undo()
+
+
+def test_c_the_memory_estimate_bounds_the_design():
+    """The estimate is an upper bound of what the design holds (H, Gam, Phi of every model,
+    as numpy arrays) and not far above it: design_estimate is measured at 8 times those."""
+    import numpy as np
+
+    from mmctl.config import design_estimate, load
+    from mmctl.runs.pipeline import design
+
+    cfg = load(ROOT / "configs" / "four_tank.yaml")
+    ex = design(cfg)
+    d = ex.controller.design if hasattr(ex.controller, "design") else None
+    held = sum(a.nbytes for c in getattr(d, "condensed", []) for a in (c.H, c.Gam, c.Phi)
+               if isinstance(a, np.ndarray))
+    est = design_estimate(cfg)
+    assert held and held <= est.bytes <= 16 * held, (held, est)
+
+
+def test_c_a_sweep_marks_runs_beyond_the_budget_invalid(tmp_path, monkeypatch):
+    from mmctl.config import read_yaml
+
+    _no_design(monkeypatch)
+    base = read_yaml(_big(tmp_path, n=50, N=4, Np=5))
+    spec = spec_mod.build_sweep(base, {"mpc.Np": [5, 100]}, None)
+    assert spec.runs[0].error is None
+    assert "MAX_DESIGN_BYTES" in spec.runs[1].error
+
+
+# -------------------------------------------------------- 11 (d) mmctl.simulate's guard
+def test_d_simulate_refuses_a_trace_beyond_memory(monkeypatch):
+    import mmctl
+    from mmctl.config import TRACE_KEYS
+    from mmctl.errors import ConfigError
+    from mmctl.runs import directory
+
+    paper = ROOT / "configs" / "four_tank.yaml"
+    # (no test allocates what it guards against: a regression would not exhaust the machine)
+    cfg = mmctl.load_config(paper, {"simulation.duration": 15.0})
+    monkeypatch.setattr(directory, "MAX_TRACE_BYTES", cfg.trace_bytes() - 1)
+    with pytest.raises(ConfigError) as exc:
+        mmctl.simulate(cfg)
+    assert TRACE_KEYS in str(exc.value) and "cap" in str(exc.value)
+    monkeypatch.undo()
+    cfg = mmctl.load_config(paper, {"simulation.duration": 15.0})
+    monkeypatch.setattr(directory, "available_memory", lambda: cfg.trace_bytes() - 1)
+    with pytest.raises(ConfigError) as exc:
+        mmctl.simulate(cfg)
+    assert "available memory" in str(exc.value) and len(str(exc.value).splitlines()) == 1
+    monkeypatch.setattr(directory, "available_memory", lambda: cfg.trace_bytes())
+    assert mmctl.simulate(cfg).status in ("ok", "degraded")
+
+
+def test_d_force_simulates_anyway(monkeypatch):
+    import mmctl
+    from mmctl.runs import directory
+
+    cfg = mmctl.load_config(ROOT / "configs" / "four_tank.yaml", {"simulation.duration": 15.0})
+    monkeypatch.setattr(directory, "available_memory", lambda: 1)
+    assert mmctl.simulate(cfg, force=True).status in ("ok", "degraded")
+
+
+# ---------------------------------------------------------------- 11 (e) --workers cap
+def test_e_workers_beyond_the_cap_are_refused_before_anything_runs(tmp_path):
+    from mmctl.study.executors import WORKERS_PER_CPU, usable_cpus
+
+    cap = WORKERS_PER_CPU * usable_cpus()
+    paper = str(ROOT / "configs" / "four_tank.yaml")
+    short = ["--set", "simulation.duration=15"]
+    for args in (["sweep", paper, "-p", "mpc.Np=2,3", "--no-plots", *short],
+                 ["compare", paper, "-c", "minmax,nominal", *short]):
+        out = tmp_path / args[0]
+        res = runner.invoke(app, [*args, "--workers", str(cap + 1), "--out", str(out)])
+        assert res.exit_code == 2, res.output
+        line = res.output.strip()
+        assert len(line.splitlines()) == 1 and "--workers" in line and f"at most {cap}" in line
+        assert f"got {cap + 1}" in line and not out.exists()
+    res = runner.invoke(app, ["sweep", paper, "-p", "mpc.Np=2,3", "--workers", str(cap),
+                              "--dry-run"])
+    assert res.exit_code == 0, res.output
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, True, "cap + 1"])
+def test_e_the_api_checks_workers_too(tmp_path, workers):
+    import mmctl
+    from mmctl.errors import ConfigError
+    from mmctl.study.executors import WORKERS_PER_CPU, usable_cpus
+
+    if workers == "cap + 1":
+        workers = WORKERS_PER_CPU * usable_cpus() + 1
+    paper = mmctl.load_config(ROOT / "configs" / "four_tank.yaml", {"simulation.duration": 15.0})
+    for call in (lambda: mmctl.sweep(paper, {"mpc.Np": [2, 3]}, tmp_path / "s", workers=workers),
+                 lambda: mmctl.compare(paper, ["minmax", "nominal"], tmp_path / "c",
+                                       workers=workers)):
+        with pytest.raises(ConfigError) as exc:
+            call()
+        assert str(exc.value).startswith("workers:")
+    assert not (tmp_path / "s").exists() and not (tmp_path / "c").exists()

@@ -75,6 +75,9 @@ def sweep(
         raise ConfigError("--executor", "local or dask", executor)
     if scheduler and executor != "dask":
         raise ConfigError("--scheduler", "--executor dask", executor)
+    from mmctl.study.executors import check_workers  # lazy: multiprocessing
+
+    check_workers(workers, "--workers", scheduler)
     seed_list = parse_seeds(seeds) if seeds is not None else None  # before any file is read
     base = apply_overrides(read_yaml(config), set_ or [])
     base_cfg = validate(base)  # the base itself must be a valid config
@@ -176,8 +179,10 @@ def compare(
     # lazy: the configuration layer and the studies load pydantic and yaml
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.study.compare import markdown_table, parse_kinds, run_compare
+    from mmctl.study.executors import check_workers
 
     kinds = parse_kinds(controllers)
+    check_workers(workers, "--workers")
     formats = csv_list(format_, "--format", FORMATS) or ["png"]
     base = apply_overrides(read_yaml(config), set_ or [])
     cfg = validate(base)

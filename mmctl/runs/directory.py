@@ -327,3 +327,46 @@ def check_trace_size(cfg: Config, out: Path | None, force: bool = False) -> int:
             raise ConfigError(TRACE_KEYS, f"a trace within {what}, or --force",
                               f"an estimated trace of {size / 1e9:.3g} GB")
     return size
+
+
+def available_memory() -> int | None:
+    """The memory this machine can still give (bytes): Linux's ``MemAvailable``, else the
+    free physical pages; None when neither is known."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_trace_memory(cfg: Config, force: bool = False) -> int:
+    """:func:`check_trace_size` for a run kept in memory (:func:`mmctl.simulate`): the
+    estimated trace (:meth:`Config.trace_bytes`, what the in-memory recorder holds) within
+    MAX_TRACE_BYTES and the memory available now (:func:`available_memory`); ``force``
+    skips both.
+
+    Raises
+    ------
+    ConfigError
+        Naming the keys that set the trace's size, with the estimate and the limit.
+    """
+    size = cfg.trace_bytes()
+    if force:
+        return size
+    free = available_memory()
+    limits = [(MAX_TRACE_BYTES, f"the cap of {MAX_TRACE_BYTES / 1e9:g} GB")]
+    if free is not None:
+        limits.append((free, f"the available memory ({free / 1e9:.3g} GB)"))
+    for limit, what in limits:
+        if size > limit:
+            raise ConfigError(TRACE_KEYS, f"a trace in memory within {what} (a larger "
+                              "simulation.record_every records fewer steps; mmctl.run writes "
+                              "it to disk instead), or force=True",
+                              f"an estimated trace of {size / 1e9:.3g} GB")
+    return size

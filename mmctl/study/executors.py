@@ -20,7 +20,39 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mmctl.errors import RunError, one_line
+from mmctl.errors import ConfigError, RunError, one_line
+
+WORKERS_PER_CPU = 2  # worker processes a sweep may start per CPU it may use (check_workers)
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity; the machine's count elsewhere)."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except (AttributeError, OSError):
+        return max(os.cpu_count() or 1, 1)
+
+
+def check_workers(workers: Any, key: str = "--workers", scheduler: str | None = None) -> int:
+    """``workers`` when it is a worker count a sweep may start: an integer from 1 to
+    :data:`WORKERS_PER_CPU` times :func:`usable_cpus` (each worker is a process holding the
+    numerical stack, about 100 MB, and more workers than CPUs only share them). With a Dask
+    ``scheduler`` the count is the cluster's, not bounded here.
+
+    Raises
+    ------
+    ConfigError
+        On ``key`` for anything else, naming the cap and the CPU count.
+    """
+    cpus = usable_cpus()
+    cap = WORKERS_PER_CPU * cpus
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(key, f"a worker count, an integer in 1..{cap}", workers)
+    if scheduler is None and workers > cap:
+        raise ConfigError(key, f"at most {cap} workers ({WORKERS_PER_CPU} per CPU, {cpus} CPUs "
+                          "usable: each worker is a process of about 100 MB, and more than "
+                          "the CPUs only share them)", workers)
+    return workers
 
 
 def _drain(futures: dict, as_completed: Callable, what: str) -> Iterator[tuple[Any, dict]]:

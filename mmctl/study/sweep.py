@@ -31,7 +31,7 @@ from typing import Any
 from mmctl._io import write_json, write_text
 from mmctl.errors import Interrupted, RunError, one_line
 from mmctl.runs.provenance import static_provenance
-from mmctl.study.executors import DaskExecutor, Executor, LocalExecutor
+from mmctl.study.executors import DaskExecutor, Executor, LocalExecutor, check_workers
 from mmctl.study.resume import needs_run, resumed_spec, run_state, verify_run
 from mmctl.study.spec import RunSpec, SweepSpec
 from mmctl.study.table import row_for, write_csv
@@ -272,6 +272,8 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
 
     Raises
     ------
+    ConfigError
+        On ``workers`` beyond :func:`~mmctl.study.executors.check_workers`'s cap.
     RunError
         When ``out`` cannot hold this sweep, or the executor does not start.
     Interrupted
@@ -279,6 +281,7 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
     OSError
         When summary.csv could not be written (the runs are on disk).
     """
+    check_workers(workers, "workers", scheduler if executor == "dask" else None)
     out = Path(out)
     sweep_file = out / "sweep.yaml"
     if out.exists() and not out.is_dir():
