@@ -60,55 +60,10 @@ def summary_columns(header: Sequence[str], columns: Sequence[str] | None = None,
     return list(dict.fromkeys([*lead, *metrics, *(k for k in keys if k != SWEEP_KEY)]))
 
 
-def sort_rows(rows: Sequence[dict], column: str) -> list[dict]:
-    """The rows sorted by one column: numbers by value first, then the other cells as text.
-
-    Parameters
-    ----------
-    rows : sequence of dict
-        summary.csv rows (cells as text).
-    column : str
-        A column every row has.
-
-    Returns
-    -------
-    list of dict
-        The rows, sorted (stably).
-    """
-
-    def key(r: dict) -> tuple:
-        try:
-            return (0, float(r[column]), "")
-        except ValueError:
-            return (1, 0.0, r[column])
-
-    return sorted(rows, key=key)
-
-
-def changed_columns(rows: Sequence[dict], columns: Sequence[str],
-                    keep: Sequence[str] = ("name",)) -> list[str]:
-    """The ``columns`` whose cells differ between rows (``--only-changed``), and ``keep``.
-
-    Parameters
-    ----------
-    rows : sequence of dict
-        summary.csv rows.
-    columns : sequence of str
-        The columns to filter, in order.
-    keep : sequence of str
-        Columns kept whatever their cells.
-
-    Returns
-    -------
-    list of str
-        The kept columns, in the order of ``columns``.
-    """
-    return [c for c in columns if c in keep or len({r[c] for r in rows}) > 1]
-
-
 def sort_cells(rows: Sequence[tuple[str, ...]], at: int) -> list[tuple[str, ...]]:
-    """:func:`sort_rows` for rows of cells (tuples, as :func:`mmctl.study.table.load_columns`
-    reads them), by the cell at index ``at``."""
+    """The rows (tuples of cells, as :func:`mmctl.study.table.load_columns` reads them)
+    sorted by the cell at index ``at`` (``--sort``): numbers by value first, then the other
+    cells as text; stable."""
 
     def key(r: tuple[str, ...]) -> tuple:
         try:
@@ -121,7 +76,8 @@ def sort_cells(rows: Sequence[tuple[str, ...]], at: int) -> list[tuple[str, ...]
 
 def changed_at(rows: Sequence[tuple[str, ...]], columns: Sequence[str],
                keep: Sequence[str] = ("name",)) -> list[int]:
-    """:func:`changed_columns` for rows of cells: the indices of the kept columns."""
+    """The indices of the ``columns`` whose cells differ between rows (``--only-changed``),
+    and of ``keep`` (kept whatever their cells), in order."""
     return [i for i, c in enumerate(columns) if c in keep or len({r[i] for r in rows}) > 1]
 
 
