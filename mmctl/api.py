@@ -31,9 +31,11 @@ from mmctl.config import (
     validate,
 )
 from mmctl.errors import ConfigError, TraceError
+from mmctl.runs.directory import check_trace_memory
 from mmctl.runs.pipeline import blas_threads, execute
 from mmctl.runs.pipeline import run as write_run
 from mmctl.runs.provenance import provenance
+from mmctl.study.executors import check_workers
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
@@ -202,15 +204,18 @@ class Result:
         return self._trace
 
 
-def simulate(config: ConfigSource) -> Result:
+def simulate(config: ConfigSource, *, force: bool = False) -> Result:
     """Design the controller and simulate the closed loop in memory (nothing is written).
 
     Returns a :class:`Result` whose ``summary`` is what summary.json would hold and whose
-    ``trace`` holds every recorded signal.
+    ``trace`` holds every recorded signal. Raises a :class:`ConfigError` naming the keys
+    that set the trace's size when the estimated trace exceeds MAX_TRACE_BYTES or the
+    memory available (``force``: simulate anyway), as :func:`run` does for the disk.
     """
     from mmctl.core.simulate import MemoryRecorder  # scipy: loaded when a run is made
 
     cfg = load_config(config)
+    check_trace_memory(cfg, force)
     prov = provenance(cfg.cfg.seed)
     t0 = time.perf_counter()
     with blas_threads():
@@ -310,6 +315,7 @@ def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path,
         _arg(scheduler, "scheduler", str, "None or a Dask scheduler address (str)")
         if executor != "dask":
             raise ConfigError("scheduler", 'executor="dask"', executor)
+    check_workers(workers, "workers", scheduler if executor == "dask" else None)  # the cap
     _flags(resume=resume, plots=plots)
     grid = _grid_arg(params)
     if random is not None:
@@ -475,6 +481,7 @@ def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, wo
                           _shown(controllers))
     out = _path_arg(out, "out")
     workers = _workers_arg(workers)
+    check_workers(workers, "workers")
     _flags(resume=resume)
     kinds = parse_kinds(",".join(controllers))
     res = run_compare(_base(config), kinds, out, "<python>", workers=workers,

@@ -8,6 +8,8 @@ of summary.csv). Those are imported inside the commands: they load pydantic and 
 
 from __future__ import annotations
 
+import shutil
+import sys
 from pathlib import Path
 from typing import Annotated, NoReturn
 
@@ -82,6 +84,9 @@ def sweep(
         raise ConfigError("--executor", "local or dask", executor)
     if scheduler and executor != "dask":
         raise ConfigError("--scheduler", "--executor dask", executor)
+    from mmctl.study.executors import check_workers  # lazy: multiprocessing
+
+    check_workers(workers, "--workers", scheduler)
     seed_list = parse_seeds(seeds) if seeds is not None else None  # before any file is read
     base = apply_overrides(read_yaml(config), set_ or [])
     base_cfg = validate(base)  # the base itself must be a valid config
@@ -215,8 +220,10 @@ def compare(
     # lazy: the configuration layer and the studies load pydantic and yaml
     from mmctl.config import apply_overrides, read_yaml, validate
     from mmctl.study.compare import markdown_table, parse_kinds, run_compare
+    from mmctl.study.executors import check_workers
 
     kinds = parse_kinds(controllers)
+    check_workers(workers, "--workers")
     formats = csv_list(format_, "--format", FORMATS) or ["png"]
     base = apply_overrides(read_yaml(config), set_ or [])
     cfg = validate(base)
@@ -258,12 +265,16 @@ def summarize(
 ) -> None:
     """Print a sweep's summary.csv as a table (compact by default: --columns, --all), or
     (--stats) the statistics of an ensemble. Several sweep folders are merged."""
-    from rich.console import Console
-    from rich.table import Table
-
     # lazy: the API loads pydantic and yaml
     from mmctl.api import stats_tables, sweep_rows
-    from mmctl.study.run_table import changed_columns, sort_rows, summary_columns
+    from mmctl.study.run_table import (
+        changed_at,
+        column_widths,
+        sort_cells,
+        summary_columns,
+        table_lines,
+    )
+    from mmctl.study.table import load_columns
 
     if by is not None and not stats:
         raise ConfigError("--by", "--stats (it groups the runs of an ensemble)", by)
@@ -284,11 +295,6 @@ def summarize(
         typer.echo(str(dest / "stats.csv"))
         typer.echo(str(dest / "stats.md"))
         return
-    rows, _ = sweep_rows(sweep_dirs)
-    if not rows:
-        typer.echo("no runs")
-        return
-    header = list(rows[0])
     asked = None
     if columns is not None:
         if all_:
@@ -296,27 +302,45 @@ def summarize(
         asked = csv_list(columns, "--columns")
         if not asked:
             raise ConfigError("--columns", "a comma-separated list of columns", columns)
-    cols = summary_columns(header, asked, all_)
-    if sort:
-        if sort not in rows[0]:
+
+    printed: list[int] = []  # how many of the columns read are printed (not --sort's own)
+
+    def choose(header: list[str]) -> list[str]:
+        """The printed columns, and the --sort column after them when it is not one."""
+        cols = summary_columns(header, asked, all_)
+        if sort and sort not in header:
             raise ConfigError("--sort", f"a column of summary.csv ({', '.join(header)})", sort)
-        rows = sort_rows(rows, sort)
+        printed.append(len(cols))
+        return [*cols, sort] if sort and sort not in cols else cols
+
+    # one folder: only the read columns' cells are kept, row by row (100,000 runs)
+    if len(sweep_dirs) == 1:
+        cols, rows = load_columns(sweep_dirs[0], choose)
+    else:
+        merged, _ = sweep_rows(sweep_dirs)
+        cols = choose(list(merged[0])) if merged else []
+        rows = [tuple(r[c] for c in cols) for r in merged]
+        del merged
+    if not rows:
+        typer.echo("no runs")
+        return
+    if sort:
+        rows = sort_cells(rows, cols.index(sort))
+    shown = list(range(printed[0]))
     if only_changed:
-        cols = changed_columns(rows, cols)
-    table = Table(show_lines=False)
-    for c in cols:
-        table.add_column(c, overflow="fold")
-    cells = [[_fmt(r[c]) for c in cols] for r in rows]
-    for line in cells:
-        table.add_row(*line)
+        shown = changed_at(rows, cols[:printed[0]])
+    header = [cols[i] for i in shown]
+    cells = rows  # formatted in place, row by row (the text of a row is read once)
+    for k, r in enumerate(rows):
+        cells[k] = [_fmt(r[i]) for i in shown]
     # a terminal: its width; a pipe or a file: as wide as the columns need (a cell folds
     # beyond 120 characters)
-    console = Console()
-    if not console.is_terminal:
-        need = sum(min(max([len(c), *(len(line[i]) for line in cells)]), 120) + 3
-                   for i, c in enumerate(cols))
-        console = Console(width=max(80, need + 1))
-    console.print(table)
+    width = shutil.get_terminal_size().columns if sys.stdout.isatty() else None
+    widths = column_widths(header, cells, width)
+    out_ = sys.stdout
+    for line in table_lines(header, cells, widths):
+        out_.write(line + "\n")
+    out_.flush()
 
 
 def _fmt(v: str) -> str:

@@ -34,7 +34,13 @@ from mmctl._io import UnsafeFileError, write_json, write_text
 from mmctl.errors import Interrupted, RunError, one_line
 from mmctl.runs.directory import check_out_name
 from mmctl.runs.provenance import static_provenance
-from mmctl.study.executors import WORKER_TIMEOUT, DaskExecutor, Executor, LocalExecutor
+from mmctl.study.executors import (
+    WORKER_TIMEOUT,
+    DaskExecutor,
+    Executor,
+    LocalExecutor,
+    check_workers,
+)
 from mmctl.study.resume import needs_run, resumed_spec, run_state, verify_run
 from mmctl.study.spec import RunSpec, SweepSpec
 from mmctl.study.table import row_for, write_csv
@@ -321,6 +327,8 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
 
     Raises
     ------
+    ConfigError
+        On ``workers`` beyond :func:`~mmctl.study.executors.check_workers`'s cap.
     RunError
         When ``out`` cannot hold this sweep, or the executor does not start.
     Interrupted
@@ -328,6 +336,7 @@ def run_sweep(spec: SweepSpec, out: Path, config_path: str, *, workers: int = 1,
     OSError
         When summary.csv could not be written (the runs are on disk).
     """
+    check_workers(workers, "workers", scheduler if executor == "dask" else None)
     out = Path(out)
     check_out_name(out)  # a name too long is the input's fault (exit 2), not the system's
     sweep_file = out / "sweep.yaml"
