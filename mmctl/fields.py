@@ -182,13 +182,11 @@ def _boxes(v: object) -> object:
 
 
 def _amplitudes(v: object) -> object:
-    """A positive finite number, or a list of them (one per input)."""
-    if v is None:
+    """A number or a list (one per input): the form; that each is a positive finite number is
+    checked by Config, which names the entry (``disturbance.noise.std[1]``)."""
+    if v is None or isinstance(v, list) or _is_number(v):
         return v
-    items = v if isinstance(v, list) else [v]
-    if not items or not all(_is_number(a) and _finite(a) and a > 0 for a in items):
-        raise ValueError("a positive number, or a list of positive numbers (one per input)")
-    return v
+    raise ValueError("a positive number, or a list of positive numbers (one per input)")
 
 
 Matrix = Annotated[object, BeforeValidator(_matrix),

@@ -50,7 +50,8 @@ def test_noise_amplitudes_are_positive_finite_numbers(value):
     d["disturbance"] = {"expr": ["0"], "noise": {"kind": "white", "std": value}}
     with pytest.raises(ConfigError) as info:
         validate(d)
-    assert str(info.value).startswith("disturbance.noise.std: expected a positive number")
+    msg = str(info.value)
+    assert msg.startswith("disturbance.noise.std") and "expected a positive number" in msg, msg
 
 
 def test_a_box_with_another_key_names_it():
