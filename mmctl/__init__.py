@@ -17,8 +17,8 @@ from mmctl._version import __version__
 
 IMPORTED_AT = _time.perf_counter()  # for `mmctl run --profile`
 
-_API = ("load_config", "simulate", "run", "open_trace", "sweep", "stats", "ensemble_bands", "compare",
-        "Result")
+_API = ("load_config", "info", "validate", "simulate", "run", "open_trace", "sweep", "stats",
+        "ensemble_bands", "compare", "Result")
 _ERRORS = ("MmctlError", "ConfigError", "DesignError", "ExpressionError", "RunError",
            "MissingExtra", "Interrupted")
 __all__ = [*_API, *_ERRORS, "Config", "Trace", "plots", "__version__"]

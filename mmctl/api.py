@@ -21,7 +21,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mmctl._io import strict
-from mmctl.config import Config, apply_overrides, parse_yaml, read_yaml, set_path, validate
+from mmctl.config import Config, apply_overrides, parse_yaml, read_yaml, set_path
+from mmctl.config import validate as validate_mapping
 from mmctl.errors import ConfigError, TraceError
 from mmctl.runs.pipeline import blas_threads, execute
 from mmctl.runs.pipeline import run as write_run
@@ -30,6 +31,7 @@ from mmctl.runs.provenance import provenance
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
 
+    from mmctl.diagnostics import Finding
     from mmctl.study.ensemble import Ensemble
     from mmctl.trace import Trace
 
@@ -72,7 +74,56 @@ def load_config(source: ConfigSource, overrides: dict[str, Any] | list[str] | No
             set_path(data, str(key), copy.deepcopy(value))
     elif overrides:
         data = apply_overrides(data, list(overrides))
-    return validate(data)
+    return validate_mapping(data)
+
+
+def validate(config: ConfigSource) -> list[Finding]:
+    """The findings of ``mmctl validate``: the controller design, B, Proposition 2, the input
+    boxes, x0, the plant's operating points (docs/findings.md).
+
+    Parameters
+    ----------
+    config
+        Anything :func:`load_config` takes.
+
+    Returns
+    -------
+    list of Finding
+        Each with ``code``, ``key``, ``message`` and ``severity`` (``error``: ``run`` would
+        refuse the configuration; ``warning``: it runs, an assumption does not hold); empty
+        when there is nothing to say.
+
+    Raises
+    ------
+    ConfigError
+        When the configuration itself is invalid (what ``validate`` prints as a config error
+        before any finding).
+    """
+    from mmctl.diagnostics import diagnose  # lazy: the design (scipy, piqp)
+
+    return list(diagnose(load_config(config)).findings)
+
+
+def info(config: ConfigSource) -> dict:
+    """The derived values of ``mmctl info --json``, as plain Python values.
+
+    Parameters
+    ----------
+    config
+        Anything :func:`load_config` takes.
+
+    Returns
+    -------
+    dict
+        ``n``, ``m``, ``N``, ``plant_kind``; ``states``, ``inputs`` (``[{name, unit}]``);
+        ``models`` (``[{name, x_op, u_op, A, B, residual}]``: the point each model linearises
+        the plant at, and A, B in the deviation variables, in the plant's own units);
+        ``prop2_gain``, ``design_ok``, ``findings`` (:func:`mmctl.diagnostics.info_record`).
+    """
+    from mmctl.diagnostics import diagnose, info_record  # lazy: the design (scipy, piqp)
+
+    cfg = load_config(config)
+    return strict(info_record(cfg, diagnose(cfg)))
 
 
 def _looks_like_path(text: str) -> bool:

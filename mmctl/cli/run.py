@@ -195,15 +195,24 @@ def _print_findings(d) -> None:
 
 
 @clean_errors
-def info(config: ConfigArg, set_: SetOpt = None) -> None:
+def info(config: ConfigArg, set_: SetOpt = None,
+         as_json: Annotated[bool, typer.Option("--json", help="Print the derived values as "
+                            "one JSON object (models with name, x_op, u_op, A, B, residual; n, "
+                            "m, N, states, inputs; findings) instead of text.")] = False) -> None:
     """Print derived values (dimensions, Proposition 2, U0, x0 feasibility, time constants) and
     the findings of validate. Exit code 2 when run would refuse the configuration."""
     # lazy: pydantic, yaml, and the design's scipy and piqp
+    from mmctl._io import strict as strict_json
     from mmctl.config import load
-    from mmctl.diagnostics import diagnose, region_text
+    from mmctl.diagnostics import diagnose, info_record, region_text
 
     cfg = load(config, set_ or [])
     d = diagnose(cfg)
+    if as_json:
+        typer.echo(json.dumps(strict_json(info_record(cfg, d)), allow_nan=False))
+        if d.errors:
+            raise typer.Exit(2)
+        return
     np.set_printoptions(precision=4, suppress=False, linewidth=100)
     out = typer.echo
     out(f"name: {d.name}")

@@ -37,8 +37,8 @@ from mmctl.config.schema import (
     SCENARIO_KINDS,
     TRACE_KEYS,
     RawConfig,
-    key_path,
     uses_ism,
+    validation_error,
 )
 from mmctl.errors import ConfigError
 
@@ -55,14 +55,7 @@ def validate(data: dict) -> Config:
     try:
         cfg = RawConfig.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors(include_url=False)[0]
-        key = key_path(err.get("loc", ()))
-        msg = err.get("msg", "invalid value").removeprefix("Value error, ")
-        if err.get("type") == "extra_forbidden":
-            raise ConfigError(key, "a known key (unknown key; check its spelling)", None) from None
-        if err.get("type") == "missing":
-            raise ConfigError(key, "a value (this key is required)", None) from None
-        raise ConfigError(key, msg[0].lower() + msg[1:], err.get("input")) from None
+        raise validation_error(exc) from None
     try:
         config = Config(cfg)
     except ConfigError:

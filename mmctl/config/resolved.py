@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydantic import ValidationError
 
 from mmctl.config.arrays import as_array, as_boxes, as_vector, as_weights
 from mmctl.config.files import to_yaml
@@ -17,6 +18,7 @@ from mmctl.config.schema import (
     RandomSwitchingCfg,
     RawConfig,
     uses_ism,
+    validation_error,
 )
 from mmctl.core.checks import input_matrix_problem
 from mmctl.core.disturbance import parse_expression
@@ -318,7 +320,10 @@ class Config(Dimensions):
             able = ", ".join(k for k, v in PLANTS.items() if v.simulates)
             raise ConfigError("plant.simulate", f"linear (a nonlinear plant exists only for "
                               f"plant.kind: {able})", p.simulate)
-        section = kind.section.model_construct(**{k: getattr(p, k) for k in own})
+        try:  # the keys two kinds declare differently are validated here (schema.PlantCfg)
+            section = kind.section.model_validate({k: getattr(p, k) for k in own})
+        except ValidationError as exc:
+            raise validation_error(exc, ("plant",)) from None
         plant = kind.resolve(section, simulate=p.simulate,
                              switching=self.cfg.switching is not None)
         if plant.B.shape[1] == 0:

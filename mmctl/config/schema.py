@@ -32,6 +32,7 @@ from mmctl.core.settings import (
     Terminal,
 )
 from mmctl.core.uncertainty import Mismatch, NoiseKind, NoiseSpec, RandomSwitching
+from mmctl.errors import ConfigError
 from mmctl.fields import (
     Amplitudes,
     Box,
@@ -109,17 +110,29 @@ class PlantBase(Strict):
 
 
 def _plant_model() -> type[PlantBase]:
-    """``plant:``: :class:`PlantBase` and the keys of every kind's section. A key two kinds
-    declare must be the same declaration (one meaning per key)."""
+    """``plant:``: :class:`PlantBase` and the keys of every kind's section. A key that two
+    kinds declare differently (``operating_points``: Table I's rows for four_tank, the
+    equations' points for equations) is taken here as it is written (absent: None) and
+    validated by the section of the configuration's kind (:class:`~mmctl.config.Config`),
+    whose errors name it as pydantic's do (``plant.operating_points[0].x``)."""
     fields: dict = {}
-    owner: dict[str, str] = {}
+    owner: dict[str, list[str]] = {}
     for kind in PLANTS.values():
         for name, info in kind.section.model_fields.items():
-            if name in PlantBase.model_fields or (name in fields and fields[name][1] != info):
-                raise TypeError(f"plant.{name}: declared by plant kinds {owner.get(name)} and "
-                                f"{kind.name} differently (or a key every kind has)")
-            fields[name] = (info.annotation, info)
-            owner[name] = kind.name
+            if name in PlantBase.model_fields:
+                raise TypeError(f"plant.{name}: declared by plant kind {kind.name} (a key every "
+                                "kind has)")
+            if name in fields and fields[name][1] != info:
+                if info.default is not None or fields[name][1].default is not None:
+                    raise TypeError(f"plant.{name}: declared by plant kinds {owner[name]} and "
+                                    f"{kind.name} differently, not both with the default None")
+                text = f"{fields[name][1].description} / {info.description}"
+                info = Field(default=None, description=text,
+                             json_schema_extra={"doc_type": "per plant.kind"})
+                fields[name] = (Any, info)
+            else:
+                fields[name] = (info.annotation, info)
+            owner.setdefault(name, []).append(kind.name)
     return create_model("PlantCfg", __base__=PlantBase, __module__=__name__, **fields)
 
 
@@ -410,6 +423,19 @@ class RawConfig(Strict):
         "Which controller runs (the paper's is ism_minmax); the others are baselines."))
     mpc: MPCCfg = Field(description="The MPC design.")
     simulation: SimulationCfg = Field(description="The closed-loop simulation.")
+
+
+def validation_error(exc: Any, prefix: tuple = ()) -> ConfigError:
+    """The :class:`~mmctl.errors.ConfigError` of a pydantic ``ValidationError`` (its first
+    error), the key prefixed by ``prefix`` (the section's place in the file)."""
+    err = exc.errors(include_url=False)[0]
+    key = key_path((*prefix, *err.get("loc", ())))
+    msg = err.get("msg", "invalid value").removeprefix("Value error, ")
+    if err.get("type") == "extra_forbidden":
+        return ConfigError(key, "a known key (unknown key; check its spelling)", None)
+    if err.get("type") == "missing":
+        return ConfigError(key, "a value (this key is required)", None)
+    return ConfigError(key, msg[0].lower() + msg[1:], err.get("input"))
 
 
 _PLAIN_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")

@@ -80,8 +80,36 @@ class Expression:
         return self.fn(t, X)
 
 
-def parse_expression(text: str, n: int | None = None) -> Expression:
-    """Check ``text`` against the grammar (state components x1..xn when ``n`` is given).
+@dataclass(frozen=True)
+class Scope:
+    """A declared symbol table instead of t, x1..xn and norm(x) (the equations of a plant,
+    :mod:`mmctl.plants.equations`).
+
+    Attributes
+    ----------
+    variables
+        The names of the variables, in order: name ``variables[k]`` becomes ``("x", k)`` (the
+        k-th entry of the vector the expression is evaluated at, e.g. the states then the
+        inputs).
+    constants
+        Names bound to numbers (parameters): folded into the tree like ``pi``.
+    """
+
+    variables: tuple[str, ...]
+    constants: dict[str, float]
+
+    def allowed(self) -> str:
+        names = [*self.variables, *sorted(self.constants)]
+        shown = ", ".join(names[:12]) + (", ..." if len(names) > 12 else "")
+        return f"allowed: {shown}, pi, e"
+
+
+RESERVED = frozenset({"t", "x", "norm", *FUNCTIONS, *CONSTANTS})
+
+
+def parse_expression(text: str, n: int | None = None, scope: Scope | None = None) -> Expression:
+    """Check ``text`` against the grammar (state components x1..xn when ``n`` is given; the
+    names of ``scope`` instead of t, x1..xn and norm(x) when it is given).
 
     Raises
     ------
@@ -99,7 +127,7 @@ def parse_expression(text: str, n: int | None = None) -> Expression:
         tree = ast.parse(text.strip(), mode="eval")
     except (SyntaxError, ValueError, MemoryError, RecursionError) as exc:
         raise ExpressionError(f"not a valid expression ({type(exc).__name__})") from None
-    node = _check(tree.body, 0, n or 0)
+    node = _check(tree.body, 0, 0 if scope is not None else (n or 0), scope)
     uses_state = _uses_state(node)
     return Expression(text, node, uses_state, _closure(node))
 
@@ -133,8 +161,9 @@ def _allowed(n: int) -> str:
     return f"allowed: t, {state}pi, e"
 
 
-def _check(node: ast.AST, depth: int, n: int) -> Node:
-    """The folded tree of ``node``, every node checked against the grammar."""
+def _check(node: ast.AST, depth: int, n: int, scope: Scope | None = None) -> Node:
+    """The folded tree of ``node``, every node checked against the grammar (with ``scope``:
+    its names only, no t)."""
     if depth > MAX_DEPTH:
         raise ExpressionError(f"expression nested deeper than {MAX_DEPTH}")
     if isinstance(node, ast.Constant):
@@ -147,6 +176,14 @@ def _check(node: ast.AST, depth: int, n: int) -> Node:
         if not np.isfinite(value):
             raise ExpressionError("numbers must be finite")
         return ("const", value)
+    if isinstance(node, ast.Name) and scope is not None:
+        if node.id in scope.variables:
+            return ("x", scope.variables.index(node.id))
+        if node.id in scope.constants:
+            return ("const", float(scope.constants[node.id]))
+        if node.id in CONSTANTS:
+            return ("const", CONSTANTS[node.id])
+        raise ExpressionError(f"unknown name {node.id!r} ({scope.allowed()})")
     if isinstance(node, ast.Name):
         if node.id == "t":
             return ("t",)
@@ -164,7 +201,7 @@ def _check(node: ast.AST, depth: int, n: int) -> Node:
                                   f"{n} or norm(x)")
         raise ExpressionError(f"unknown name {node.id!r} ({_allowed(n)})")
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
-        inner = _check(node.operand, depth + 1, n)
+        inner = _check(node.operand, depth + 1, n, scope)
         if isinstance(node.op, ast.UAdd):
             return inner
         if inner[0] == "const":
@@ -174,8 +211,8 @@ def _check(node: ast.AST, depth: int, n: int) -> Node:
         op = type(node.op)
         if op is ast.Pow:
             _check_exponent(node.right)
-        left = _check(node.left, depth + 1, n)
-        right = _check(node.right, depth + 1, n)
+        left = _check(node.left, depth + 1, n, scope)
+        right = _check(node.right, depth + 1, n, scope)
         if left[0] == "const" and right[0] == "const":
             return ("const", _fold(_BINOPS[op], left[1], right[1]))
         return ("bin", op, left, right)
@@ -196,7 +233,7 @@ def _check(node: ast.AST, depth: int, n: int) -> Node:
             if not (isinstance(arg, ast.Name) and arg.id == "x"):
                 raise ExpressionError("norm() takes the state x only: norm(x)")
             return ("norm",)
-        arg = _check(node.args[0], depth + 1, n)
+        arg = _check(node.args[0], depth + 1, n, scope)
         if arg[0] == "const":
             return ("const", _fold(FUNCTIONS[node.func.id], arg[1]))
         return ("call", node.func.id, arg)
@@ -239,6 +276,11 @@ def _closure(node: Node) -> Evaluator:
         return lambda t, X=None: np.full(np.shape(t), value)
     fn = _vec(node)
     return lambda t, X=None: fn(t, X)
+
+
+def tree_evaluator(node: Node) -> Evaluator:
+    """f(t, X) of a checked, folded tree (the numpy back end; X: (K, number of variables))."""
+    return _closure(node)
 
 
 def _vec(node: Node) -> Callable | float:

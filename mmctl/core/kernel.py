@@ -380,15 +380,17 @@ def compile_kernel(plant: Plant) -> Kernel:
     beta = _bind(ism.ism_beta, njit=njit)
     step_module = sys.modules[plant.step.__module__]
     digest = _sources_digest(ism, program, step_module)
+    machine = _bind(program.run_program, njit=numba.njit(cache=True, fastmath=False,
+                                                         nogil=True, inline="always"),
+                    unary=njit(program.unary), power=njit(program.power),
+                    divide=njit(program.divide))
     return _bind(
         fine_steps, f"fine_steps_{plant.name}_{digest}", njit,
         sliding_variable_into=_bind(ism.sliding_variable_into, njit=njit),
         ism_u1_into=_bind(ism.ism_u1_into, njit=njit, ism_beta=beta),
-        plant_step=_bind(plant.step, njit=njit),
-        run_program=_bind(program.run_program, njit=numba.njit(cache=True, fastmath=False,
-                                                               nogil=True, inline="always"),
-                          unary=njit(program.unary), power=njit(program.power),
-                          divide=njit(program.divide)),
+        # a step may run the stack machine too (the equations plant): the compiled one
+        plant_step=_bind(plant.step, njit=njit, run_program=machine),
+        run_program=machine,
     )
 
 
@@ -405,4 +407,5 @@ def get_kernel(plant: Plant, jit: bool | None = None) -> tuple[Kernel, str]:
                 jit = False
         if jit:
             return _COMPILED[plant.name], "numba"
-    return _bind(fine_steps, plant_step=plant.step, run_program=program._interpreted), "python"
+    step = _bind(plant.step, run_program=program._interpreted)
+    return _bind(fine_steps, plant_step=step, run_program=program._interpreted), "python"

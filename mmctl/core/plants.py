@@ -22,6 +22,7 @@ import numpy as np
 
 from mmctl.core.discretize import zoh
 from mmctl.core.models import MultiModel, NonlinearFourTank
+from mmctl.core.program import run_program
 from mmctl.errors import DesignError
 
 STEP_ARGUMENTS = ("p", "x", "v", "d", "a", "tau", "xn", "e")  # the kernel's call of a step
@@ -178,6 +179,84 @@ class FourTankPlant:
         )
 
 
+class EquationsData(NamedTuple):
+    ops: np.ndarray  # (L, 2) int64 stack-machine code of f_1..f_n (mmctl.core.program)
+    consts: np.ndarray  # (C,) its constants
+    ranges: np.ndarray  # (n, 2) int64 [start, stop) of each f_k
+    stack: np.ndarray  # (depth,) scratch of the stack machine
+    tcols: np.ndarray  # (1, 0): f has no sub-expression in t
+    z: np.ndarray  # (n + m,) scratch: the absolute state, then the absolute input
+    xref: np.ndarray  # (n,) the state the deviations x are taken from
+    uref: np.ndarray  # (m,) the input the deviations u are taken from
+    ulo: np.ndarray  # (m,) input limits (absolute; -inf/inf: none)
+    uhi: np.ndarray
+
+
+def equations_step(p, x, v, d, a, tau, xn, e) -> None:
+    """x+ = x + tau (f(xref + x, clip(uref + v, ulo, uhi)) + d): explicit Euler of the
+    declared equations (the four-tank's step is explicit Euler too), f run by the stack
+    machine from the state at the start of the step. A sqrt or log of an invalid argument
+    gives NaN (IEEE, libm), which reaches the state and stops the run as ``diverged``.
+    Extras: the absolute state and the applied (saturated) absolute input, at the start of
+    the step."""
+    n = x.shape[0]
+    m = v.shape[0]
+    nd = d.shape[0]
+    z = p.z
+    for k in range(n):
+        z[k] = p.xref[k] + x[k]
+    for i in range(m):
+        ui = p.uref[i] + v[i]
+        if ui < p.ulo[i]:
+            ui = p.ulo[i]
+        if ui > p.uhi[i]:
+            ui = p.uhi[i]
+        z[n + i] = ui
+    for k in range(n):
+        fk = run_program(p.ops, p.consts, p.ranges[k, 0], p.ranges[k, 1], 0.0, z, p.tcols, 0,
+                         p.stack)
+        if k < nd:
+            fk = fk + d[k]
+        xn[k] = x[k] + tau * fk
+        e[k] = z[k]
+    for i in range(m):
+        e[n + i] = z[n + i]
+
+
+class EquationsPlant:
+    """The nonlinear plant of :class:`~mmctl.core.equations.Equations`, integrated on the fine
+    step (:func:`equations_step`).
+
+    Parameters
+    ----------
+    equations
+        f and its names (with the parameters of the reference point folded in).
+    x_ref, u_ref
+        The absolute state and input the deviations x, u are taken from.
+    u_lower, u_upper
+        The absolute input limits the applied input is saturated to (+-inf: none).
+    """
+
+    name = "equations"
+    step = staticmethod(equations_step)
+
+    def __init__(self, equations, x_ref: np.ndarray, u_ref: np.ndarray, u_lower: np.ndarray,
+                 u_upper: np.ndarray) -> None:
+        prog = equations.program()
+        n, m = equations.n, equations.m
+        self.equations = equations
+        self.x_ref = np.asarray(x_ref, dtype=float)
+        self.u_ref = np.asarray(u_ref, dtype=float)
+        self.u_lower = np.asarray(u_lower, dtype=float)
+        self.u_upper = np.asarray(u_upper, dtype=float)
+        self.extras = (("x_abs", n), ("u_abs", m))
+        self.data = EquationsData(
+            ops=np.ascontiguousarray(prog.ops), consts=np.ascontiguousarray(prog.consts),
+            ranges=np.ascontiguousarray(prog.ranges), stack=np.zeros(max(prog.depth, 1)),
+            tcols=np.zeros((1, 0)), z=np.zeros(n + m), xref=self.x_ref.copy(),
+            uref=self.u_ref.copy(), ulo=self.u_lower.copy(), uhi=self.u_upper.copy())
+
+
 def as_plant(model: MultiModel, tau: float, plant: NonlinearFourTank | MultiModel | Plant | None,
              unmatched: bool = False) -> Plant:
     """The kernel's plant: the linear ``model`` by default, else ``plant`` (a
@@ -195,6 +274,8 @@ def as_plant(model: MultiModel, tau: float, plant: NonlinearFourTank | MultiMode
         return LinearPlant(plant, tau, unmatched)
     if isinstance(plant, NonlinearFourTank):
         return FourTankPlant(plant)
+    if isinstance(plant, EquationsPlant):
+        return plant
     k = len(inspect.signature(plant.step).parameters)
     if k != len(STEP_ARGUMENTS):
         raise DesignError(f"the step of plant {plant.name} takes {k} arguments; expected "

@@ -31,7 +31,14 @@ from mmctl.diagnostics.boxes import input_box_findings, mode_checks, unrecoverab
 from mmctl.diagnostics.design import design_findings, same_dynamics
 from mmctl.diagnostics.disturbance import delta_findings, uncertainty
 from mmctl.diagnostics.findings import CODES, Finding, Severity
-from mmctl.diagnostics.info import Diagnostics, ModeCheck, TankInfo, UncertaintyInfo, plant_info
+from mmctl.diagnostics.info import (
+    Diagnostics,
+    ModeCheck,
+    TankInfo,
+    UncertaintyInfo,
+    info_record,
+    plant_info,
+)
 from mmctl.diagnostics.proposition2 import (
     prop2_zero_verdict,
     proposition2,
@@ -43,7 +50,7 @@ if TYPE_CHECKING:
     from mmctl.config import Config
 
 __all__ = ["CODES", "Diagnostics", "Finding", "ModeCheck", "Severity", "TankInfo",
-           "UncertaintyInfo", "diagnose", "prop2_zero_verdict", "region_text"]
+           "UncertaintyInfo", "diagnose", "info_record", "prop2_zero_verdict", "region_text"]
 
 
 def diagnose(cfg: Config) -> Diagnostics:
@@ -93,6 +100,8 @@ def diagnose(cfg: Config) -> Diagnostics:
     findings += found
     checks = mode_checks(cfg, exp, ism_active=ism_active, u0_key=u0_key)
     findings += unrecoverable_findings(checks)
+    findings += [Finding(code, key, msg, "warning")  # the plant kind's own (equilibria)
+                 for code, key, msg in cfg.plant_kind.findings(cfg.plant_spec)]
 
     tcs, eigs, tank = plant_info(cfg)
     K = exp.sim.steps_per_sample

@@ -38,6 +38,9 @@ CODES: dict[str, str] = {
                        "Assumption A2 cannot hold at every step",
     "u0-degenerate": "warning: U0 has zero width in an input (lower == upper)",
     "u0-outside-u": "warning: U0 widened by beta_max is not inside U (u = u0 + u1 can leave U)",
+    "plant-equilibrium": "warning: an operating point of an equations plant is not an "
+                         "equilibrium: ||f(x_op, u_op)||_2 exceeds plant.equilibrium_tol (the "
+                         "model, linear in the deviations, drops that drift)",
     "same-dynamics": "warning: all prediction models have the same dynamics (the min-max is "
                      "then trivial)",
     "x0-outside-box": "warning: x0 is outside the state box of a model (the first sample is "

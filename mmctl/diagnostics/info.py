@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmctl.core.models import four_tank_time_constants
+from mmctl.core.models import NonlinearFourTank, four_tank_time_constants
 from mmctl.diagnostics.findings import Finding
 
 if TYPE_CHECKING:
@@ -180,15 +180,50 @@ def plant_info(cfg: Config) -> tuple[list[np.ndarray] | None, list[np.ndarray] |
     """
     c = cfg.cfg
     tcs = eigs = None
-    if "points" in cfg.plant_spec.details:  # the four-tank: per operating point
+    if cfg.plant_spec.kind == "four_tank":  # per operating point
         p = cfg.plant_spec.details["parameters"]
         tcs = [four_tank_time_constants(p, op.h_s) for op in cfg.plant_spec.details["points"]]
     else:
         eigs = [np.linalg.eigvals(Ai) for Ai in cfg.A]
     tank = None
-    if cfg.simulated_plant is not None:
+    if isinstance(cfg.simulated_plant, NonlinearFourTank):
         tk = cfg.simulated_plant
         matched, unmatched = tk.drift()
         tank = TankInfo(c.plant.reference, c.plant.reference_levels or "table", tk.h_ref,
                         tk.q_ref, tk.q_max, matched, float(np.linalg.norm(unmatched)))
     return tcs, eigs, tank
+
+
+def info_record(cfg: Config, d: Diagnostics) -> dict:
+    """The machine-readable derived values of ``mmctl info --json`` and :func:`mmctl.info`.
+
+    Parameters
+    ----------
+    cfg : Config
+        The validated configuration.
+    d : Diagnostics
+        Its :func:`~mmctl.diagnostics.diagnose`.
+
+    Returns
+    -------
+    dict
+        Plain values (lists, floats, strings): ``name``, ``plant_kind``, ``n``, ``m``, ``N``;
+        ``states`` and ``inputs`` (``[{name, unit}]``); ``models``, one per model: ``name``,
+        ``x_op``, ``u_op`` (the point it linearises the plant at, absolute, in the plant's own
+        units), ``A``, ``B`` (deviation variables x - x_op, u - u_op: x' = A x + B u),
+        ``residual`` (||f(x_op, u_op)||_2, state unit per s); ``prop2_gain``, ``design_ok``
+        and ``findings`` (``[{code, key, message, severity}]``, what ``validate`` prints).
+    """
+    spec = cfg.plant_spec
+    points = cfg.plant_kind.operating_points(spec)
+    models = [{"name": str(p["name"]), "x_op": np.asarray(p["x_op"], float).tolist(),
+               "u_op": np.asarray(p["u_op"], float).tolist(), "A": cfg.A[a].tolist(),
+               "B": cfg.B.tolist(), "residual": float(p["residual"])}
+              for a, p in enumerate(points)]
+    return {
+        "name": cfg.name, "plant_kind": spec.kind, "n": cfg.n, "m": cfg.m, "N": cfg.N,
+        "states": spec.states(), "inputs": spec.inputs(), "models": models,
+        "prop2_gain": float(d.prop2_gain), "design_ok": bool(d.design_ok),
+        "findings": [{"code": f.code, "key": f.key, "message": f.message,
+                      "severity": f.severity} for f in d.findings],
+    }

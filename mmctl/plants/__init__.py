@@ -19,10 +19,11 @@ from mmctl.plants.base import (
     ResolvedPlant,
     Signal,
 )
+from mmctl.plants.equations import EquationsKind
 from mmctl.plants.four_tank import FourTank
 from mmctl.plants.linear import Linear
 
-PLANTS: dict[str, PlantKind] = {k.name: k for k in (Linear(), FourTank())}
+PLANTS: dict[str, PlantKind] = {k.name: k for k in (Linear(), FourTank(), EquationsKind())}
 
 __all__ = ["INPUT_UNIT", "MAX_MODELS", "MAX_STATES", "PLANTS", "STATE_UNIT", "PlantKind",
            "ResolvedPlant", "Signal"]

@@ -37,6 +37,9 @@ class ResolvedPlant:
         taken around: the schedule is that model for the whole run (one physical plant).
     state_unit, input_unit
         The units of x and u (trace attributes, figure labels).
+    state_names, input_names, state_units, input_units
+        The declared name and unit of each state and input (None: not declared; then x1..xn,
+        u1..um and the one ``state_unit``, ``input_unit``).
     trace_attrs
         The attributes of the trace's group ``plant`` (None: no group).
     details
@@ -52,6 +55,24 @@ class ResolvedPlant:
     input_unit: str = INPUT_UNIT
     trace_attrs: dict | None = None
     details: dict = field(default_factory=dict)
+    state_names: tuple[str, ...] | None = None
+    input_names: tuple[str, ...] | None = None
+    state_units: tuple[str, ...] | None = None
+    input_units: tuple[str, ...] | None = None
+
+    def states(self) -> list[dict]:
+        """``[{name, unit}]`` of the states (declared, else x1..xn in ``state_unit``)."""
+        n = self.A.shape[1]
+        names = self.state_names or tuple(f"x{i + 1}" for i in range(n))
+        units = self.state_units or (self.state_unit,) * n
+        return [{"name": a, "unit": b} for a, b in zip(names, units, strict=True)]
+
+    def inputs(self) -> list[dict]:
+        """``[{name, unit}]`` of the inputs (declared, else u1..um in ``input_unit``)."""
+        m = self.B.shape[1]
+        names = self.input_names or tuple(f"u{i + 1}" for i in range(m))
+        units = self.input_units or (self.input_unit,) * m
+        return [{"name": a, "unit": b} for a, b in zip(names, units, strict=True)]
 
 
 class PlantKind:
@@ -98,6 +119,20 @@ class PlantKind:
         """The config key that defines model ``a`` (0-based, as list items are named in
         messages)."""
         return f"plant.A[{a}]"
+
+    def operating_points(self, plant: ResolvedPlant) -> list[dict]:
+        """Per model: ``{name, x_op, u_op, residual}``, the point it linearises the plant at
+        (absolute values in the plant's units) and ||f(x_op, u_op)||_2 there (what ``info
+        --json`` reports). By default the model itself: x_op = 0, u_op = 0, residual 0 (a
+        linear model is at rest at the origin of its deviation variables)."""
+        n, m = plant.A.shape[1], plant.B.shape[1]
+        return [{"name": f"model {a + 1}", "x_op": np.zeros(n), "u_op": np.zeros(m),
+                 "residual": 0.0} for a in range(plant.A.shape[0])]
+
+    def findings(self, plant: ResolvedPlant) -> list[tuple[str, str, str]]:
+        """The warnings of ``validate`` about the plant itself: ``(code, key, message)`` each,
+        the code one of :data:`mmctl.diagnostics.CODES`; by default none."""
+        return []
 
     def check_x0(self, plant: ResolvedPlant, x0: np.ndarray) -> None:
         """Refuse (:class:`~mmctl.errors.ConfigError` on ``x0``) an initial state the plant

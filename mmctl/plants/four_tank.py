@@ -155,6 +155,18 @@ class FourTank(PlantKind):
     def model_key(self, plant: ResolvedPlant, a: int) -> str:
         return f"plant.operating_points[{a}]"
 
+    def operating_points(self, plant: ResolvedPlant) -> list[dict]:
+        """Each row of Table I: x_op = h_s (m), u_op = q_s, and the residual of the tank
+        equations there (m/s; the printed rows are not exact equilibria)."""
+        params = plant.details["parameters"]
+        tank = NonlinearFourTank(params, np.zeros(4), np.zeros(2), np.full(2, np.inf))
+        out = []
+        for a, op in enumerate(plant.details["points"]):
+            h, q = np.array(op.h_s, dtype=float), np.array(op.q_s, dtype=float)
+            out.append({"name": f"operating point {a + 1}", "x_op": h, "u_op": q,
+                        "residual": float(np.linalg.norm(tank.rhs(h, q)))})
+        return out
+
     def check_x0(self, plant: ResolvedPlant, x0: np.ndarray) -> None:
         tank = plant.simulated
         if tank is not None and np.any(tank.h_ref + x0 < 0):

@@ -51,6 +51,18 @@ def sub(base: str, index: object) -> str:
     return base + str(index).translate(_SUBSCRIPT)
 
 
+def component_label(attrs: dict, which: str, i: int, base: str, index: object = None) -> str:
+    """The label of component ``i`` (0-based) of the states (``which = "state"``) or inputs:
+    its declared name and unit (``h1 [cm]``: the trace attributes ``state_names``,
+    ``state_units``), else ``base`` with the subscript ``index`` (default i + 1)."""
+    names = attrs.get(f"{which}_names")
+    units = attrs.get(f"{which}_units")
+    if names is not None and i < len(names):
+        unit = str(units[i]) if units is not None and i < len(units) else ""
+        return f"{names[i]} [{unit}]" if unit else str(names[i])
+    return sub(base, i + 1 if index is None else index)
+
+
 def pow10(value: float, pos: int | None = None) -> str:
     """Tick label of a log axis: 10 with a superscript exponent at the powers of ten."""
     if value <= 0 or not np.isfinite(value):

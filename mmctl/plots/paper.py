@@ -14,7 +14,7 @@ import yaml
 
 from mmctl.core.disturbance import Disturbance, parse_expression
 from mmctl.errors import ExpressionError
-from mmctl.plots._common import WIDTH, layout, log_y, sub, subplots
+from mmctl.plots._common import WIDTH, component_label, layout, log_y, sub, subplots
 from mmctl.plots.envelope import plot_series, rows_series, trace_series
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -73,14 +73,14 @@ def fig1(trace: Trace) -> Figure:
     fig, axes = subplots(panels + 1, 1, figsize=(WIDTH, 1.6 * (panels + 1) + 0.6), sharex=True)
     for i in range(n):
         ax = axes[i if panels > 1 else 0]
-        plot_series(ax, ser["x"], i, lw=1.2, label=sub("x", i + 1))
+        plot_series(ax, ser["x"], i, lw=1.2, label=component_label(trace.attrs, "state", i, "x"))
         if "lo" in ser:
             for name in ("lo", "hi"):
                 tb, b, _ = ser[name]  # piecewise constant: the line through min/max pairs
                 if np.all(np.isfinite(b[:, i])):
                     ax.plot(tb, b[:, i], "r--", lw=0.9)
         if panels > 1:
-            ax.set_ylabel(sub("x", i + 1))
+            ax.set_ylabel(component_label(trace.attrs, "state", i, "x"))
     if panels == 1:
         axes[0].legend(ncol=4, fontsize="small")
     axes[0].set_title("Fig. 1: state (dashed red: constraints of the active model)", y=1.0)
@@ -142,7 +142,8 @@ def fig2(trace: Trace) -> Figure:
         for b in (lo[j], hi[j]):
             if np.isfinite(b):
                 ax.axhline(b, color="r", ls="--", lw=0.9)
-        ax.set_ylabel(sub("u", f"0,{j + 1}"))
+        ax.set_ylabel(sub("u", f"0,{j + 1}") if "input_names" not in trace.attrs else
+                      "u₀ " + component_label(trace.attrs, "input", j, "u"))
     axes[0].set_title("Fig. 2: MPC input (dashed red: U₀) and sliding variable", y=1.0)
     ax = axes[-1]
     for j in range(ser["s"][1].shape[1]):

@@ -309,6 +309,7 @@ def _write_run_signals(designed: Execution, target: Target, config_yaml: str, pr
             config_yaml=config_yaml,
             attrs={**config_attrs(cfg), "provenance": json.dumps(prov)},
             plant=config_plant_attrs(cfg), signals=config_signals(cfg),
+            plant_kind=cfg.plant_spec.kind,
         )
         if signals.caught:  # a signal while the run was set up: stop before simulating
             raise Interrupted(signals.caught)

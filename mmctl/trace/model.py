@@ -154,7 +154,7 @@ class Trace:
     def from_memory(cls, recorder, attrs: dict | None = None, *, config=None,
                     config_yaml: str = "", plant: dict | None = None, status: str = "complete",
                     complete: bool = True, Np: int | None = None,
-                    plant_kind: str = DEFAULT_PLANT) -> Trace:
+                    plant_kind: str | None = None) -> Trace:
         """The trace of an in-memory run, with the attributes a
         :class:`~mmctl.trace.TraceWriter` given the same ``config_yaml``, ``attrs`` and
         ``plant`` would write (``status`` and ``complete`` as after ``close``).
@@ -175,7 +175,8 @@ class Trace:
         Np
             The horizon (for the layout attributes of ``mpc/U``); from the samples if None.
         plant_kind
-            The plant whose signals ``plant`` goes with (:data:`~mmctl.trace.schema.PLANTS`).
+            The plant whose signals ``plant`` goes with (:data:`~mmctl.trace.schema.PLANTS`);
+            None: ``config``'s plant kind, else the four-tank.
 
         Returns
         -------
@@ -190,6 +191,8 @@ class Trace:
             config_yaml = config_yaml or config.yaml
             attrs = {**config_attrs(config), **(attrs or {})}
             plant = plant if plant is not None else config_plant_attrs(config)
+            plant_kind = plant_kind or config.plant_spec.kind
+        plant_kind = plant_kind or DEFAULT_PLANT
         root = root_attrs(config_yaml, attrs)
         root["complete"] = bool(complete)
         root["status"] = status

@@ -194,7 +194,18 @@ def config_attrs(cfg) -> dict:
             "u_upper": cfg.u_upper, "u0_lower": cfg.u0_lower, "u0_upper": cfg.u0_upper,
             "seed": -1 if cfg.cfg.seed is None else cfg.cfg.seed,
             "controller_kind": cfg.cfg.controller.kind,
-            "state_unit": cfg.plant_spec.state_unit, "input_unit": cfg.plant_spec.input_unit}
+            "state_unit": cfg.plant_spec.state_unit, "input_unit": cfg.plant_spec.input_unit,
+            **name_attrs(cfg.plant_spec)}
+
+
+NAME_ATTRS = ("state_names", "state_units", "input_names", "input_units")
+
+
+def name_attrs(spec) -> dict:
+    """``state_names``, ``state_units``, ``input_names``, ``input_units`` of a plant that
+    declares them (:class:`~mmctl.plants.ResolvedPlant`, e.g. ``plant.kind: equations``): root
+    attributes (arrays of str) the figures label the components with; {} otherwise."""
+    return {k: list(getattr(spec, k)) for k in NAME_ATTRS if getattr(spec, k, None) is not None}
 
 
 def config_signals(cfg) -> tuple[str, ...]:
