@@ -178,8 +178,8 @@ def _default(f: FieldInfo) -> str:
 def _sections(tp: Any) -> list[tuple[type[BaseModel], bool]]:
     """The model classes inside an annotation, and whether they are list items."""
     origin = get_origin(tp)
-    if origin is typing.Annotated:
-        return _sections(get_args(tp)[0])
+    if origin is typing.Annotated:  # a key of several plant kinds names their sections after it
+        return [s for a in get_args(tp) for s in _sections(a)]
     if origin in (Union, types.UnionType):
         return [s for a in get_args(tp) for s in _sections(a)]
     if origin is list:
@@ -204,8 +204,7 @@ def _walk(model: type[BaseModel], prefix: str, out: list[str]) -> None:
         extra = f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}
         tp = extra.get("doc_type") or _type(f.annotation, f.metadata)
         subs = _sections(f.annotation)
-        if subs:
-            sub, many = subs[0]
+        for sub, many in subs:  # several: a key the plant kinds declare differently
             sub_key = f"{key}[i]" if many else key
             tp = f"[{'list of sections' if many else 'section'}](#{_anchor(sub_key)})"
             nested.append((sub, sub_key))

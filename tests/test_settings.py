@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+
+from mmctl.plants.equations import InputCfg, PointCfg, StateCfg
 from conftest import TINY
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
@@ -44,6 +46,9 @@ NOT_CORE = {
     DisturbanceCfg: "core.disturbance.Disturbance(expr, m); gamma, delta: the diagnostics",
     SwitchingCfg: "Config.switch_times, switch_models -> core.simulate.Schedule",
     PlantCfg: "the keys every plant kind has and each kind's own (its section, below)",
+    StateCfg: "plant.kind equations: a state's name and unit (ResolvedPlant.state_names)",
+    InputCfg: "plant.kind equations: an input's name, unit and limits (EquationsPlant)",
+    PointCfg: "plant.kind equations: one operating point (core.equations.Equations.jacobian)",
 }
 
 
@@ -106,10 +111,17 @@ def test_plant_keys_are_the_kinds_sections():
     """plant: has the keys every kind has and exactly the union of the kinds' own sections,
     each with its kind's declaration."""
     common = {"kind", "simulate", "mismatch", "true_A"}
-    own = {k: info for kind in PLANTS.values() for k, info in kind.section.model_fields.items()}
+    own: dict[str, list] = {}
+    for kind in PLANTS.values():
+        for k, info in kind.section.model_fields.items():
+            own.setdefault(k, []).append(info)
     assert set(PlantCfg.model_fields) == common | set(own)
-    for key, info in own.items():
-        assert PlantCfg.model_fields[key].description == info.description, key
+    for key, infos in own.items():
+        if len(infos) == 1 or all(i == infos[0] for i in infos):
+            assert PlantCfg.model_fields[key].description == infos[0].description, key
+        else:  # declared differently by several kinds: each kind's text, its section validates
+            for info in infos:
+                assert info.description in PlantCfg.model_fields[key].description, key
 
 
 @pytest.mark.parametrize("section", sections(), ids=lambda c: c.__name__)

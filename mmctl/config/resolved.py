@@ -324,6 +324,10 @@ class Config(Dimensions):
             section = kind.section.model_validate({k: getattr(p, k) for k in own})
         except ValidationError as exc:
             raise validation_error(exc, ("plant",)) from None
+        dumped = section.model_dump(mode="python")
+        for key in own:  # the keys PlantCfg kept as written: resolved as every other key is
+            if isinstance(getattr(p, key), (list, dict)):
+                self.raw["plant"][key] = dumped[key]
         plant = kind.resolve(section, simulate=p.simulate,
                              switching=self.cfg.switching is not None)
         if plant.B.shape[1] == 0:

@@ -20,7 +20,14 @@ import re
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import AfterValidator, Field, create_model, model_validator
+from pydantic import (
+    AfterValidator,
+    Field,
+    PlainSerializer,
+    SkipValidation,
+    create_model,
+    model_validator,
+)
 
 from mmctl.core.controllers import CONTROLLERS
 from mmctl.core.ism import ISMLaw
@@ -109,6 +116,11 @@ class PlantBase(Strict):
         "`plant.A`. Not with `plant.simulate: nonlinear`."))
 
 
+def _as_written(v: Any) -> Any:
+    """A key several plant kinds declare is kept as written until its kind validates it."""
+    return v
+
+
 def _plant_model() -> type[PlantBase]:
     """``plant:``: :class:`PlantBase` and the keys of every kind's section. A key that two
     kinds declare differently (``operating_points``: Table I's rows for four_tank, the
@@ -123,17 +135,20 @@ def _plant_model() -> type[PlantBase]:
                 raise TypeError(f"plant.{name}: declared by plant kind {kind.name} (a key every "
                                 "kind has)")
             if name in fields and fields[name][1] != info:
+                owner.setdefault(name, []).append(kind.name)
                 if info.default is not None or fields[name][1].default is not None:
                     raise TypeError(f"plant.{name}: declared by plant kinds {owner[name]} and "
                                     f"{kind.name} differently, not both with the default None")
                 text = f"{fields[name][1].description} / {info.description}"
-                info = Field(default=None, description=text,
-                             json_schema_extra={"doc_type": "per plant.kind"})
-                fields[name] = (Any, info)
+                kinds = fields[name][2] | info.annotation  # the docs read the sections in it
+                fields[name] = (Annotated[kinds, SkipValidation, PlainSerializer(_as_written)],
+                                Field(default=None, description=text), kinds)
+                continue
             else:
-                fields[name] = (info.annotation, info)
+                fields[name] = (info.annotation, info, info.annotation)
             owner.setdefault(name, []).append(kind.name)
-    return create_model("PlantCfg", __base__=PlantBase, __module__=__name__, **fields)
+    return create_model("PlantCfg", __base__=PlantBase, __module__=__name__,
+                        **{k: v[:2] for k, v in fields.items()})
 
 
 PlantCfg = _plant_model()
