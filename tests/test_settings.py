@@ -16,8 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-
-from mmctl.plants.equations import InputCfg, PointCfg, StateCfg
 from conftest import TINY
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
@@ -38,6 +36,7 @@ from mmctl.config.schema import (
 )
 from mmctl.core.simulate import SimulationSettings
 from mmctl.plants import PLANTS
+from mmctl.plants.equations import InputCfg, PointCfg, StateCfg
 
 # sections that configure no core dataclass, on purpose (read by Config or experiment.build)
 NOT_CORE = {
