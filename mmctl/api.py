@@ -201,9 +201,8 @@ def open_trace(path: str | Path, *, lazy: bool = False, key: str = "path") -> Tr
         raise TraceError(f"{key}: {path} is not a traces.h5 file or a run folder that holds one")
     try:
         return read_trace(p, lazy=lazy)
-    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
-        reason = " ".join(str(exc).split())[:160] or type(exc).__name__
-        raise TraceError(f"{key}: {p} is not a readable mmctl trace ({reason})") from None
+    except TraceError as exc:  # it names the file and what does not fit the format
+        raise TraceError(f"{key}: {exc}") from None
 
 
 def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path, *,

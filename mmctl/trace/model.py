@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import h5py
 import numpy as np
 
 from mmctl.errors import MissingExtra
+from mmctl.trace.guard import open_checked, reopened
 from mmctl.trace.schema import (
     BOX_ATTRS,
     DEFAULT_PLANT,
@@ -105,8 +105,9 @@ class Trace:
             return None
         d = self.data
         if isinstance(d, LazyDatasets) and "t" not in d.cache:
-            with h5py.File(d.path, "r") as f:
-                return float(f["t"][0]), float(f["t"][n - 1])
+            with open_checked(d.path, check=False) as (f, _):
+                t = reopened(d.path, f, d.where["t"], d.shapes["t"])
+                return float(t[0]), float(t[n - 1])
         t = d["t"]
         return float(t[0]), float(t[-1])
 
@@ -140,8 +141,8 @@ class Trace:
         if missing:
             raise KeyError(f"no fine-step signal {missing[0]!r} in the trace")
         if lazy and not all(k in d.cache for k in keys):
-            with h5py.File(d.path, "r") as f:
-                sets = {k: f[d.where[k]] for k in keys}
+            with open_checked(d.path, check=False) as (f, _):
+                sets = {k: reopened(d.path, f, d.where[k], d.shapes[k]) for k in keys}
                 for i in range(0, n, rows):
                     yield {k: ds[i:min(i + rows, n)] for k, ds in sets.items()}
             return
@@ -377,8 +378,8 @@ class LazyDatasets(Mapping):
         if key not in self.where:
             raise KeyError(key)
         if key not in self.cache:
-            with h5py.File(self.path, "r") as f:
-                self.cache[key] = f[self.where[key]][()]
+            with open_checked(self.path, check=False) as (f, _):
+                self.cache[key] = reopened(self.path, f, self.where[key], self.shapes[key])[()]
         return self.cache[key]
 
     def __iter__(self):

@@ -8,6 +8,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from mmctl.trace.guard import open_checked
 from mmctl.trace.model import LazyDatasets, Trace
 from mmctl.trace.schema import (
     COORDS,
@@ -44,12 +45,20 @@ def read_trace(path: str | Path, *, lazy: bool = False) -> Trace:
     Trace
         A version-1 trace gets its units from its ``config`` attribute and the
         descriptions of the current tables.
+
+    Raises
+    ------
+    TraceError
+        When the file is not a regular file, not HDF5 or not a valid trace (its groups,
+        shapes, dtypes, declared sizes, links and storage are checked before anything is
+        read: :mod:`mmctl.trace.guard`), or a read fails (a Fletcher32 checksum), in one
+        line.
     """
     path = Path(path)
-    with h5py.File(path, "r") as f:
+    with open_checked(path) as (f, _layout):
         attrs = {k: plain_attr(v) for k, v in f.attrs.items()}
         where = {k: k for k in (*FINE_FIELDS, *OPTIONAL_FIELDS) if k in f}
-        plant_attrs = {}
+        plant_attrs: dict = {}
         plant = "plant" in f
         kind = _plant_kind(attrs.get("config", "")) if plant else None
         plant_keys: list[str] = []
@@ -97,6 +106,11 @@ def open_trace(path: str | Path) -> Trace:
     Returns
     -------
     Trace
+
+    Raises
+    ------
+    TraceError
+        As :func:`read_trace`.
     """
     return read_trace(path)
 
