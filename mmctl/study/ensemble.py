@@ -27,7 +27,6 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from mmctl.errors import ConfigError, TraceError
@@ -127,32 +126,76 @@ def resample(blocks: Iterable[dict[str, np.ndarray]], grid: np.ndarray) -> RunOn
 def iter_blocks(path: str | Path, keys: Sequence[str] = KEYS,
                 rows: int = BLOCK_ROWS) -> Iterator[dict[str, np.ndarray]]:
     """The fine-step signals ``keys`` of a trace file in aligned blocks of at most ``rows``
-    rows, in time order (nothing but one block is in memory)."""
-    with h5py.File(path, "r") as f:
-        sets = {k: f[k] for k in keys}
-        n = sets["t"].shape[0] if "t" in sets else min(ds.shape[0] for ds in sets.values())
+    rows, in time order (nothing but one block is in memory); the file is opened through the
+    format's checks (:func:`mmctl.trace.guard.open_checked`: a TraceError otherwise)."""
+    from mmctl.trace.guard import open_checked
+
+    with open_checked(path) as (f, layout):
+        sets = {k: f[layout.where.get(k, k)] for k in keys}
+        n = layout.rows
         for i in range(0, n, rows):
             yield {k: ds[i:min(i + rows, n)] for k, ds in sets.items()}
 
 
-def trace_info(path: str | Path) -> dict:
-    """(without reading the signals) ``span`` (first, last recorded time, or None when empty),
-    ``m`` (inputs), and the root attributes an ensemble figure shows (``u0_lower``,
-    ``u0_upper``, ``state_unit``, ``input_unit``)."""
-    with h5py.File(path, "r") as f:
-        for k in KEYS:
-            if k not in f:
-                raise KeyError(f"no dataset {k!r}")
+def trace_info(path: str | Path, rows: int = BLOCK_ROWS) -> dict:
+    """``span`` (first, last recorded time, or None when empty), ``m`` (inputs), and the root
+    attributes an ensemble figure shows (``u0_lower``, ``u0_upper``, ``state_unit``,
+    ``input_unit``); ``t`` is read in blocks and must be a run's time axis.
+
+    Raises
+    ------
+    TraceError
+        When the file does not fit the format (:func:`mmctl.trace.guard.open_checked`), or
+        its ``t`` is not finite, not increasing, or leaves [0, simulation.duration] of the
+        config it carries (a trace whose times were altered would stretch the common grid).
+    """
+    from mmctl.trace.guard import open_checked
+    from mmctl.trace.schema import plain_attr
+
+    with open_checked(path) as (f, layout):
         t = f["t"]
-        n = t.shape[0]
+        n = layout.rows
         span = (float(t[0]), float(t[n - 1])) if n else None
-        u0 = f["u0"].shape
-        attrs = {k: f.attrs[k] for k in ("u0_lower", "u0_upper", "state_unit", "input_unit")
-                 if k in f.attrs}
-    for k in ("state_unit", "input_unit"):
-        if isinstance(attrs.get(k), bytes):
-            attrs[k] = attrs[k].decode()
-    return {"span": span, "m": u0[1] if len(u0) == 2 else 1, **attrs}
+        _check_times(Path(path), t, n, _duration(f.attrs.get("config", "")), rows)
+        attrs = {k: plain_attr(f.attrs[k]) for k in ("u0_lower", "u0_upper", "state_unit",
+                                                      "input_unit") if k in f.attrs}
+    return {"span": span, "m": layout.m, **attrs}
+
+
+def _duration(config: object) -> float | None:
+    """simulation.duration of a trace's config attribute (None when it does not say)."""
+    import yaml
+
+    try:
+        cfg = yaml.safe_load(config.decode() if isinstance(config, bytes) else str(config))
+        d = float(cfg["simulation"]["duration"])
+    except (yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError, IndexError):
+        return None
+    return d if np.isfinite(d) and d > 0 else None
+
+
+def _check_times(path: Path, t, n: int, duration: float | None, rows: int) -> None:
+    """``t`` finite, strictly increasing and (when the config says) within [0, duration]."""
+    last = None
+    for i in range(0, n, rows):
+        block = np.asarray(t[i:min(i + rows, n)], dtype=float)
+        bad = np.flatnonzero(~np.isfinite(block))
+        if len(bad):
+            raise TraceError(f"{path}: t is {block[bad[0]]} at row {i + int(bad[0])} (expected "
+                             "finite recorded times)")
+        seq = block if last is None else np.r_[last, block]
+        down = np.flatnonzero(np.diff(seq) <= 0)
+        if len(down):
+            row = i + int(down[0]) + (0 if last is None else -1) + 1
+            raise TraceError(f"{path}: t does not increase at row {row} ({seq[down[0]]:g} then "
+                             f"{seq[down[0] + 1]:g}; expected increasing recorded times)")
+        if duration is not None and (block[0] < -1e-9 * duration
+                                     or block[-1] > duration * (1 + 1e-9) + 1e-9):
+            out = block[(block < 0) | (block > duration)][:1]
+            raise TraceError(f"{path}: t reaches {out[0] if len(out) else block[-1]:g} (expected "
+                             f"recorded times within [0, {duration:g}] s, simulation.duration "
+                             "of its config)")
+        last = block[-1]
 
 
 def common_grid(spans: Iterable[tuple[float, float]], points: int = GRID_POINTS) -> np.ndarray:
@@ -262,10 +305,13 @@ def read_ensemble(sweep_dir: str | Path, rows: Sequence[dict], by: Sequence[str]
             continue
         path = sweep_dir / r.get("dir", "") / "traces.h5"
         try:
-            i = trace_info(path)
-        except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
-            skipped.append((r.get("name", r.get("dir", "")), " ".join(str(exc).split())[:120]
-                            or type(exc).__name__))
+            i = trace_info(path, block_rows)
+        except TraceError as exc:  # it names the file: the note names the run
+            why = str(exc).removeprefix(f"{path}").removeprefix(":").strip()
+            why = why.removeprefix("is not a readable mmctl trace").strip()
+            if why.startswith("(") and why.endswith(")"):
+                why = why[1:-1]
+            skipped.append((r.get("name", r.get("dir", "")), why[:200] or "unreadable"))
             continue
         if i["span"] is None:
             skipped.append((r.get("name", ""), "an empty trace"))

@@ -15,6 +15,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from mmctl.config import get_path, parse_yaml
@@ -107,6 +108,8 @@ def verify_run(run_dir: Path, expected_overrides: dict[str, Any],
         return False, "no traces.h5"
     try:
         trace_config = _check_trace(trace)
+    except MmctlError as exc:  # the format's checks and every read: one line
+        return False, f"traces.h5 {str(exc).removeprefix(str(trace)).strip()}"[:240]
     except Exception as exc:  # h5py raises OSError, KeyError, RuntimeError, ValueError, ...
         return False, f"traces.h5 does not read ({one_line(exc)[:120]})"
     if isinstance(trace_config, str) and trace_config.startswith("!"):
@@ -130,11 +133,23 @@ def verify_run(run_dir: Path, expected_overrides: dict[str, Any],
 
 
 def _check_trace(path: Path) -> str:
-    """Open a trace, check ``complete``, read every dataset in slices; its config (or
-    ``"!why"``)."""
+    """Open a trace through the format's checks (:func:`mmctl.trace.guard.open_checked`: a
+    regular file, hard links, storage in the file, declared sizes, the schema), check
+    ``complete``, read every dataset in slices (each chunk's Fletcher32 checksum is verified
+    as it is read: bytes altered on disk fail here) and check that ``t`` and ``x`` are finite
+    (the simulator records only finite states: a diverged run stops before); its config (or
+    ``"!why"``).
+
+    Raises
+    ------
+    TraceError
+        When it does not open, does not fit the format or a read fails.
+    """
     import h5py  # heavy: loaded only when a trace is verified (summarize reads no trace)
 
-    with h5py.File(path, "r") as f:
+    from mmctl.trace.guard import open_checked
+
+    with open_checked(path) as (f, _):
         if not bool(f.attrs.get("complete", False)):
             return "!traces.h5 is not marked complete"
         config = f.attrs.get("config")
@@ -148,8 +163,14 @@ def _check_trace(path: Path) -> str:
             if ds.shape == ():
                 ds[()]
                 continue
+            finite = ds.name in ("/t", "/x")
             for i in range(0, ds.shape[0], TRACE_READ_ROWS):
-                ds[i:i + TRACE_READ_ROWS]
+                block = ds[i:i + TRACE_READ_ROWS]
+                if finite and not np.isfinite(block).all():
+                    row = i + int(np.flatnonzero(~np.isfinite(block).reshape(len(block), -1)
+                                                 .all(axis=1))[0])
+                    return (f"!traces.h5 has a non-finite {ds.name[1:]} at row {row} (mmctl "
+                            "records only finite times and states): the trace was altered")
         return config
 
 

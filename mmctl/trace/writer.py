@@ -24,6 +24,7 @@ from mmctl.trace.schema import (
     FINE_SIGNALS,
     MPC_GROUP_ATTRS,
     OPTIONAL_SIGNALS,
+    STR,
     column,
     fine_dtype,
     mpc_schema,
@@ -38,6 +39,11 @@ MPC_CHUNK = 256  # rows per chunk (and per append) of the mpc datasets
 # write that would leave less is refused before HDF5 sees it (an HDF5 write that fails for
 # lack of space leaves the library unable to close the file, and the process crashes at exit)
 SPACE_MARGIN = 256 * 1024
+# every dataset carries an HDF5 Fletcher32 checksum per chunk: bytes altered or damaged on
+# disk make its read fail (a TraceError on read, a damaged run for --resume); the values are
+# the same, only the chunks' storage grows by 4 bytes each. HDF5 filters no variable-length
+# data: the text columns of mpc (status, rung, qp_status) have none
+CHECKSUM = {"fletcher32": True}
 UNCLEAN: list[Path] = []  # traces whose HDF5 file could not be closed after a write error
 
 
@@ -124,7 +130,8 @@ class TraceWriter:
         scales = {}
         for name, size in sizes.items():  # index coordinates (1-based but horizon_input)
             base = 0 if name == "horizon_input" else 1
-            ds = f.create_dataset(name, data=np.arange(base, base + size, dtype=np.int32))
+            ds = f.create_dataset(name, data=np.arange(base, base + size, dtype=np.int32),
+                                  **CHECKSUM)
             ds.make_scale(name)
             ds.attrs.update(vattrs[name])
             scales[name] = ds
@@ -133,7 +140,8 @@ class TraceWriter:
                    rows: int) -> h5py.Dataset:
             shape = tuple(sizes[d] for d in dims[1:])
             ds = where.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape),
-                                      dtype=dtype, chunks=(rows, *shape))
+                                      dtype=dtype, chunks=(rows, *shape),
+                                      **({} if dtype is STR else CHECKSUM))
             ds.attrs.update(vattrs[path])
             if name == "t":
                 ds.make_scale("t")
