@@ -230,7 +230,8 @@ def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path,
 
 
 def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
-          write: bool = True, out: str | Path | None = None) -> pandas.DataFrame | list[dict]:
+          write: bool = True, out: str | Path | None = None, *,
+          notes: list[str] | None = None) -> pandas.DataFrame | list[dict]:
     """The statistics of an ensemble, as ``mmctl summarize SWEEP --stats``: summary.csv's runs
     grouped by ``by`` (swept keys; default: every swept key but ``seed``), per group and
     metric ``count, mean, std`` (ddof = 1), ``min, q05, q50, q95`` (numpy's linear
@@ -249,6 +250,10 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
         or in ``out``.
     out
         Where to write them (needed for several folders).
+    notes
+        When given, a line is appended for each run summary.csv reports with results that
+        its folder no longer holds (counted as ``stale``, a failed run: see
+        :func:`sweep_rows`).
 
     Returns
     -------
@@ -265,7 +270,7 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
     from mmctl.study.table import write_csv
 
     several = isinstance(sweep_dir, (list, tuple)) and len(sweep_dir) > 1
-    table, by = sweep_rows(sweep_dir, by)
+    table, by = sweep_rows(sweep_dir, by, notes=notes)
     rows = ensemble_stats(table, by)
     if write:
         dest = Path(out) if out is not None else Path(
@@ -303,20 +308,33 @@ def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str
 
 
 def sweep_rows(sweep_dir: str | Path | list[str | Path],
-               by: list[str] | str | None = None) -> tuple[list[dict], list[str] | str | None]:
+               by: list[str] | str | None = None, *, notes: list[str] | None = None
+               ) -> tuple[list[dict], list[str] | str | None]:
     """(summary.csv's rows, the grouping keys) of a sweep folder, or of several merged
     (:func:`mmctl.study.table.load_sweeps`: a column ``sweep`` names each run's folder). The
     folders of one ensemble (the same base config, sweep.yaml ``base``) are grouped as one
     sweep; folders of different base configs are grouped by folder too (``by`` None: the
-    swept keys but ``seed``, and ``sweep``)."""
+    swept keys but ``seed``, and ``sweep``).
+
+    The rows are checked against the disk (:func:`mmctl.study.disk.check_rows`): a run with
+    results whose folder no longer holds them (its summary.json deleted, damaged or of
+    another status, its traces.h5 gone) is ``stale: <why>`` with empty metrics; one line per
+    such run is appended to ``notes`` (when given)."""
+    from mmctl.study.disk import check_rows
     from mmctl.study.stats import SWEEP_KEY, default_by, swept_keys
     from mmctl.study.table import load_rows, load_sweeps
 
-    if not isinstance(sweep_dir, (list, tuple)):
-        return load_rows(Path(sweep_dir)), by
-    if len(sweep_dir) == 1:
-        return load_rows(Path(sweep_dir[0])), by
+    if not isinstance(sweep_dir, (list, tuple)) or len(sweep_dir) == 1:
+        one = Path(sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
+        rows = load_rows(one)
+        found = check_rows(rows, one)
+        if notes is not None:
+            notes += found
+        return rows, by
     rows, same = load_sweeps([Path(d) for d in sweep_dir])
+    found = check_rows(rows, Path.cwd())  # merged rows: dir is each run folder's absolute path
+    if notes is not None:
+        notes += found
     if by is None and not same and rows:
         by = [SWEEP_KEY, *default_by(swept_keys(list(rows[0])))]
     return rows, by

@@ -61,6 +61,7 @@ def run(
         config = from_ / "config.yaml"
         if not config.is_file():
             raise ConfigError("--from", "a run directory holding config.yaml", str(from_))
+        _check_recorded(from_, config)
     elif config is None:
         raise ConfigError("CONFIG", "a configuration file (or --from RUN_DIR)", None)
     cfg = load(config, set_ or [])
@@ -146,6 +147,60 @@ def _print_profile(s: dict, t_cmd: float) -> None:
     for label, v in rows:
         typer.echo(f"  {v:8.3f} s  {100 * v / total:5.1f} %  {label}")
     typer.echo(f"  {total:8.3f} s  total")
+
+
+def _check_recorded(run_dir: Path, config: Path) -> None:
+    """``--from RUN``: RUN/config.yaml must be the config its trace recorded (the trace's
+    ``config`` attribute, of traces.h5 or of a kept traces.h5.partial): an edited config.yaml
+    is refused, naming the first key that differs. A run without a trace says which file it
+    re-runs.
+
+    Raises
+    ------
+    RunError
+        When config.yaml differs from the trace's config.
+    ConfigError
+        When config.yaml does not read.
+    TraceError
+        When the trace does not read (it cannot be checked).
+    """
+    import yaml
+
+    from mmctl.config import read_yaml
+    from mmctl.errors import RunError
+    from mmctl.trace.guard import open_checked
+
+    trace = next((p for p in (run_dir / "traces.h5", run_dir / "traces.h5.partial")
+                  if p.exists()), None)
+    if trace is None:
+        typer.echo(f"mmctl: note: --from: {run_dir} holds no trace to check config.yaml "
+                   f"against; re-running {config} as it is", err=True)
+        return
+    with open_checked(trace) as (f, _):
+        recorded = f.attrs.get("config")
+    recorded = recorded.decode("utf-8", "replace") if isinstance(recorded, bytes) else recorded
+    on_disk = read_yaml(config, "--from")
+    try:
+        in_trace = yaml.safe_load(recorded) if isinstance(recorded, str) else None
+    except (yaml.YAMLError, RecursionError):
+        in_trace = None
+    if not isinstance(in_trace, dict):
+        raise RunError(f"--from: {trace} records no readable config to check {config} "
+                       f"against; run the file itself: mmctl run {config}")
+    if on_disk != in_trace:
+        key = _first_difference(on_disk, in_trace)
+        raise RunError(f"--from: {config} was edited after the run ({key} differs from the "
+                       f"config recorded in {trace.name}); --from re-runs the recorded run: "
+                       f"restore it, or run the edited file: mmctl run {config}")
+
+
+def _first_difference(a: object, b: object, prefix: str = "") -> str:
+    """The dotted key of the first difference between two parsed configs."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b), key=str):
+            if k not in a or k not in b or a[k] != b[k]:
+                return _first_difference(a.get(k), b.get(k), f"{prefix}{k}.")
+    return prefix.rstrip(".") or "the whole file"
 
 
 def _warn_provenance(run_dir: Path) -> None:

@@ -232,14 +232,19 @@ def summarize(
                      "--all": all_})
         require_out_for_several(sweep_dirs, out, "statistics")
         dest = out or sweep_dirs[0]
-        if not len(ensemble_stats(sweep_dirs, by=by, write=True, out=out)):
+        notes: list[str] = []
+        done = ensemble_stats(sweep_dirs, by=by, write=True, out=out, notes=notes)
+        _stale_notes(notes)
+        if not len(done):
             typer.echo("no runs")
             return
         typer.echo((dest / "stats.md").read_text(encoding="utf-8"), nl=False)
         typer.echo(str(dest / "stats.csv"))
         typer.echo(str(dest / "stats.md"))
         return
-    rows, _ = sweep_rows(sweep_dirs)
+    notes = []
+    rows, _ = sweep_rows(sweep_dirs, notes=notes)
+    _stale_notes(notes)
     if not rows:
         typer.echo("no runs")
         return
@@ -272,6 +277,16 @@ def summarize(
                    for i, c in enumerate(cols))
         console = Console(width=max(80, need + 1))
     console.print(table)
+
+
+def _stale_notes(notes: list[str], shown: int = 5) -> None:
+    """One line on stderr per run summary.csv reports with results its folder no longer
+    holds (at most ``shown``, then how many more)."""
+    for line in notes[:shown]:
+        typer.echo(f"mmctl: note: stale run {line}: counted as failed (sweep --resume reruns "
+                   "it)", err=True)
+    if len(notes) > shown:
+        typer.echo(f"mmctl: note: {len(notes) - shown} more stale runs", err=True)
 
 
 def _fmt(v: str) -> str:

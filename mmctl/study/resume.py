@@ -67,6 +67,23 @@ REQUIRED = {"status": str, "samples": int, "status_counts": dict, "fine_steps": 
 TRACE_READ_ROWS = 65536  # rows per read when a trace is checked (memory stays bounded)
 
 
+def summary_problem(summary: dict | None) -> str:
+    """Why a run's summary.json (as :func:`read_summary` read it) is not that of a finished
+    run ("" when it is): missing or not a mapping, a status other than ``ok``, ``degraded``
+    or ``diverged``, a :data:`REQUIRED` field missing, of another type or not finite."""
+    if summary is None:
+        return "summary.json is missing, unreadable or not a mapping"
+    if summary.get("status") not in FINISHED:
+        return f"summary.json status is {summary.get('status')!r}"
+    for key, types in REQUIRED.items():
+        v = summary.get(key)
+        if key not in summary or isinstance(v, bool) or not isinstance(v, types):
+            return f"summary.json lacks a valid {key!r}"
+        if isinstance(v, float) and not math.isfinite(v):
+            return f"summary.json has a non-finite {key!r}"
+    return ""
+
+
 def verify_run(run_dir: Path, expected_overrides: dict[str, Any],
                run_id: str | None = None) -> tuple[bool, str]:
     """Whether a run folder holds the complete result of this run of the sweep: (ok, why not).
@@ -93,16 +110,9 @@ def verify_run(run_dir: Path, expected_overrides: dict[str, Any],
         Whether the folder holds this run, complete, and why not ("" when it does).
     """
     summary = read_summary(run_dir)
-    if summary is None:
-        return False, "summary.json is missing, unreadable or not a mapping"
-    if summary.get("status") not in FINISHED:
-        return False, f"summary.json status is {summary.get('status')!r}"
-    for key, types in REQUIRED.items():
-        v = summary.get(key)
-        if key not in summary or isinstance(v, bool) or not isinstance(v, types):
-            return False, f"summary.json lacks a valid {key!r}"
-        if isinstance(v, float) and not math.isfinite(v):
-            return False, f"summary.json has a non-finite {key!r}"
+    why = summary_problem(summary)
+    if why:
+        return False, why
     trace = run_dir / "traces.h5"
     if not trace.is_file():
         return False, "no traces.h5"

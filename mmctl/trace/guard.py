@@ -371,9 +371,10 @@ def read_error(path: Path, exc: BaseException) -> TraceError:
     """A failure of h5py while a checked trace is read, as one line (a Fletcher32 checksum
     that does not match says so)."""
     text = " ".join(str(exc).split())
-    if "fletcher32" in text.lower() or "checksum" in text.lower():
-        return _fail(path, "a Fletcher32 checksum does not match: the file was altered or "
-                     "damaged on disk")
+    low = text.lower()
+    if "fletcher32" in low or "checksum" in low or "filter returned failure" in low:
+        return _fail(path, "a chunk fails its Fletcher32 checksum (or another filter) on read: "
+                     "the file was altered or damaged on disk")
     return _fail(path, f"{type(exc).__name__}: {text[:160]}")
 
 

@@ -1,0 +1,76 @@
+"""summary.csv against the disk: ``mmctl summarize`` and ``--stats`` report a run as its
+folder holds it now, not as the table said when it was written.
+
+A row with results (``ok``, ``degraded``, ``diverged``) is kept only while its folder still
+holds a summary.json of a finished run (:func:`mmctl.study.resume.summary_problem`) of the
+same status and a traces.h5 that is a regular file; otherwise its status becomes
+``stale: <why>`` (a ``failed`` run for the statistics: it counts in ``frac_failed``, not in
+``frac_ok``) and its metrics are emptied. The check reads one summary.json and stats one file
+per run; the trace is not read (``sweep --resume`` verifies it through, and reruns it).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mmctl._io import UnsafeFileError, check_regular
+from mmctl.status import classify, has_results
+from mmctl.study.resume import read_summary, summary_problem
+from mmctl.study.stats import metric_columns
+
+STALE = "stale"  # the first word of the status of a row the disk no longer backs
+
+
+def run_problem(run_dir: Path, status: str) -> str:
+    """Why the folder of a run whose summary.csv status is ``status`` no longer holds that
+    run ("" when it does)."""
+    if not run_dir.is_dir():
+        return "its folder is missing"
+    summary = read_summary(run_dir)
+    why = summary_problem(summary)
+    if why:
+        return why
+    if classify(str(summary["status"])) != classify(status):
+        return f"summary.json says {summary['status']}"
+    try:
+        check_regular(run_dir / "traces.h5", 1 << 40)
+    except UnsafeFileError as exc:
+        return "traces.h5 is missing" if exc.problem == "missing" else f"traces.h5 is {exc.reason}"
+    return ""
+
+
+def check_rows(rows: list[dict], base: Path) -> list[str]:
+    """Mark the rows of summary.csv whose run folder (``base / row["dir"]``) no longer holds
+    their result as stale (see the module's docstring), in place.
+
+    Parameters
+    ----------
+    rows
+        summary.csv's rows (cells as text).
+    base
+        The sweep folder (a row's ``dir`` may be absolute: merged folders).
+
+    Returns
+    -------
+    list of str
+        One line per stale run: ``NAME: why (summary.csv said STATUS)``.
+    """
+    notes = []
+    metrics: list[str] | None = None
+    for r in rows:
+        status = r.get("status", "")
+        if not has_results(status):
+            continue
+        why = run_problem(base / r.get("dir", ""), status)
+        if not why:
+            continue
+        if metrics is None:
+            metrics = metric_columns(list(r))
+        notes.append(f"{r.get('name') or r.get('dir', '')}: {why} (summary.csv said {status})")
+        r["status"] = f"{STALE}: {why}"
+        for m in metrics:
+            r[m] = ""
+        for text in ("why", "warnings"):
+            if text in r:
+                r[text] = ""
+    return notes
