@@ -231,7 +231,7 @@ def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path,
 
 def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
           write: bool = True, out: str | Path | None = None, *,
-          notes: list[str] | None = None) -> pandas.DataFrame | list[dict]:
+          notes: list[tuple[str, str]] | None = None) -> pandas.DataFrame | list[dict]:
     """The statistics of an ensemble, as ``mmctl summarize SWEEP --stats``: summary.csv's runs
     grouped by ``by`` (swept keys; default: every swept key but ``seed``), per group and
     metric ``count, mean, std`` (ddof = 1), ``min, q05, q50, q95`` (numpy's linear
@@ -251,8 +251,8 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
     out
         Where to write them (needed for several folders).
     notes
-        When given, a line is appended for each run summary.csv reports with results that
-        its folder no longer holds (counted as ``stale``, a failed run: see
+        When given, (name, why) is appended for each run summary.csv reports with results
+        that its folder no longer holds (counted as ``stale``, a failed run: see
         :func:`sweep_rows`).
 
     Returns
@@ -302,13 +302,16 @@ def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str
     resampling). A list of sweep folders is one ensemble (see :func:`sweep_rows`)."""
     from mmctl.study.ensemble import read_ensemble
 
-    rows, by = sweep_rows(sweep_dir, by)
+    stale: list[tuple[str, str]] = []
+    rows, by = sweep_rows(sweep_dir, by, notes=stale)
     first = Path(sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
-    return read_ensemble(first, rows, by=by, points=points)
+    ens = read_ensemble(first, rows, by=by, points=points)
+    ens.skipped[:0] = [(name, f"stale: {why}") for name, why in stale]
+    return ens
 
 
 def sweep_rows(sweep_dir: str | Path | list[str | Path],
-               by: list[str] | str | None = None, *, notes: list[str] | None = None
+               by: list[str] | str | None = None, *, notes: list[tuple[str, str]] | None = None
                ) -> tuple[list[dict], list[str] | str | None]:
     """(summary.csv's rows, the grouping keys) of a sweep folder, or of several merged
     (:func:`mmctl.study.table.load_sweeps`: a column ``sweep`` names each run's folder). The
@@ -319,7 +322,7 @@ def sweep_rows(sweep_dir: str | Path | list[str | Path],
     The rows are checked against the disk (:func:`mmctl.study.disk.check_rows`): a run with
     results whose folder no longer holds them (its summary.json deleted, damaged or of
     another status, its traces.h5 gone) is ``stale: <why>`` with empty metrics; one line per
-    such run is appended to ``notes`` (when given)."""
+    such run, (its name, why), is appended to ``notes`` (when given)."""
     from mmctl.study.disk import check_rows
     from mmctl.study.stats import SWEEP_KEY, default_by, swept_keys
     from mmctl.study.table import load_rows, load_sweeps

@@ -91,6 +91,15 @@ def test_stats_count_a_stale_run_as_failed_not_ok(sweep, how):
             assert int(r["count"]) == (0 if stale else 1)
 
 
+def test_the_ensemble_names_a_stale_run_it_does_not_draw(sweep, tmp_path):
+    out, rows = sweep
+    _damage(out / rows[3]["dir"], "trace deleted")
+    res = runner.invoke(app, ["plot", str(out), "--ensemble", "--out", str(tmp_path / "e")])
+    assert res.exit_code == 0, res.output
+    assert f"mmctl: note: {rows[3]['name']} is not drawn (stale: traces.h5 is missing" \
+        in res.output
+
+
 def test_an_intact_sweep_has_no_stale_run(sweep):
     out, _ = sweep
     res = runner.invoke(app, ["summarize", str(out), "--stats"])

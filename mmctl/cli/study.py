@@ -232,7 +232,7 @@ def summarize(
                      "--all": all_})
         require_out_for_several(sweep_dirs, out, "statistics")
         dest = out or sweep_dirs[0]
-        notes: list[str] = []
+        notes: list[tuple[str, str]] = []
         done = ensemble_stats(sweep_dirs, by=by, write=True, out=out, notes=notes)
         _stale_notes(notes)
         if not len(done):
@@ -242,7 +242,7 @@ def summarize(
         typer.echo(str(dest / "stats.csv"))
         typer.echo(str(dest / "stats.md"))
         return
-    notes = []
+    notes: list[tuple[str, str]] = []
     rows, _ = sweep_rows(sweep_dirs, notes=notes)
     _stale_notes(notes)
     if not rows:
@@ -279,12 +279,12 @@ def summarize(
     console.print(table)
 
 
-def _stale_notes(notes: list[str], shown: int = 5) -> None:
+def _stale_notes(notes: list[tuple[str, str]], shown: int = 5) -> None:
     """One line on stderr per run summary.csv reports with results its folder no longer
     holds (at most ``shown``, then how many more)."""
-    for line in notes[:shown]:
-        typer.echo(f"mmctl: note: stale run {line}: counted as failed (sweep --resume reruns "
-                   "it)", err=True)
+    for name, why in notes[:shown]:
+        typer.echo(f"mmctl: note: stale run {name}: {why}: counted as failed (sweep --resume "
+                   "reruns it)", err=True)
     if len(notes) > shown:
         typer.echo(f"mmctl: note: {len(notes) - shown} more stale runs", err=True)
 

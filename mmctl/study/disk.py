@@ -39,7 +39,7 @@ def run_problem(run_dir: Path, status: str) -> str:
     return ""
 
 
-def check_rows(rows: list[dict], base: Path) -> list[str]:
+def check_rows(rows: list[dict], base: Path) -> list[tuple[str, str]]:
     """Mark the rows of summary.csv whose run folder (``base / row["dir"]``) no longer holds
     their result as stale (see the module's docstring), in place.
 
@@ -52,8 +52,8 @@ def check_rows(rows: list[dict], base: Path) -> list[str]:
 
     Returns
     -------
-    list of str
-        One line per stale run: ``NAME: why (summary.csv said STATUS)``.
+    list of (str, str)
+        Per stale run: its name and ``why (summary.csv said STATUS)``.
     """
     notes = []
     metrics: list[str] | None = None
@@ -66,7 +66,7 @@ def check_rows(rows: list[dict], base: Path) -> list[str]:
             continue
         if metrics is None:
             metrics = metric_columns(list(r))
-        notes.append(f"{r.get('name') or r.get('dir', '')}: {why} (summary.csv said {status})")
+        notes.append((r.get("name") or r.get("dir", ""), f"{why} (summary.csv said {status})"))
         r["status"] = f"{STALE}: {why}"
         for m in metrics:
             r[m] = ""

@@ -127,10 +127,11 @@ def iter_blocks(path: str | Path, keys: Sequence[str] = KEYS,
                 rows: int = BLOCK_ROWS) -> Iterator[dict[str, np.ndarray]]:
     """The fine-step signals ``keys`` of a trace file in aligned blocks of at most ``rows``
     rows, in time order (nothing but one block is in memory); the file is opened through the
-    format's checks (:func:`mmctl.trace.guard.open_checked`: a TraceError otherwise)."""
+    format's checks of the file and of those signals (:func:`mmctl.trace.guard.open_checked`:
+    a TraceError otherwise)."""
     from mmctl.trace.guard import open_checked
 
-    with open_checked(path) as (f, layout):
+    with open_checked(path, signals=tuple(keys)) as (f, layout):
         sets = {k: f[layout.where.get(k, k)] for k in keys}
         n = layout.rows
         for i in range(0, n, rows):
@@ -152,7 +153,7 @@ def trace_info(path: str | Path, rows: int = BLOCK_ROWS) -> dict:
     from mmctl.trace.guard import open_checked
     from mmctl.trace.schema import plain_attr
 
-    with open_checked(path) as (f, layout):
+    with open_checked(path, signals=KEYS) as (f, layout):
         t = f["t"]
         n = layout.rows
         span = (float(t[0]), float(t[n - 1])) if n else None

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -240,7 +240,8 @@ def _text_attr(path: Path, obj: h5py.HLObject, name: str, label: str) -> None:
                 raise _fail(path, f"{label}: expected UTF-8 text, got other bytes") from None
 
 
-def check_file(path: Path, f: h5py.File, size: int) -> Layout:
+def check_file(path: Path, f: h5py.File, size: int, signals: Sequence[str] | None = None
+               ) -> Layout:
     """Check an open trace file against the format (see the module's docstring).
 
     Parameters
@@ -251,6 +252,10 @@ def check_file(path: Path, f: h5py.File, size: int) -> Layout:
         It, open for reading.
     size
         Its size in bytes.
+    signals
+        Check only these root fine-step signals of the schema (and the whole file's tree,
+        storage and sizes), for a reader that reads nothing else (the ensemble: ``t, x, u0,
+        s``); ``N`` of the layout is then 0. None: the whole schema.
 
     Returns
     -------
@@ -278,6 +283,8 @@ def check_file(path: Path, f: h5py.File, size: int) -> Layout:
                     f" (the formats this mmctl reads), got {np.asarray(version).tolist()!r}"[:200])
     for name in TEXT_ATTRS:
         _text_attr(path, f, name, f"attribute {name!r}")
+    if signals is not None:
+        return _check_signals(path, f, objects, signals)
     for name in ("mpc", "plant"):
         if name in objects and not isinstance(objects[name], h5py.Group):
             raise _fail(path, f"{name}: expected a group, got a dataset")
@@ -350,6 +357,22 @@ def check_file(path: Path, f: h5py.File, size: int) -> Layout:
     return Layout(fine["t"], mpc["t"], n, m, N, where)
 
 
+def _check_signals(path: Path, f: h5py.File, objects: dict, signals: Sequence[str]) -> Layout:
+    """The part of :func:`check_file` for a reader of ``signals`` only."""
+    fine: dict[str, int] = {}
+    for name in signals:
+        table = FINE_SIGNALS if name in FINE_SIGNALS else OPTIONAL_SIGNALS
+        obj = objects.get(name)
+        dims = table[name][0] if name in table else (
+            "t", *(f"{name}_{i}" for i in range(1, len(getattr(obj, "shape", ()) or ()))))
+        _signal(path, objects, name, dims, fine, "iu" if name == "alpha" else _NUMERIC)
+    if "u0" in signals:
+        for name in ("u0_lower", "u0_upper"):
+            _attr_array(path, f, "", name, (fine["input"],))
+    return Layout(fine.get("t", 0), 0, fine.get("state", 0), fine.get("input", 0), 0,
+                  {k: k for k in signals})
+
+
 def _check_alpha(path: Path, ds: h5py.Dataset, N: int) -> None:
     """The active model of every row is one of the N models (the figures index the boxes
     with it); read in blocks."""
@@ -379,7 +402,8 @@ def read_error(path: Path, exc: BaseException) -> TraceError:
 
 
 @contextlib.contextmanager
-def open_checked(path: str | Path, *, check: bool = True) -> Iterator[tuple[h5py.File, Layout | None]]:
+def open_checked(path: str | Path, *, check: bool = True, signals: Sequence[str] | None = None
+                 ) -> Iterator[tuple[h5py.File, Layout | None]]:
     """A trace file opened for reading after :func:`check_file` (see the module docstring).
 
     Parameters
@@ -389,6 +413,9 @@ def open_checked(path: str | Path, *, check: bool = True) -> Iterator[tuple[h5py
     check
         Check the whole format (False: only the file itself and that it opens; for a trace
         already checked when it was first read, whose datasets are read again).
+    signals
+        With ``check``: of the schema, check only these root signals (see
+        :func:`check_file`).
 
     Yields
     ------
@@ -414,7 +441,7 @@ def open_checked(path: str | Path, *, check: bool = True) -> Iterator[tuple[h5py
     try:
         with f:
             try:
-                layout = check_file(path, f, st.st_size) if check else None
+                layout = check_file(path, f, st.st_size, signals) if check else None
             except TraceError:
                 raise
             except READ_ERRORS as exc:
