@@ -338,9 +338,8 @@ def open_trace(path: str | Path, *, lazy: bool = False, key: str = "path") -> Tr
         raise TraceError(f"{key}: {path} is not a traces.h5 file or a run folder that holds one")
     try:
         return read_trace(p, lazy=lazy)
-    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
-        reason = " ".join(str(exc).split())[:160] or type(exc).__name__
-        raise TraceError(f"{key}: {p} is not a readable mmctl trace ({reason})") from None
+    except TraceError as exc:  # it names the file and what does not fit the format
+        raise TraceError(f"{key}: {exc}") from None
 
 
 def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path, *,
@@ -404,7 +403,8 @@ def _grid_arg(params: Any) -> dict[str, list]:
 
 
 def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
-          write: bool = True, out: str | Path | None = None) -> pandas.DataFrame | list[dict]:
+          write: bool = True, out: str | Path | None = None, *,
+          notes: list[tuple[str, str]] | None = None) -> pandas.DataFrame | list[dict]:
     """The statistics of an ensemble, as ``mmctl summarize SWEEP --stats``: summary.csv's runs
     grouped by ``by`` (swept keys; default: every swept key but ``seed``), per group and
     metric ``count, mean, std`` (ddof = 1), ``min, q05, q50, q95`` (numpy's linear
@@ -423,6 +423,10 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
         or in ``out``.
     out
         Where to write them (needed for several folders).
+    notes
+        When given, (name, why) is appended for each run summary.csv reports with results
+        that its folder no longer holds (counted as ``stale``, a failed run: see
+        :func:`sweep_rows`).
 
     Returns
     -------
@@ -434,7 +438,7 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
     ConfigError
         A folder without a readable summary.csv, or a ``by`` key that is not swept.
     """
-    rows, _ = stats_tables(sweep_dir, by, write, out)
+    rows, _ = stats_tables(sweep_dir, by, write, out, notes=notes)
     try:
         import pandas as pd
     except ImportError:
@@ -443,9 +447,11 @@ def stats(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None =
 
 
 def stats_tables(sweep_dir: str | Path | list[str | Path], by: list[str] | str | None = None,
-                 write: bool = True, out: str | Path | None = None) -> tuple[list[dict], str]:
+                 write: bool = True, out: str | Path | None = None,
+                 notes: list[tuple[str, str]] | None = None) -> tuple[list[dict], str]:
     """:func:`stats` as (the rows of stats.csv, the text of stats.md): what ``mmctl summarize
-    --stats`` writes and prints (the text is not read back from the file)."""
+    --stats`` writes and prints (the text is not read back from the file); ``notes`` as for
+    :func:`sweep_rows` (the stale runs)."""
     from mmctl._io import write_text
     from mmctl.study.stats import ensemble_stats, stats_markdown
     from mmctl.study.table import write_csv
@@ -456,7 +462,7 @@ def stats_tables(sweep_dir: str | Path | list[str | Path], by: list[str] | str |
     if out is not None:
         out = _path_arg(out, "out")
     several = isinstance(sweep_dir, (list, tuple)) and len(sweep_dir) > 1
-    table, by = sweep_rows(sweep_dir, by)
+    table, by = sweep_rows(sweep_dir, by, notes=notes)
     rows = ensemble_stats(table, by)
     dest = Path(out) if out is not None else Path(
         sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
@@ -488,30 +494,46 @@ def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str
     _arg(points, "points", int, "a whole number of grid times in 2..10**7")
     if not 2 <= points <= 10**7:
         raise ConfigError("points", "a whole number of grid times in 2..10**7", points)
-    rows, by = sweep_rows(sweep_dir, by)
+    stale: list[tuple[str, str]] = []
+    rows, by = sweep_rows(sweep_dir, by, notes=stale)
     several = isinstance(sweep_dir, (list, tuple)) and len(sweep_dir) > 1
     first = Path(sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
     roots = [Path(d) for d in sweep_dir] if several else None  # merged: dir cells absolute
-    return read_ensemble(first, rows, by=by, points=points, roots=roots)
+    ens = read_ensemble(first, rows, by=by, points=points, roots=roots)
+    ens.skipped[:0] = [(name, f"stale: {why}") for name, why in stale]
+    return ens
 
 
 def sweep_rows(sweep_dir: str | Path | list[str | Path],
-               by: list[str] | str | None = None) -> tuple[list[dict], list[str] | str | None]:
+               by: list[str] | str | None = None, *, notes: list[tuple[str, str]] | None = None
+               ) -> tuple[list[dict], list[str] | str | None]:
     """(summary.csv's rows, the grouping keys) of a sweep folder, or of several merged
     (:func:`mmctl.study.table.load_sweeps`: a column ``sweep`` names each run's folder). The
     folders of one ensemble (the same base config, sweep.yaml ``base``) are grouped as one
     sweep; folders of different base configs are grouped by folder too (``by`` None: the
-    swept keys but ``seed``, and ``sweep``)."""
+    swept keys but ``seed``, and ``sweep``).
+
+    The rows are checked against the disk (:func:`mmctl.study.disk.check_rows`): a run with
+    results whose folder no longer holds them (its summary.json deleted, damaged or of
+    another status, its traces.h5 gone) is ``stale: <why>`` with empty metrics; one line per
+    such run, (its name, why), is appended to ``notes`` (when given)."""
+    from mmctl.study.disk import check_rows
     from mmctl.study.stats import SWEEP_KEY, default_by, swept_keys
     from mmctl.study.table import load_rows, load_sweeps
 
     sweep_dir = _paths_arg(sweep_dir, "sweep_dir")
     by = _by_arg(by)
-    if not isinstance(sweep_dir, (list, tuple)):
-        return load_rows(Path(sweep_dir)), by
-    if len(sweep_dir) == 1:
-        return load_rows(Path(sweep_dir[0])), by
+    if not isinstance(sweep_dir, (list, tuple)) or len(sweep_dir) == 1:
+        one = Path(sweep_dir[0] if isinstance(sweep_dir, (list, tuple)) else sweep_dir)
+        rows = load_rows(one)
+        found = check_rows(rows, one)
+        if notes is not None:
+            notes += found
+        return rows, by
     rows, same = load_sweeps([Path(d) for d in sweep_dir])
+    found = check_rows(rows, Path.cwd())  # merged rows: dir is each run folder's absolute path
+    if notes is not None:
+        notes += found
     if by is None and not same and rows:
         by = [SWEEP_KEY, *default_by(swept_keys(list(rows[0])))]
     return rows, by

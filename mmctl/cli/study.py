@@ -267,6 +267,7 @@ def summarize(
     (--stats) the statistics of an ensemble. Several sweep folders are merged."""
     # lazy: the API loads pydantic and yaml
     from mmctl.api import stats_tables, sweep_rows
+    from mmctl.study.disk import stale_cells
     from mmctl.study.run_table import (
         changed_at,
         column_widths,
@@ -287,7 +288,9 @@ def summarize(
                      "--all": all_})
         require_out_for_several(sweep_dirs, out, "statistics")
         dest = out or sweep_dirs[0]
-        rows, markdown = stats_tables(sweep_dirs, by=by, write=True, out=out)
+        notes: list[tuple[str, str]] = []
+        rows, markdown = stats_tables(sweep_dirs, by=by, write=True, out=out, notes=notes)
+        _stale_notes(notes)
         if not rows:
             typer.echo("no runs")
             return
@@ -306,21 +309,26 @@ def summarize(
     printed: list[int] = []  # how many of the columns read are printed (not --sort's own)
 
     def choose(header: list[str]) -> list[str]:
-        """The printed columns, and the --sort column after them when it is not one."""
+        """The printed columns, then the --sort column and those the disk check reads (name,
+        dir, status) when they are not printed."""
         cols = summary_columns(header, asked, all_)
         if sort and sort not in header:
             raise ConfigError("--sort", f"a column of summary.csv ({', '.join(header)})", sort)
         printed.append(len(cols))
-        return [*cols, sort] if sort and sort not in cols else cols
+        extra = [c for c in (sort, "name", "dir", "status") if c and c in header]
+        return cols + [c for c in dict.fromkeys(extra) if c not in cols]
 
+    notes: list[tuple[str, str]] = []
     # one folder: only the read columns' cells are kept, row by row (100,000 runs)
     if len(sweep_dirs) == 1:
         cols, rows = load_columns(sweep_dirs[0], choose)
+        rows = stale_cells(rows, cols, sweep_dirs[0], notes)
     else:
-        merged, _ = sweep_rows(sweep_dirs)
+        merged, _ = sweep_rows(sweep_dirs, notes=notes)
         cols = choose(list(merged[0])) if merged else []
         rows = [tuple(r[c] for c in cols) for r in merged]
         del merged
+    _stale_notes(notes)
     if not rows:
         typer.echo("no runs")
         return
@@ -341,6 +349,16 @@ def summarize(
     for line in table_lines(header, cells, widths):
         out_.write(line + "\n")
     out_.flush()
+
+
+def _stale_notes(notes: list[tuple[str, str]], shown: int = 5) -> None:
+    """One line on stderr per run summary.csv reports with results its folder no longer
+    holds (at most ``shown``, then how many more)."""
+    for name, why in notes[:shown]:
+        typer.echo(f"mmctl: note: stale run {name}: {why}: counted as failed (sweep --resume "
+                   "reruns it)", err=True)
+    if len(notes) > shown:
+        typer.echo(f"mmctl: note: {len(notes) - shown} more stale runs", err=True)
 
 
 def _fmt(v: str) -> str:
