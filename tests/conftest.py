@@ -1,21 +1,29 @@
-"""Shared fixtures: random multi-models, the paper's four-tank model, small configs."""
+"""Shared fixtures and helpers of the whole suite (test modules never import each other): random
+multi-models, the paper's four-tank model, small configs, writing configs, the real CLI, a real
+tmpfs, waiting on conditions."""
 
 from __future__ import annotations
 
 import contextlib
 import copy
 import csv
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from mmctl.config import load, read_yaml, validate
 from mmctl.core.battery import random_multimodel
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = ROOT / "configs" / "four_tank.yaml"
+NL_CONFIG = ROOT / "configs" / "four_tank_nonlinear.yaml"
+DATA = ROOT / "tests" / "data"
+# the real CLI in a subprocess
+MMCTL = [sys.executable, "-m", "mmctl"]
 
 
 # A small 3-state, 2-model linear config that runs in a fraction of a second: the base of
@@ -152,3 +160,112 @@ def simulate(raw: dict):
     exp = build(validate(raw))
     rec = MemoryRecorder()
     return exp, rec, exp.run(rec)
+
+
+def write(folder: Path, data, name: str = "c.yaml") -> Path:
+    """``data`` (a mapping, dumped as YAML, or text) written to ``folder/name`` (made if missing)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / name
+    p.write_text(data if isinstance(data, str) else yaml.safe_dump(data), encoding="utf-8")
+    return p
+
+
+def warning_codes(summary: dict) -> list[str]:
+    """The codes of the warnings of a summary.json mapping."""
+    return [w["code"] for w in summary["warnings"]]
+
+
+def one_line(text: str) -> str:
+    """The one line of an error output (warnings aside), never a traceback."""
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("warning:")]
+    assert len(lines) == 1, text
+    assert "Traceback" not in text
+    return lines[0]
+
+
+@pytest.fixture
+def tiny(tmp_path) -> Path:
+    """TINY written as a config file."""
+    p = tmp_path / "tiny.yaml"
+    p.write_text(yaml.safe_dump(TINY))
+    return p
+
+
+@pytest.fixture
+def small_paper(tmp_path, paper_raw) -> Path:
+    """The paper's config shortened to 45 s at 5 ms, as a config file."""
+    p = tmp_path / "small.yaml"
+    p.write_text(yaml.safe_dump(short_paper(paper_raw, 45.0, 0.005)))
+    return p
+
+
+@pytest.fixture
+def tmpfs(tmp_path):
+    """A real 2 MB tmpfs (skipped with the reason where mounting is refused)."""
+    with mounted_tmpfs(tmp_path / "tmpfs", "2m") as d:
+        yield d
+
+
+def slow_sweep(tmp_path: Path, np_values: str, duration: float = 20.0) -> tuple[list[str], Path]:
+    """The command line of a 2-worker sweep over mpc.Np of a slow config, and its folder."""
+    cfg = tmp_path / "slow.yaml"
+    cfg.write_text(yaml.safe_dump({**SLOW, "simulation": {**SLOW["simulation"], "duration": duration}}))
+    out = tmp_path / "s"
+    return [*MMCTL, "sweep", str(cfg), "-p", f"mpc.Np={np_values}", "--out", str(out), "--no-plots",
+            "--workers", "2"], out
+
+
+def simulate_summary(raw: dict):
+    """``simulate(raw)`` and the run's summary.json mapping: (experiment, recorder, result, summary)."""
+    from mmctl.runs.summary import build_summary
+
+    exp, rec, res = simulate(raw)
+    return exp, rec, res, build_summary(exp.config, exp, res, prov={})
+
+
+def mpc_settings(n: int, m: int, N: int, **kw):
+    """MPCSettings of an unconstrained problem of the given sizes (``kw`` overrides)."""
+    from mmctl.core.settings import MPCSettings
+
+    base = dict(
+        Np=6, Ts=0.4, Q=np.stack([np.eye(n)] * N), R=np.stack([0.1 * np.eye(m)] * N),
+        x_lower=np.full((N, n), -np.inf), x_upper=np.full((N, n), np.inf),
+        u0_lower=np.full(m, -np.inf), u0_upper=np.full(m, np.inf),
+    )
+    base.update(kw)
+    return MPCSettings(**base)
+
+
+def sweep_cli(cfg: Path, out: Path, *args: str) -> str:
+    """``mmctl sweep cfg ARGS --out out --no-plots`` through the real CLI (CliRunner); exit 0 or 1
+    asserted; its output."""
+    from typer.testing import CliRunner
+
+    from mmctl.cli import app
+
+    res = CliRunner().invoke(app, ["sweep", str(cfg), *args, "--out", str(out), "--no-plots"])
+    assert res.exit_code in (0, 1), res.output
+    return res.output
+
+
+def short_config(tmp_path_factory, source: Path, name: str, duration: float) -> Path:
+    """The config file ``source`` shortened to ``duration`` s (a sample recorded every 100 fine
+    steps), written into a fresh folder ``name``."""
+    from mmctl.config import to_yaml
+
+    raw = short_paper(read_yaml(source), duration=duration)
+    raw["simulation"]["record_every"] = 100
+    p = tmp_path_factory.mktemp(name) / f"{name}.yaml"
+    p.write_text(to_yaml(raw))
+    return p
+
+
+@pytest.fixture(scope="session")
+def long_trace(tmp_path_factory) -> Path:
+    """The traces.h5 of a 60 s paper run recorded at every fine step (60,000 rows)."""
+    from mmctl.runs.pipeline import run
+
+    d = tmp_path_factory.mktemp("bounded")
+    cfg = load(PAPER_CONFIG, ["simulation.duration=60", "simulation.record_every=1"])
+    run(cfg, d / "r", plots=False)
+    return d / "r" / "traces.h5"
