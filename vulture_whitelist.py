@@ -1,5 +1,5 @@
 """Names vulture reports (at the confidence of ``[tool.vulture]`` in pyproject.toml, 80) that
-are used all the same: vulture reads this file with mmctl/ (tests/test_dead_code.py,
+are used all the same: vulture reads this file with mmctl/ (tests/project/test_dead_code.py,
 docs/architecture.md "Dead code"). Each entry says why it stays. Not imported by anything.
 """
 

@@ -7,7 +7,7 @@
 # iptables rules and chains, the docker0 bridge, ip_forward), also on failure or a signal.
 #
 #   bash scripts/docker_e2e.sh               # as root (dockerd needs it); used by .ci/run
-#   bash scripts/docker_e2e.sh --print-line  # the README line it runs (tests/test_docker.py)
+#   bash scripts/docker_e2e.sh --print-line  # the README line it runs (tests/project/test_docker.py)
 #
 # Exit codes: 0 the image was built and the run checked; 1 a failure of the build, the run or
 # the check; 77 skipped, the engine cannot run here (the reason is printed: not root, no
@@ -40,7 +40,7 @@ in_bg() {  # "$@" in the background, waited for: a signal ends the wait (and the
 }
 
 # The README's Docker line: the one fenced line with `docker run` in the Quick start section
-# (from "## Quick start" to the next "## " heading; tests/test_docker.py reads it the same way).
+# (from "## Quick start" to the next "## " heading; tests/project/test_docker.py reads it the same way).
 readme_docker_line() {
   awk '/^## Quick start/ {s = 1; next}
        s && /^## / {exit}

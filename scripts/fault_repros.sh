@@ -2,7 +2,7 @@
 # The fault reproductions of issue 12 ("Faults and hostile input, round two"), run against this
 # checkout: one line each, "item | exit code | first line of stderr". Needs root for the tmpfs
 # of item 2 (skipped otherwise) and takes about a minute. Each item is also a test in
-# tests/test_faults.py, tests/test_sweep_faults.py or tests/test_fuzz.py; this script is for
+# tests/runs/, tests/study/, tests/cli/test_exit_codes.py or tests/config/test_fuzz.py; this script is for
 # looking at the messages as a user meets them.
 #   bash scripts/fault_repros.sh
 set -u
@@ -47,7 +47,7 @@ mkdir -p ro && chmod 555 ro
 if [ "$(id -u)" -ne 0 ]; then
   r "14a permission at mkdir" $M run $B $D --out "$WORK/ro/x" --no-plots
 else
-  echo "14a permission at mkdir | skipped as root (root writes anywhere; see tests/test_faults.py)"
+  echo "14a permission at mkdir | skipped as root (root writes anywhere; see tests/cli/test_exit_codes.py)"
 fi
 ln -sfn good link
 r "14b overwrite symlink" $M run $B $D --out link --overwrite

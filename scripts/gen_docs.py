@@ -12,7 +12,7 @@ is generated; the prose around it is written by hand. Usage::
     python scripts/gen_docs.py           # rewrite the generated blocks
     python scripts/gen_docs.py --check   # exit 1, naming the file, when one is out of date
 
-tests/test_docs.py runs ``--check``.
+tests/project/test_docs.py runs ``--check``.
 """
 
 from __future__ import annotations

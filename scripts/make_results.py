@@ -602,7 +602,7 @@ def _peer_line(quick: bool) -> str:
 
     return f"""- checked against do-mpc {do_mpc.__version__} on the discrete-time form of the same
   problem (`multistage` with `mpc.cost_discretization: sampled`, `mpc.terminal: stage`, no state
-  bounds; tests/test_peers.py): at the 20 sampled states of that run the first moves agree to
+  bounds; tests/study/test_peers.py): at the 20 sampled states of that run the first moves agree to
   {max(err):.1e} (relative), and a sample takes {1e3 * statistics.median(t_ours):.3f} ms in mmctl
   against {1e3 * statistics.median(t_theirs):.2f} ms in do-mpc's `make_step` (IPOPT), medians
   (`python benchmarks/bench_peers.py` times it properly, with the states where U0 binds)."""

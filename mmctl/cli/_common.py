@@ -1,7 +1,7 @@
 """What every command of the CLI shares: the typer app, the one-line error handling and exit
 codes, the options several commands take, and the console-script entry point.
 
-Nothing heavy is imported here (``mmctl --help`` stays light: tests/test_startup.py): the
+Nothing heavy is imported here (``mmctl --help`` stays light: tests/project/test_startup.py): the
 command modules import the configuration layer (pydantic, yaml), the numerics (scipy, piqp),
 the traces (h5py) and the figures (matplotlib) inside the commands that need them.
 """

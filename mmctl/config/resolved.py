@@ -158,7 +158,7 @@ class Config(Dimensions):
         step (t, x, u, u0, u1, s, phi, alpha, d of an unmatched disturbance, and h, q, q_out
         of the nonlinear plant) plus
         the mpc rows (t, x, u0, U, mu, J_models and 14 scalar fields, text ones counted 16
-        bytes). Within a factor 1.5 of the file (tests/test_bounded.py)."""
+        bytes). Within a factor 1.5 of the file (tests/trace/test_size_limits.py)."""
         sim, mp = self.cfg.simulation, self.cfg.mpc
         n, m, N = self.n, self.m, self.N
         steps = round(sim.duration / sim.step)

@@ -9,8 +9,8 @@ defaults from it (:func:`core_defaults`) and builds it with :meth:`CoreSection.t
 copies the fields shared by name and requires the few ``derived`` ones (arrays computed by
 :class:`~mmctl.config.resolved.Config`, or what :func:`mmctl.build.build` decides from the
 controller kind). The section's keys the core does not take are listed as ``config_only``;
-tests/test_settings.py checks that every field of the core dataclass has a source and that
-shared defaults agree. ``plant:`` is :class:`PlantBase` plus the keys every plant kind of
+tests/config/test_settings.py checks that every field of the core dataclass has a source and
+that shared defaults agree. ``plant:`` is :class:`PlantBase` plus the keys every plant kind of
 :data:`mmctl.plants.PLANTS` declares in its own section (:data:`PlantCfg`).
 """
 

@@ -1,5 +1,5 @@
 """mmctl's scenario MPC and the same problem in do-mpc (the ``peers`` extra), for the agreement
-test (tests/test_peers.py), the benchmark (benchmarks/bench_peers.py) and docs/results.md.
+test (tests/study/test_peers.py), the benchmark (benchmarks/bench_peers.py) and docs/results.md.
 
 The problem (docs/paper-notes.md, "Scenario MPC"): N prediction models x_{k+1} = Ad^a x_k +
 Bd^a u_k (the exact ZOH at Ts of A^a, or of the sliding dynamics Abar^a), the stage cost
