@@ -35,7 +35,7 @@ def linear_raw_cfg():
 
 
 def _exact_and_paper(n, m, N, seed, **kw):
-    from test_minmax import settings
+    from conftest import mpc_settings as settings
 
     from mmctl.core.controller import MinMaxMPC, design
     from mmctl.core.exact import ExactMinMaxMPC
@@ -102,7 +102,7 @@ def test_exact_minmax_equals_the_paper_method_without_active_constraints(seed):
     se, sp_ = exact.step(x), paper.step(x)
     assert se.status == sp_.status == "solved"
     # the min-max value, both ways (the paper's U agrees with an independent epigraph solution
-    # to ~1e-9, test_minmax)
+    # to ~1e-9, tests/core/test_minmax.py)
     v_star = sp_.J_models.max()
     excess = se.J_models.max() - v_star
     assert -1e-9 * v_star <= excess <= 1e-8 * v_star

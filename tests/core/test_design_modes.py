@@ -22,7 +22,7 @@ from mmctl.core.riccati import dare_residual, riccati_recursion
 
 
 def _settings(n, m, N, **kw):
-    from test_minmax import settings
+    from conftest import mpc_settings as settings
 
     return settings(n, m, N, **kw)
 

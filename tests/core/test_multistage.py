@@ -120,7 +120,7 @@ BINDING = [s for s in battery(0) if s.binding][:8]
 
 
 def _binding_design(seed: int, n=4, m=2, N=3, Np=5, box=0.45, ubox=0.8, **kw):
-    from test_minmax import settings
+    from conftest import mpc_settings as settings
 
     from mmctl.core.battery import random_multimodel
 

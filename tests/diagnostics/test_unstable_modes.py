@@ -22,7 +22,7 @@ from mmctl.diagnostics import diagnose
 runner = CliRunner()
 
 
-REPRO = {
+UNRECOVERABLE = {
     "name": "repro_ok_unstable",
     "plant": {"kind": "linear", "A": [[[1.0]], [[1.2]]], "B": [[1.0]]},
     "x0": [1.0],
@@ -50,9 +50,9 @@ def _null_controllable(A, B, x0, lo, hi, Ts=0.05, K=120) -> bool:
     return res.status == 0
 
 
-def test_repro_config_warns_and_strict_refuses(tmp_path):
+def test_x0_on_an_unstable_mode_beyond_the_input_box_warns_and_strict_refuses(tmp_path):
     # no switching: model 1 (lambda = 1) is the one the run meets; |w'x0| = 1 >= 0.1 / 1
-    p = write(tmp_path, REPRO)
+    p = write(tmp_path, UNRECOVERABLE)
     res = runner.invoke(app, ["validate", str(p)])
     assert res.exit_code == 0, res.output
     [ln] = [ln for ln in res.output.splitlines() if "[x0-unrecoverable]" in ln]
@@ -69,7 +69,7 @@ def test_repro_config_warns_and_strict_refuses(tmp_path):
 
 @pytest.mark.parametrize(("models", "warned"), [([2, 1], 2), ([1, 2], 1)])
 def test_the_model_active_at_t0_is_the_one_x0_meets(tmp_path, models, warned):
-    d = copy.deepcopy(REPRO)
+    d = copy.deepcopy(UNRECOVERABLE)
     d["switching"] = {"times": [0.0, 5.0], "models": models}
     p = write(tmp_path, d)
     res = runner.invoke(app, ["validate", str(p)])
@@ -116,7 +116,7 @@ def test_battery_a_warned_mode_never_comes_back():
 
 def test_the_boundary_is_not_recoverable_and_just_inside_is():
     # lambda = 2, |u| <= 0.5: radius 0.25 exactly in floating point
-    d = copy.deepcopy(REPRO)
+    d = copy.deepcopy(UNRECOVERABLE)
     d["plant"]["A"] = [[[2.0]]]
     d["mpc"]["u_bounds"] = {"lower": -0.5, "upper": 0.5}
     for x0, warned in ((0.25, True), (-0.25, True), (0.2499, False), (0.0, False)):
@@ -248,7 +248,7 @@ def test_with_the_ism_the_sliding_dynamics_meet_u0_not_u():
 
 def test_ism_plant_view_when_u1_cannot_help():
     # scalar A = 1.2 with the ISM: Abar = 0, but u0 + u1 in [-0.1, 0.1] cannot stop x0 = 1
-    d = copy.deepcopy(REPRO)
+    d = copy.deepcopy(UNRECOVERABLE)
     d["plant"]["A"] = [[[1.2]]]
     d["controller"] = {"kind": "ism_minmax"}
     d["ism"] = {"enabled": True, "gain": 1.5, "offset": 0.01, "beta_max": 0.05}

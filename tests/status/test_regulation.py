@@ -22,9 +22,9 @@ from mmctl.status import DEGRADING, assess, status_reasons
 runner = CliRunner()
 
 
-# the issue's reproduction: x' = x + u (or 1.2 x + u) with |u| <= 0.1 from x0 = 1 cannot be
+# x' = x + u (or 1.2 x + u) with |u| <= 0.1 from x0 = 1 cannot be
 # brought back; mmctl said `ok`, exit 0, final |x| 1.98e4
-REPRO = yaml.safe_load("""
+UNRECOVERABLE = yaml.safe_load("""
 name: repro_ok_unstable
 plant: {kind: linear, A: [[[1.0]], [[1.2]]], B: [[1.0]]}
 x0: [1.0]
@@ -56,8 +56,8 @@ def status(bound=(0.0, 0.1), **kw):
     return st, [w["code"] for w in warnings]
 
 
-def test_repro_is_degraded_exit_4(tmp_path):
-    res, s = cli_run(tmp_path, REPRO)
+def test_an_unstable_plant_the_input_box_cannot_bring_back_is_degraded_exit_4(tmp_path):
+    res, s = cli_run(tmp_path, UNRECOVERABLE)
     assert res.exit_code == 4, res.output
     assert s["status"] == "degraded"
     assert s["status_reasons"] == ["state_constraints_violated", "not_regulated"]
@@ -69,8 +69,8 @@ def test_repro_is_degraded_exit_4(tmp_path):
     assert "max |s| = n/a" in res.output  # minmax has no ISM
 
 
-def test_repro_regulated_with_a_wide_input_box_is_ok(tmp_path):
-    d = copy.deepcopy(REPRO)
+def test_the_same_plant_with_a_wide_input_box_is_regulated_ok(tmp_path):
+    d = copy.deepcopy(UNRECOVERABLE)
     d["mpc"]["u_bounds"] = {"lower": -10, "upper": 10}
     res, s = cli_run(tmp_path, d)
     assert res.exit_code == 0, res.output
@@ -79,7 +79,7 @@ def test_repro_regulated_with_a_wide_input_box_is_ok(tmp_path):
 
 
 def test_fraction_key_sets_not_regulated(tmp_path):
-    d = copy.deepcopy(REPRO)
+    d = copy.deepcopy(UNRECOVERABLE)
     d["mpc"]["x_bounds"] = {"lower": -1e9, "upper": 1e9}  # only the regulation can fail
     d["simulation"]["regulation"] = {"fraction": 1e9}
     res, s = cli_run(tmp_path, d)
@@ -96,7 +96,7 @@ def test_fraction_key_sets_not_regulated(tmp_path):
     ("simulation.regulation.frac=1", "simulation.regulation.frac"),
 ])
 def test_regulation_keys_are_validated(tmp_path, setting, key):
-    res = runner.invoke(app, ["validate", str(write(tmp_path, REPRO)), "--set", setting])
+    res = runner.invoke(app, ["validate", str(write(tmp_path, UNRECOVERABLE)), "--set", setting])
     assert res.exit_code == 2
     lines = [ln for ln in res.output.splitlines() if ln.startswith("mmctl:")]
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in res.output
@@ -121,7 +121,7 @@ def test_x0_outside_a_box_is_not_a_violation_when_the_state_goes_in(tmp_path):
 
 
 def test_box_excess_and_its_time_equal_the_trace():
-    d = copy.deepcopy(REPRO)
+    d = copy.deepcopy(UNRECOVERABLE)
     d["simulation"]["duration"] = 3.0
     _exp, rec, _res, s = simulate_summary(d)
     x, t = rec["x"][:, 0], rec["t"]
@@ -210,7 +210,7 @@ def test_max_abs_s_is_null_with_the_ism_disabled():
 
 
 def test_sweep_exits_1_and_says_why(tmp_path):
-    d = copy.deepcopy(REPRO)
+    d = copy.deepcopy(UNRECOVERABLE)
     d["mpc"]["u_bounds"]["upper"] = 10
     d["simulation"]["duration"] = 3.0
     out = tmp_path / "sw"
@@ -232,7 +232,7 @@ def test_sweep_exits_1_and_says_why(tmp_path):
 
 
 def test_compare_exits_1_and_says_why(tmp_path):
-    d = copy.deepcopy(REPRO)
+    d = copy.deepcopy(UNRECOVERABLE)
     d["simulation"]["duration"] = 3.0
     out = tmp_path / "cmp"
     res = runner.invoke(app, ["compare", str(write(tmp_path, d)), "-o", str(out), "-c",
