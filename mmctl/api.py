@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mmctl._io import strict
+from mmctl._io import strict, write_text
 from mmctl.config import (
     Config,
     apply_overrides,
@@ -35,7 +35,15 @@ from mmctl.runs.directory import check_trace_memory
 from mmctl.runs.pipeline import blas_threads, execute
 from mmctl.runs.pipeline import run as write_run
 from mmctl.runs.provenance import provenance
+from mmctl.study.compare import parse_kinds, run_compare
+from mmctl.study.disk import check_rows
+from mmctl.study.ensemble import read_ensemble
 from mmctl.study.executors import check_workers
+from mmctl.study.grammar import add_seeds, check_random, parse_seeds
+from mmctl.study.spec import build_sweep
+from mmctl.study.stats import SWEEP_KEY, default_by, ensemble_stats, stats_markdown, swept_keys
+from mmctl.study.sweep import run_sweep
+from mmctl.study.table import load_rows, load_sweeps, read_table, write_csv
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
@@ -352,9 +360,6 @@ def sweep(config: ConfigSource, params: dict[str, list] | None, out: str | Path,
     over the config key ``seed``: ``10`` for seeds 0..9, ``"10:20"`` or ``range(10, 20)`` for
     10..19, as ``--seeds``). Writes ``out`` (sweep.yaml, one run directory per run,
     summary.csv) and returns summary.csv's table (one row per run)."""
-    from mmctl.study.grammar import add_seeds, check_random, parse_seeds
-    from mmctl.study.spec import build_sweep
-    from mmctl.study.sweep import run_sweep
 
     out = _path_arg(out, "out")
     workers = _workers_arg(workers)
@@ -452,9 +457,6 @@ def stats_tables(sweep_dir: str | Path | list[str | Path], by: list[str] | str |
     """:func:`stats` as (the rows of stats.csv, the text of stats.md): what ``mmctl summarize
     --stats`` writes and prints (the text is not read back from the file); ``notes`` as for
     :func:`sweep_rows` (the stale runs)."""
-    from mmctl._io import write_text
-    from mmctl.study.stats import ensemble_stats, stats_markdown
-    from mmctl.study.table import write_csv
 
     sweep_dir = _paths_arg(sweep_dir, "sweep_dir")
     by = _by_arg(by)
@@ -471,7 +473,6 @@ def stats_tables(sweep_dir: str | Path | list[str | Path], by: list[str] | str |
     markdown = stats_markdown(rows, f"Ensemble statistics of {what}")
     if write:
         if several and out is None:
-            from mmctl.errors import ConfigError
 
             raise ConfigError("--out", "an output folder for the statistics of several sweep "
                               "folders", None)
@@ -489,7 +490,6 @@ def ensemble_bands(sweep_dir: str | Path | list[str | Path], by: list[str] | str
     of ||x||, u0 and max |s_i| on a common grid of ``points`` times, read from the traces in
     blocks; ``mmctl.plots.ensemble_plot(ens)`` draws them (see :mod:`mmctl.study.ensemble` for the
     resampling). A list of sweep folders is one ensemble (see :func:`sweep_rows`)."""
-    from mmctl.study.ensemble import read_ensemble
 
     _arg(points, "points", int, "a whole number of grid times in 2..10**7")
     if not 2 <= points <= 10**7:
@@ -517,9 +517,6 @@ def sweep_rows(sweep_dir: str | Path | list[str | Path],
     results whose folder no longer holds them (its summary.json deleted, damaged or of
     another status, its traces.h5 gone) is ``stale: <why>`` with empty metrics; one line per
     such run, (its name, why), is appended to ``notes`` (when given)."""
-    from mmctl.study.disk import check_rows
-    from mmctl.study.stats import SWEEP_KEY, default_by, swept_keys
-    from mmctl.study.table import load_rows, load_sweeps
 
     sweep_dir = _paths_arg(sweep_dir, "sweep_dir")
     by = _by_arg(by)
@@ -543,7 +540,6 @@ def compare(config: ConfigSource, controllers: list[str], out: str | Path, *, wo
             resume: bool = False) -> pandas.DataFrame:
     """``mmctl compare``: the controller kinds on the same problem; writes ``out`` (runs,
     compare.md/csv, overlay figures) and returns the metrics table (one row per controller)."""
-    from mmctl.study.compare import parse_kinds, run_compare
 
     if isinstance(controllers, str):
         controllers = [controllers]
@@ -570,7 +566,6 @@ def _csv(path: Path) -> pandas.DataFrame:
     import csv
     import io
 
-    from mmctl.study.table import read_table
     from mmctl.trace import require_extra
 
     pd = require_extra("pandas", "a study's table as a pandas DataFrame")

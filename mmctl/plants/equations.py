@@ -21,7 +21,6 @@ from pydantic import Field
 
 from mmctl.core.disturbance import RESERVED
 from mmctl.core.equations import Equations
-from mmctl.core.plants import EquationsPlant
 from mmctl.errors import ConfigError, ExpressionError
 from mmctl.fields import Finite, Int, NonNeg, Strict
 from mmctl.plants.base import (
@@ -276,6 +275,10 @@ class EquationsKind(PlantKind):
             if not ok:
                 raise ConfigError("plant.reference_state", "an equilibrium f(x, u_ref) = 0 found "
                                   "from the reference point's x", f"no root: {msg}")
+        # lazy: mmctl.core.plants loads scipy (the ZOH of the linear plant), which validating
+        # a configuration must not import
+        from mmctl.core.plants import EquationsPlant
+
         plant.simulated = EquationsPlant(eq, x_ref, u_ref, lower, upper)
         plant.reference = a
         plant.trace_attrs = {"x_ref": x_ref, "u_ref": u_ref, "u_lower": lower, "u_upper": upper,

@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mmctl._io import atomic_open
+
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
@@ -146,7 +148,6 @@ def savefig(fig: Figure, p: Path, fmt: str) -> None:
     OSError
         When the file cannot be written (no temporary is left behind).
     """
-    from mmctl._io import atomic_open
 
     with atomic_open(p, "wb") as fh:
         # fast zlib level for PNG: a quarter of the encoding time, files about 1.5 times larger

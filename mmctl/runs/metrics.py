@@ -7,12 +7,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from mmctl.status import final_to_initial, norm
+
 if TYPE_CHECKING:  # kept light: sweep and the CLI import this module at start-up
     from mmctl.core.simulate import SimulationResult
 
 
 def _norm(x) -> float:
-    from mmctl.status import norm  # numpy: this module stays light to import
 
     return norm(x)
 
@@ -20,7 +21,6 @@ def _norm(x) -> float:
 def _ratio(r: SimulationResult) -> float | None:
     """||x(T)|| / ||x0|| (None when x0 = 0): :func:`mmctl.status.final_to_initial`, which the
     status decides ``not_regulated`` on."""
-    from mmctl.status import final_to_initial  # numpy: this module stays light to import
 
     return final_to_initial(r)
 

@@ -18,7 +18,8 @@ from typing import TYPE_CHECKING
 from mmctl._io import strict, write_json
 from mmctl.config import Config, to_yaml
 from mmctl.errors import Interrupted, RunError, StorageError, signal_name
-from mmctl.runs.directory import Target, check_trace_size, claim
+from mmctl.plots import FIGURES, save_figures
+from mmctl.runs.directory import Target, check_trace_size, claim, remove_stale_partials
 from mmctl.runs.provenance import provenance
 from mmctl.runs.summary import RunRecord, build_summary, stopped_summary
 
@@ -384,7 +385,6 @@ def _write_run_signals(designed: Execution, target: Target, config_yaml: str, pr
 
 def _draw_figures(out: Path) -> None:
     """The run's figures into ``out``, from its committed trace."""
-    from mmctl.plots import save_figures  # matplotlib: loaded only when figures are drawn
     from mmctl.trace import read_trace  # h5py
 
     save_figures(read_trace(out / "traces.h5", lazy=True), out)
@@ -410,7 +410,6 @@ def figures_incomplete(run_dir: Path, summary: dict) -> bool:
     """
     if summary.get("plot_error"):
         return True
-    from mmctl.plots import FIGURES  # matplotlib stays unloaded: the registry only
 
     present = {name for name in FIGURES if (run_dir / f"{name}.png").is_file()}
     if not present or present == set(FIGURES):
@@ -441,7 +440,6 @@ def complete_figures(run_dir: Path) -> dict:
         The run's summary as written now: without ``plot_error`` when the figures were drawn,
         with the new error otherwise (never raised: the run itself stays complete).
     """
-    from mmctl.runs.directory import remove_stale_partials
 
     summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
     remove_stale_partials(run_dir)

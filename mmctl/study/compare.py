@@ -27,6 +27,7 @@ from typing import Any
 from mmctl._io import write_text
 from mmctl.config import CONTROLLER_KINDS, set_path, uses_ism, validate
 from mmctl.errors import ConfigError
+from mmctl.plots import overlay_plot, save
 from mmctl.runs.metrics import RUN_METRICS
 from mmctl.status import has_results
 from mmctl.study.executors import WORKER_TIMEOUT
@@ -130,7 +131,6 @@ def write_tables(out: Path, rows: list[dict[str, Any]]) -> None:
 
 def overlay_figures(out: Path, sweep_rows: list[dict], formats=("png",)) -> list[Path]:
     """compare_<signal>.<fmt> for every signal, from the runs that finished (or diverged)."""
-    from mmctl.plots import overlay_plot, save
     from mmctl.trace import read_trace
 
     traces, labels = [], []

@@ -1,5 +1,5 @@
 """mmctl's scenario MPC and the same problem in do-mpc (the ``peers`` extra), for the agreement
-test (tests/test_peers.py), the benchmark (benchmarks/bench_peers.py) and docs/results.md.
+test (tests/study/test_peers.py), the benchmark (benchmarks/bench_peers.py) and docs/results.md.
 
 The problem (docs/paper-notes.md, "Scenario MPC"): N prediction models x_{k+1} = Ad^a x_k +
 Bd^a u_k (the exact ZOH at Ts of A^a, or of the sliding dynamics Abar^a), the stage cost
@@ -22,6 +22,7 @@ import numpy as np
 from mmctl.build import Experiment, build
 from mmctl.config import Config, read_yaml, validate
 from mmctl.core.discretize import zoh
+from mmctl.core.ism import left_inverse, projected_dynamics
 from mmctl.core.multistage import MultistageMPC
 
 PAPER = Path(__file__).resolve().parents[2] / "configs" / "four_tank.yaml"  # mmctl/study/peers.py
@@ -60,7 +61,6 @@ def comparable_controller(exp: Experiment) -> MultistageMPC:
 def prediction_models(exp: Experiment) -> tuple[np.ndarray, np.ndarray]:
     """(Ad, Bd) of every model as mmctl predicts with them, in x coordinates: the exact ZOH
     at Ts of A^a (``multistage``) or of Abar^a (``ism_multistage``)."""
-    from mmctl.core.ism import left_inverse, projected_dynamics
 
     cfg: Config = exp.config
     A = cfg.A if exp.mpc.dynamics == "plant" else projected_dynamics(cfg.A, cfg.B,

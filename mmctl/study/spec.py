@@ -240,7 +240,7 @@ class _Resolver:
     them never fails. So the runs that share every other override are validated once, with
     the first of their seeds; every further seed reuses that outcome, its id hashed from the
     same JSON text with the seed's digits in place (the same bytes :func:`config_hash` would
-    hash: tests/test_resource_bounds.py checks it run by run). A seed that is not such an
+    hash: tests/study/test_resource_bounds.py checks it run by run). A seed that is not such an
     integer is validated on its own. ``validations`` counts the configs validated.
     """
 

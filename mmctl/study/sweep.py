@@ -31,9 +31,12 @@ from pathlib import Path
 from typing import Any
 
 from mmctl._io import UnsafeFileError, write_json, write_text
+from mmctl.config import set_path, validate
 from mmctl.errors import Interrupted, RunError, one_line
 from mmctl.runs.directory import check_out_name
-from mmctl.runs.provenance import static_provenance
+from mmctl.runs.pipeline import blas_threads, complete_figures, execute, figures_incomplete, run
+from mmctl.runs.provenance import provenance, static_provenance
+from mmctl.status import FINISHED
 from mmctl.study.executors import (
     WORKER_TIMEOUT,
     DaskExecutor,
@@ -103,9 +106,6 @@ def run_one(base: dict, overrides: dict[str, Any], out: str, lock: str, plots: b
     Under the run's lock: a run found complete (an orphaned worker finished it) is returned as
     it is; a folder this worker did not create is never written into.
     """
-    from mmctl.config import set_path, validate
-    from mmctl.errors import Interrupted
-    from mmctl.runs.pipeline import run
 
     t0 = time.perf_counter()
     out_p = Path(out)
@@ -132,7 +132,6 @@ def redraw_one(out: str, lock: str) -> dict:
     """Complete the figures of a complete run (``--resume``; executed in a worker): every
     figure drawn again and ``plot_error`` cleared (:func:`mmctl.runs.pipeline.complete_figures`).
     Never raises: a failure is the run's new ``plot_error``; the run itself stays complete."""
-    from mmctl.runs.pipeline import complete_figures
 
     out_p = Path(out)
     with run_lock(Path(lock)):
@@ -193,10 +192,7 @@ def preload(base: dict) -> None:
     import copy
 
     with contextlib.suppress(Exception):
-        from mmctl.config import validate
         from mmctl.core.simulate import MemoryRecorder
-        from mmctl.runs.pipeline import blas_threads, execute
-        from mmctl.runs.provenance import provenance, static_provenance
         from mmctl.trace import TraceWriter  # noqa: F401  (h5py)
 
         _PROVENANCE[:] = [static_provenance()]  # for the workers forked next (this sweep's)
@@ -402,8 +398,6 @@ def _disk_row(spec: SweepSpec, r: RunSpec, out: Path) -> dict:
 def _lacks_figures(run_dir: Path, summary: dict | None) -> bool:
     """A run ``--resume`` keeps, complete, whose figures are incomplete
     (:func:`mmctl.runs.pipeline.figures_incomplete`)."""
-    from mmctl.runs.pipeline import figures_incomplete
-    from mmctl.status import FINISHED
 
     return summary is not None and summary.get("status") in FINISHED and \
         figures_incomplete(run_dir, summary)

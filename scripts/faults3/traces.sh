@@ -1,7 +1,7 @@
 # Issue 20, items 5 (crafted traces; the "Also": corruption inside a trace), 16 (stale runs,
 # ensemble times) and 17 (run --from an edited config). Sourced by
 # scripts/fault_repros_round3.sh in a fresh temporary folder ($M, $B, $D, $PY and r() given).
-# Tests: tests/test_hostile_traces.py, tests/test_stale_runs.py, tests/test_run_from.py.
+# Tests: tests/trace/test_hostile_traces.py, tests/study/test_stale_runs.py, tests/runs/test_run_from.py.
 $M run $B $D --out r0 --no-plots >/dev/null 2>&1
 craft() {  # craft NAME PYTHON: a copy of r0 as NAME, its traces.h5 changed by PYTHON (f open)
   rm -rf "$1"; cp -r r0 "$1"
