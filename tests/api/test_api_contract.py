@@ -13,10 +13,10 @@ import shutil
 from pathlib import Path
 
 import pytest
+from conftest import TINY
 
 import mmctl
 from mmctl import api
-from tests.conftest import TINY
 
 
 def deep(levels: int) -> dict:

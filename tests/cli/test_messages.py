@@ -11,9 +11,9 @@ import subprocess
 import sys
 
 import pytest
+from conftest import PAPER_CONFIG, mounted_tmpfs
 
 from mmctl.core.disturbance import MAX_DEPTH
-from tests.conftest import PAPER_CONFIG, mounted_tmpfs
 
 MMCTL = [sys.executable, "-m", "mmctl"]
 SHORT = ["--set", "simulation.duration=60"]

@@ -17,9 +17,9 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import PAPER_CONFIG
 
 from mmctl.status import assess, status_reasons
-from tests.conftest import PAPER_CONFIG
 
 MMCTL = [sys.executable, "-m", "mmctl"]
 SHORT = ["--set", "simulation.duration=30"]

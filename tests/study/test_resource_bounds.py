@@ -14,6 +14,7 @@ import tracemalloc
 from pathlib import Path
 
 import pytest
+from conftest import TINY
 from typer.testing import CliRunner
 
 from mmctl.cli import app
@@ -93,17 +94,34 @@ def test_a_dry_run_of_many_seeds_validates_once(monkeypatch):
 
 
 # --------------------------------------------------------------------- 11 (b) summarize
-def _summary_csv(folder: Path, rows: int, pad: int = 0) -> Path:
+def _summary_csv(folder: Path, rows: int, pad: int = 0, summary: dict | None = None) -> Path:
     """A summary.csv of ``rows`` runs (a wide ``warnings`` column of ``pad`` characters that
-    the compact table does not print)."""
+    the compact table does not print) and, with ``summary`` (a real run's summary.json), the
+    run folders that back it (summarize checks the disk: a row without its folder is stale)."""
     folder.mkdir(parents=True, exist_ok=True)
     with open(folder / "summary.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["run_id", "name", "dir", "seed", "status", "ise", "max_abs_s", "warnings"])
         for i in range(rows):
+            status = "ok" if i % 3 else "degraded"
             w.writerow([f"{i:012x}", f"seed={i}", f"{i:05d}-seed={i}", i,
-                        "ok" if i % 3 else "degraded", 1.0 / (i + 1), i * 1e-9, "w" * pad])
+                        status, 1.0 / (i + 1), i * 1e-9, "w" * pad])
+            if summary is not None:
+                run = folder / f"{i:05d}-seed={i}"
+                run.mkdir()
+                (run / "summary.json").write_text(json.dumps({**summary, "status": status}))
+                (run / "traces.h5").write_bytes(b"")
     return folder
+
+
+@pytest.fixture(scope="module")
+def real_summary(tmp_path_factory) -> dict:
+    """The summary.json of a real run (TINY), the template of the synthetic run folders."""
+    from mmctl.runs.pipeline import run as write_run
+
+    out = tmp_path_factory.mktemp("real") / "r"
+    write_run(validate(copy.deepcopy(TINY)), out, plots=False)
+    return json.loads((out / "summary.json").read_text())
 
 
 def test_b_summarize_prints_the_table_rich_draws():
@@ -141,7 +159,7 @@ def test_b_the_table_is_drawn_row_by_row():
     assert [next(lines) for _ in range(4)][-1] == "│ a    │ ok     │"
 
 
-def test_b_summarize_keeps_only_the_printed_columns(tmp_path):
+def test_b_summarize_keeps_only_the_printed_columns(tmp_path, real_summary):
     """10 MB more of a column the table does not print leave summarize's Python memory as it
     was (it kept every cell of every row, then rich's rendering of the whole table)."""
     def peak(folder: Path) -> int:
@@ -155,16 +173,16 @@ def test_b_summarize_keeps_only_the_printed_columns(tmp_path):
             lines = res.output.splitlines()
             assert len(lines) == 2000 + 4 and lines[3].split("│")[1].strip() == "seed=1999"
 
-    narrow = _summary_csv(tmp_path / "n", 2000)
-    wide = _summary_csv(tmp_path / "w", 2000, pad=5000)
+    narrow = _summary_csv(tmp_path / "n", 2000, summary=real_summary)
+    wide = _summary_csv(tmp_path / "w", 2000, pad=5000, summary=real_summary)
     assert (wide / "summary.csv").stat().st_size > 10_000_000
     peak(narrow)  # the modules summarize imports are not counted below
     base = peak(narrow)
     assert peak(wide) < 1.2 * base + 200_000, (base, peak(wide))
 
 
-def test_b_summarize_checks_columns_and_sort_as_before(tmp_path):
-    folder = _summary_csv(tmp_path / "s", 3)
+def test_b_summarize_checks_columns_and_sort_as_before(tmp_path, real_summary):
+    folder = _summary_csv(tmp_path / "s", 3, summary=real_summary)
     for args, named in ((["--sort", "nope"], "--sort"), (["--columns", "nope"], "--columns")):
         res = runner.invoke(app, ["summarize", str(folder), *args])
         assert res.exit_code == 2 and named in res.output and len(res.output.splitlines()) == 1

@@ -12,11 +12,11 @@ import sys
 
 import pytest
 import yaml
+from conftest import PAPER_CONFIG, TINY
 
 from mmctl.errors import ConfigError
 from mmctl.study.grammar import check_random
 from mmctl.study.spec import build_sweep, draw_samples
-from tests.conftest import PAPER_CONFIG, TINY
 
 MMCTL = [sys.executable, "-m", "mmctl"]
 
