@@ -7,6 +7,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from mmctl.errors import ConfigError
 from mmctl.fields import Strict
 
 MAX_STATES = 200  # states n of a model
@@ -114,6 +115,14 @@ class PlantKind:
             Whether the configuration has a ``switching`` section.
         """
         raise NotImplementedError
+
+    @staticmethod
+    def refuse_given(section: Any, keys: tuple[str, ...], expected: str) -> None:
+        """A ConfigError on the first of ``keys`` the section gives (not None): the key is
+        ``plant.KEY``, ``expected`` what would make it meaningful."""
+        for key in keys:
+            if getattr(section, key, None) is not None:
+                raise ConfigError(f"plant.{key}", expected, getattr(section, key))
 
     def model_key(self, plant: ResolvedPlant, a: int) -> str:
         """The config key that defines model ``a`` (0-based, as list items are named in

@@ -238,10 +238,8 @@ class EquationsKind(PlantKind):
             details={"points": points, "equations": eqs,
                      "equilibrium_tol": float(s.equilibrium_tol)})
         if simulate == "linear":
-            for key in NONLINEAR_KEYS:
-                if getattr(s, key) is not None:
-                    raise ConfigError(f"plant.{key}", "plant.simulate: nonlinear (this key is "
-                                      "only used by the nonlinear plant)", getattr(s, key))
+            self.refuse_given(s, NONLINEAR_KEYS, "plant.simulate: nonlinear (this key is "
+                              "only used by the nonlinear plant)")
             return plant
         return self._simulated(s, plant, switching)
 

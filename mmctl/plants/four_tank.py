@@ -115,10 +115,8 @@ class FourTank(PlantKind):
                               input_unit=str(section.flow_unit),
                               details={"parameters": params, "points": points})
         if simulate == "linear":
-            for key in NONLINEAR_KEYS:
-                if getattr(section, key) is not None:
-                    raise ConfigError(f"plant.{key}", "plant.simulate: nonlinear (this key is "
-                                      "only used by the nonlinear plant)", getattr(section, key))
+            self.refuse_given(section, NONLINEAR_KEYS, "plant.simulate: nonlinear (this key is "
+                              "only used by the nonlinear plant)")
             return plant
         if switching:
             raise ConfigError("switching", "no switching signal with plant.simulate: nonlinear "
