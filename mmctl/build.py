@@ -111,7 +111,7 @@ def build(cfg: Config) -> Experiment:
                                         stream(c.seed, "switching"))
         schedule = Schedule(times, models)
     else:
-        schedule = Schedule(cfg.switch_times, cfg.switch_models)
+        schedule = Schedule(*cfg.declared_schedule)
     A_true = cfg.true_A
     relative = None if A_true is None else relative_norms(A_true, cfg.A)
     if c.plant.mismatch is not None:

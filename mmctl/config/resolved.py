@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from pydantic import ValidationError
@@ -24,7 +25,14 @@ from mmctl.core.checks import input_matrix_problem
 from mmctl.core.disturbance import parse_expression
 from mmctl.core.ism import nominal_input_box
 from mmctl.core.models import Dimensions
-from mmctl.core.uncertainty import MAX_SWITCHES, NoiseSpec
+from mmctl.core.uncertainty import (
+    MAX_SWITCHES,
+    NoiseSpec,
+    perturbed_models,
+    random_schedule,
+    relative_norms,
+    stream,
+)
 from mmctl.errors import ConfigError, ExpressionError
 from mmctl.plants import PLANTS
 
@@ -52,10 +60,12 @@ class Config(Dimensions):
         (N, n) per-model state boxes.
     u_lower, u_upper, u0_lower, u0_upper
         (m,) boxes of u and of u0.
-    switch_times, switch_models
-        The declared schedule of alpha(t), models 0-based (one model without ``switching``);
-        None with ``switching.random``, whose validated spec is ``switching_spec``: the
-        schedule is drawn by :func:`mmctl.build.build`, not here.
+    declared_schedule
+        (times, models 0-based) of alpha(t) as declared (model 0 from t = 0 without
+        ``switching``); None with ``switching.random``, whose validated spec is
+        ``switching_spec``: that schedule is drawn by :func:`mmctl.build.build`, not here.
+        ``switch_times``, ``switch_models``, ``switching_random``, ``A_true`` and
+        ``mismatch_relative`` remain as deprecated names of what build draws.
     true_A
         (N, n, n) the simulated models given by plant.true_A, else None (plant.mismatch is
         drawn by :func:`mmctl.build.build`, not here).
@@ -154,6 +164,57 @@ class Config(Dimensions):
                                   "moves: the shared first move and every scenario's own; its "
                                   f"dense Hessian; m = {self.m}, N = {self.N})",
                                   f"{self.m} + {self.N} * {self.m} * {mp.Np - 1} = {nv}")
+
+    # ---- the draws, under their former names (deprecated: build draws them) ---------------
+    def _drawn(self, name: str) -> tuple:
+        """What :func:`mmctl.build.build` draws, drawn the same way (the same streams of
+        ``seed``), for the deprecated names below."""
+        warnings.warn(f"Config.{name} is deprecated: the random elements are drawn by "
+                      f"mmctl.build.build(cfg) (Experiment.schedule, A_true, mismatch_relative, "
+                      "switching_random)", DeprecationWarning, stacklevel=3)
+        c = self.cfg
+        if self.declared_schedule is not None:
+            times, models = self.declared_schedule
+        else:
+            times, models = random_schedule(self.switching_spec, c.simulation.duration, self.N,
+                                            stream(c.seed, "switching"))
+        A_true, rel = self.true_A, None
+        if A_true is not None:
+            rel = relative_norms(A_true, self.A)
+        if c.plant.mismatch is not None:
+            A_true, rel = perturbed_models(self.A, c.plant.mismatch.relative,
+                                           stream(c.seed, "mismatch"))
+        return times, models, A_true, rel
+
+    @property
+    def switch_times(self) -> np.ndarray:
+        """The schedule's switching times: declared (``switching.times``; [0] without
+        ``switching``); with ``switching.random`` drawn, deprecated (``build(cfg).schedule``)."""
+        declared = self.declared_schedule
+        return declared[0] if declared is not None else self._drawn("switch_times")[0]
+
+    @property
+    def switch_models(self) -> np.ndarray:
+        """The schedule's models, 0-based (as :attr:`switch_times`)."""
+        declared = self.declared_schedule
+        return declared[1] if declared is not None else self._drawn("switch_models")[1]
+
+    @property
+    def switching_random(self) -> bool:
+        """Deprecated: ``build(cfg).switching_random``."""
+        warnings.warn("Config.switching_random is deprecated: build(cfg).switching_random",
+                      DeprecationWarning, stacklevel=2)
+        return self.switching_spec is not None
+
+    @property
+    def A_true(self) -> np.ndarray | None:
+        """Deprecated: ``build(cfg).A_true`` (the simulated models)."""
+        return self._drawn("A_true")[2]
+
+    @property
+    def mismatch_relative(self) -> np.ndarray | None:
+        """Deprecated: ``build(cfg).mismatch_relative``."""
+        return self._drawn("mismatch_relative")[3]
 
     def trace_bytes(self) -> int:
         """The estimated size of traces.h5: 8 bytes a value (alpha 2) of each recorded fine
@@ -342,8 +403,7 @@ class Config(Dimensions):
         sw = self.cfg.switching
         self.switching_spec = None
         if sw is None:
-            self.switch_times = np.array([0.0])
-            self.switch_models = np.array([0])
+            self.declared_schedule = (np.array([0.0]), np.array([0]))
             return
         if sw.random is not None:
             for k in ("times", "models"):
@@ -370,8 +430,7 @@ class Config(Dimensions):
             if not 1 <= a <= N:
                 raise ConfigError(f"switching.models[{i}]", f"a model index in 1..{N} "
                                   "(1-based, as in the paper)", a)
-        self.switch_times = np.array(sw.times, dtype=float)
-        self.switch_models = np.array(sw.models, dtype=int) - 1
+        self.declared_schedule = (np.array(sw.times, dtype=float), np.array(sw.models, dtype=int) - 1)
 
     def _random_switching(self, rs: RandomSwitchingCfg, N: int) -> None:
         key = "switching.random"
@@ -395,7 +454,7 @@ class Config(Dimensions):
             raise ConfigError(f"{key}.first", f"a model index in 1..{N} (1-based)", rs.first)
         self._seed()  # drawn from it by build
         self.switching_spec = rs.to_core()
-        self.switch_times = self.switch_models = None
+        self.declared_schedule = None
 
 
 def require_usable_input_matrix(B: np.ndarray) -> None:

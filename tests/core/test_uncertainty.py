@@ -449,11 +449,13 @@ def test_random_switching_respects_the_dwell_bounds_and_the_models():
 def test_random_switching_in_a_run(uncertain_raw):
     raw = short_uncertain(uncertain_raw, 30.0)
     cfg = validate(raw)
-    assert cfg.switch_times is None  # validating draws nothing: build draws the schedule
+    assert cfg.declared_schedule is None  # validating draws nothing: build draws it
     exp, rec, _ = simulate(raw)
     times, models = exp.schedule.times, exp.schedule.models
     assert exp.switching_random and len(times) >= 4
     assert np.array_equal(build(cfg).schedule.times, times)  # the same draw from the seed
+    with pytest.warns(DeprecationWarning, match="build"):  # the former name, the same draw
+        assert np.array_equal(cfg.switch_times, times)
     t, alpha = rec["t"], rec["alpha"]
     for i, (t0, a) in enumerate(zip(times, models, strict=True)):
         t1 = times[i + 1] if i + 1 < len(times) else np.inf
@@ -648,3 +650,18 @@ def test_mismatch_with_the_nonlinear_plant_is_refused(tmp_path):
         d["plant"][key] = value
         res = runner.invoke(app, ["validate", str(_write(tmp_path, d))])
         assert res.exit_code == 2 and f"plant.{key}:" in res.output and "nonlinear" in res.output
+
+
+def test_the_former_config_names_of_the_draws_are_deprecated_aliases(uncertain_raw):
+    """Config.A_true, mismatch_relative and switching_random (docs/api.md before the draws
+    moved to build) still give what build draws, with a DeprecationWarning."""
+    raw = short_uncertain(uncertain_raw)
+    raw["plant"]["mismatch"] = {"relative": 0.1}
+    cfg = validate(raw)
+    exp = build(cfg)
+    with pytest.warns(DeprecationWarning):
+        assert np.array_equal(cfg.A_true, exp.A_true)
+    with pytest.warns(DeprecationWarning):
+        assert np.array_equal(cfg.mismatch_relative, exp.mismatch_relative)
+    with pytest.warns(DeprecationWarning):
+        assert cfg.switching_random == exp.switching_random
