@@ -2,8 +2,10 @@
 # (plant.kind: equations): the same tank equations S h' = -a sqrt(2 g h) + inflow, the same
 # four operating points of Table I, the same pump limits. mmctl linearises f at each point
 # (exact Jacobians: the A^alpha of kind four_tank, to rounding) and integrates f itself on the
-# fine step. Its trace equals four_tank_nonlinear's to 1e-9 relative
-# (tests/test_equations_plant.py): kind four_tank is a special case of this kind.
+# fine step. Without the ISM (--set controller.kind=minmax) its trace equals
+# four_tank_nonlinear's to 1e-9 relative; with it, within the ISM's chattering band (the two
+# formulations round differently and u1 = -beta s/|s| flips at some fine steps):
+# tests/plants/test_equations_plant.py. Kind four_tank is a special case of this kind.
 name: four_tank_equations
 seed: 0
 
