@@ -23,9 +23,8 @@ from mmctl.core.simulate import (
 from mmctl.core.uncertainty import (
     NoiseGenerator,
     NoiseSpec,
-    perturbed_models,
-    random_schedule,
-    relative_norms,
+    seeded_schedule,
+    simulated_models,
     stream,
 )
 
@@ -107,16 +106,13 @@ def build(cfg: Config) -> Experiment:
     if cfg.simulated_plant is not None:  # one physical plant: alpha only labels the reference point
         schedule = Schedule(np.array([0.0]), np.array([c.plant.reference - 1]))
     elif cfg.switching_spec is not None:
-        times, models = random_schedule(cfg.switching_spec, c.simulation.duration, cfg.N,
-                                        stream(c.seed, "switching"))
-        schedule = Schedule(times, models)
+        schedule = Schedule(*seeded_schedule(cfg.switching_spec, c.simulation.duration, cfg.N,
+                                             c.seed))
     else:
         schedule = Schedule(*cfg.declared_schedule)
-    A_true = cfg.true_A
-    relative = None if A_true is None else relative_norms(A_true, cfg.A)
-    if c.plant.mismatch is not None:
-        A_true, relative = perturbed_models(cfg.A, c.plant.mismatch.relative,
-                                            stream(c.seed, "mismatch"))
+    mismatch = c.plant.mismatch
+    A_true, relative = simulated_models(cfg.A, c.seed, mismatch and mismatch.relative,
+                                        cfg.true_A)
     d = c.disturbance
     return Experiment(
         cfg, model, ism, settings, schedule,

@@ -28,10 +28,8 @@ from mmctl.core.models import Dimensions
 from mmctl.core.uncertainty import (
     MAX_SWITCHES,
     NoiseSpec,
-    perturbed_models,
-    random_schedule,
-    relative_norms,
-    stream,
+    seeded_schedule,
+    simulated_models,
 )
 from mmctl.errors import ConfigError, ExpressionError
 from mmctl.plants import PLANTS
@@ -173,18 +171,11 @@ class Config(Dimensions):
                       f"mmctl.build.build(cfg) (Experiment.schedule, A_true, mismatch_relative, "
                       "switching_random)", DeprecationWarning, stacklevel=3)
         c = self.cfg
-        if self.declared_schedule is not None:
-            times, models = self.declared_schedule
-        else:
-            times, models = random_schedule(self.switching_spec, c.simulation.duration, self.N,
-                                            stream(c.seed, "switching"))
-        A_true, rel = self.true_A, None
-        if A_true is not None:
-            rel = relative_norms(A_true, self.A)
-        if c.plant.mismatch is not None:
-            A_true, rel = perturbed_models(self.A, c.plant.mismatch.relative,
-                                           stream(c.seed, "mismatch"))
-        return times, models, A_true, rel
+        times, models = self.declared_schedule or seeded_schedule(
+            self.switching_spec, c.simulation.duration, self.N, c.seed)
+        mismatch = c.plant.mismatch
+        return (times, models,
+                *simulated_models(self.A, c.seed, mismatch and mismatch.relative, self.true_A))
 
     @property
     def switch_times(self) -> np.ndarray:

@@ -129,7 +129,7 @@ def parse_expression(text: str, n: int | None = None, scope: Scope | None = None
         raise ExpressionError(f"not a valid expression ({type(exc).__name__})") from None
     node = _check(tree.body, 0, 0 if scope is not None else (n or 0), scope)
     uses_state = _uses_state(node)
-    return Expression(text, node, uses_state, _closure(node))
+    return Expression(text, node, uses_state, tree_evaluator(node))
 
 
 def compile_expression(text: str, n: int | None = None) -> Evaluator:
@@ -272,18 +272,14 @@ def _uses_state(node: Node) -> bool:
 
 
 # ---- the numpy back end -----------------------------------------------------------------
-def _closure(node: Node) -> Evaluator:
-    """f(t, X) of a folded tree: exactly the numpy operations mmctl always ran for t."""
+def tree_evaluator(node: Node) -> Evaluator:
+    """f(t, X) of a checked, folded tree (the numpy back end; X: (K, number of variables)):
+    exactly the numpy operations mmctl always ran for t."""
     if node[0] == "const":
         value = node[1]
         return lambda t, X=None: np.full(np.shape(t), value)
     fn = _vec(node)
     return lambda t, X=None: fn(t, X)
-
-
-def tree_evaluator(node: Node) -> Evaluator:
-    """f(t, X) of a checked, folded tree (the numpy back end; X: (K, number of variables))."""
-    return _closure(node)
 
 
 def _vec(node: Node) -> Callable | float:
@@ -352,7 +348,7 @@ class Program:
     @cached_property
     def _column_fns(self) -> tuple[Evaluator, ...]:
         """The numpy evaluator of each column, built once (tcols runs every sample)."""
-        return tuple(_closure(node) for node in self.columns)
+        return tuple(tree_evaluator(node) for node in self.columns)
 
     def tcols(self, t: np.ndarray) -> np.ndarray:
         """(K, len(columns)) the t-only sub-expressions at the times ``t``."""

@@ -274,8 +274,6 @@ def as_plant(model: MultiModel, tau: float, plant: NonlinearFourTank | MultiMode
         return LinearPlant(plant, tau, unmatched)
     if isinstance(plant, NonlinearFourTank):
         return FourTankPlant(plant)
-    if isinstance(plant, EquationsPlant):
-        return plant
     k = len(inspect.signature(plant.step).parameters)
     if k != len(STEP_ARGUMENTS):
         raise DesignError(f"the step of plant {plant.name} takes {k} arguments; expected "

@@ -291,3 +291,23 @@ def relative_norms(A_true: np.ndarray, A: np.ndarray) -> np.ndarray:
         na = float(np.linalg.norm(A[a], 2))
         out[a] = float(np.linalg.norm(A_true[a] - A[a], 2)) / na if na > 0 else 0.0
     return out
+
+
+def seeded_schedule(spec: RandomSwitching, duration: float, N: int,
+                    seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`random_schedule` drawn from the ``switching`` stream of ``seed``: the schedule of
+    ``switching.random`` (one definition: the builder and the deprecated Config names)."""
+    return random_schedule(spec, duration, N, stream(seed, "switching"))
+
+
+def simulated_models(A: np.ndarray, seed: int | None, relative: float | None = None,
+                     given: np.ndarray | None = None
+                     ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The simulated models of a mismatch study and their relative distances to ``A``:
+    drawn from the ``mismatch`` stream of ``seed`` (``plant.mismatch.relative``), or ``given``
+    (``plant.true_A``), or (None, None) when the plant is the controller's models."""
+    if relative is not None:
+        return perturbed_models(A, relative, stream(seed, "mismatch"))
+    if given is not None:
+        return given, relative_norms(given, A)
+    return None, None

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmctl.core.models import NonlinearFourTank, four_tank_time_constants
+from mmctl.core.models import NonlinearFourTank
 from mmctl.diagnostics.findings import Finding
 
 if TYPE_CHECKING:
@@ -179,12 +179,8 @@ def plant_info(cfg: Config) -> tuple[list[np.ndarray] | None, list[np.ndarray] |
         The nonlinear plant around its reference point (None when the plant is linear).
     """
     c = cfg.cfg
-    tcs = eigs = None
-    if cfg.plant_spec.kind == "four_tank":  # per operating point
-        p = cfg.plant_spec.details["parameters"]
-        tcs = [four_tank_time_constants(p, op.h_s) for op in cfg.plant_spec.details["points"]]
-    else:
-        eigs = [np.linalg.eigvals(Ai) for Ai in cfg.A]
+    tcs = cfg.plant_kind.time_constants(cfg.plant_spec)  # the plant kind's, if it has them
+    eigs = None if tcs is not None else [np.linalg.eigvals(Ai) for Ai in cfg.A]
     tank = None
     if isinstance(cfg.simulated_plant, NonlinearFourTank):
         tk = cfg.simulated_plant

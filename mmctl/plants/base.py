@@ -124,6 +124,11 @@ class PlantKind:
             if getattr(section, key, None) is not None:
                 raise ConfigError(f"plant.{key}", expected, getattr(section, key))
 
+    def time_constants(self, plant: ResolvedPlant) -> list[np.ndarray] | None:
+        """Per model, the time constants [s] ``mmctl info`` prints instead of the eigenvalues
+        of A^a, for a kind that has them; None by default (the eigenvalues are printed)."""
+        return None
+
     def model_key(self, plant: ResolvedPlant, a: int) -> str:
         """The config key that defines model ``a`` (0-based, as list items are named in
         messages)."""

@@ -14,6 +14,7 @@ from mmctl.core.models import (
     OperatingPoint,
     four_tank_equilibrium,
     four_tank_multimodel,
+    four_tank_time_constants,
 )
 from mmctl.errors import ConfigError
 from mmctl.fields import CoreSection, Finite, Int, Positive
@@ -149,6 +150,11 @@ class FourTank(PlantKind):
         plant.trace_attrs = {"h_ref": h_ref, "q_ref": q_ref, "q_max": q_max,
                              "flow_unit": section.flow_unit, "h_unit": "m"}
         return plant
+
+    def time_constants(self, plant: ResolvedPlant) -> list[np.ndarray]:
+        """tau_i = S / a_i sqrt(2 h_i / g) of each row's linearised tanks."""
+        p = plant.details["parameters"]
+        return [four_tank_time_constants(p, op.h_s) for op in plant.details["points"]]
 
     def model_key(self, plant: ResolvedPlant, a: int) -> str:
         return f"plant.operating_points[{a}]"

@@ -19,7 +19,13 @@ from mmctl._io import strict, write_json
 from mmctl.config import Config, to_yaml
 from mmctl.errors import Interrupted, RunError, StorageError, signal_name
 from mmctl.plots import FIGURES, save_figures
-from mmctl.runs.directory import Target, check_trace_size, claim, remove_stale_partials
+from mmctl.runs.directory import (
+    Target,
+    check_trace_size,
+    claim,
+    read_summary,
+    remove_stale_partials,
+)
 from mmctl.runs.provenance import provenance
 from mmctl.runs.summary import RunRecord, build_summary, stopped_summary
 
@@ -423,7 +429,7 @@ def figures_incomplete(run_dir: Path, summary: dict) -> bool:
     return any(spec.applies(trace) for name, spec in FIGURES.items() if name not in present)
 
 
-def complete_figures(run_dir: Path) -> dict:
+def complete_figures(run_dir: Path, summary: dict) -> dict:
     """Draw every figure of a complete run again (a kill may have left one half written) and
     clear its ``plot_error`` and ``no_figures`` warning in summary.json; stale figure folders of
     dead processes go (:func:`~mmctl.runs.directory.remove_stale_partials`). What ``sweep
@@ -433,6 +439,8 @@ def complete_figures(run_dir: Path) -> dict:
     ----------
     run_dir
         A complete run's folder (the caller holds the run's lock, or the run is finished).
+    summary
+        Its summary.json as the caller read it (:func:`~mmctl.runs.directory.read_summary`).
 
     Returns
     -------
@@ -440,8 +448,7 @@ def complete_figures(run_dir: Path) -> dict:
         The run's summary as written now: without ``plot_error`` when the figures were drawn,
         with the new error otherwise (never raised: the run itself stays complete).
     """
-
-    summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    summary = dict(summary)
     remove_stale_partials(run_dir)
     try:
         _draw_figures(run_dir)
@@ -462,11 +469,8 @@ def complete_figures(run_dir: Path) -> dict:
 def figures_drawn(run_dir: Path) -> bool:
     """After ``mmctl plot RUN`` drew every figure of a run into its folder: clear the run's
     ``plot_error`` and ``no_figures`` warning (summary.json). Whether it had one."""
-    try:
-        summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    if not isinstance(summary, dict) or "plot_error" not in summary:
+    summary, _ = read_summary(run_dir)  # a small regular file, or nothing to clear
+    if summary is None or "plot_error" not in summary:
         return False
     summary.pop("plot_error")
     summary["warnings"] = _without_no_figures(summary)

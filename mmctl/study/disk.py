@@ -55,24 +55,15 @@ def check_rows(rows: list[dict], base: Path) -> list[tuple[str, str]]:
     list of (str, str)
         Per stale run: its name and ``why (summary.csv said STATUS)``.
     """
-    notes = []
-    metrics: list[str] | None = None
-    for r in rows:
-        status = r.get("status", "")
-        if not has_results(status):
-            continue
-        why = run_problem(base / r.get("dir", ""), status)
-        if not why:
-            continue
-        if metrics is None:
-            metrics = metric_columns(list(r))
-        notes.append((r.get("name") or r.get("dir", ""), f"{why} (summary.csv said {status})"))
-        r["status"] = f"{STALE}: {why}"
-        for m in metrics:
-            r[m] = ""
-        for text in ("why", "warnings"):
-            if text in r:
-                r[text] = ""
+    if not rows:
+        return []
+    columns = list(rows[0])
+    notes: list[tuple[str, str]] = []
+    cells = stale_cells([tuple(r.get(c, "") for c in columns) for r in rows], columns, base,
+                        notes)
+    if notes:
+        for r, row in zip(rows, cells, strict=True):
+            r.update(zip(columns, row, strict=True))
     return notes
 
 

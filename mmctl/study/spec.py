@@ -241,14 +241,13 @@ class _Resolver:
     the first of their seeds; every further seed reuses that outcome, its id hashed from the
     same JSON text with the seed's digits in place (the same bytes :func:`config_hash` would
     hash: tests/study/test_resource_bounds.py checks it run by run). A seed that is not such an
-    integer is validated on its own. ``validations`` counts the configs validated.
+    integer is validated on its own.
     """
 
     _MARK = "\x00mmctl-seed\x00"  # a text no config holds (YAML gives no NUL in a string)
 
     def __init__(self, base: dict) -> None:
         self.base = base
-        self.validations = 0
         self._templates: dict[str, tuple[str | None, str | None, str | None]] = {}
 
     def __call__(self, ov: dict[str, Any]) -> tuple[str, str | None]:
@@ -277,7 +276,6 @@ class _Resolver:
         return hashlib.sha256(blob).hexdigest()[:12], error
 
     def _validate(self, ov: dict[str, Any]) -> tuple[dict, str | None]:
-        self.validations += 1
         raw = json.loads(json.dumps(self.base))
         try:
             for k, v in ov.items():

@@ -139,7 +139,7 @@ def redraw_one(out: str, lock: str) -> dict:
         if state != "complete":  # changed since the sweep looked: its row says what it is now
             return summary or {"status": "interrupted", "error": "gone"}
         try:
-            return complete_figures(out_p)
+            return complete_figures(out_p, summary)
         except Exception as exc:
             return {**summary, "plot_error": one_line(exc)}
 

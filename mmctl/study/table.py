@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from mmctl._io import UnsafeFileError, check_regular, read_bytes, strict, write_text
+from mmctl._io import UnsafeFileError, check_regular, strict, write_text
 from mmctl.errors import ConfigError, RunError, one_line
 from mmctl.runs.metrics import RUN_METRICS
 from mmctl.status import has_results, status_reasons
@@ -234,21 +234,28 @@ def load_columns(sweep_dir: Path, choose: Callable[[list[str]], list[str]]
     return columns, [tuple(row[i] for i in at) for row in cells]
 
 
-def _cells(sweep_dir: Path) -> Iterator[list[str]]:
-    """summary.csv's header, then its rows (lists of cells; blank lines skipped), read one at
-    a time, each checked (:func:`load_rows` says what raises)."""
-    path = Path(sweep_dir) / "summary.csv"
+def table_cells(path: Path, key: str, expected: str, got: str | None) -> Iterator[list[str]]:
+    """The rows (lists of cells, unescaped: :func:`unescape_cell`) of a CSV table mmctl wrote,
+    read one at a time once the file is checked: a regular file of at most
+    :data:`MAX_TABLE_BYTES`, opened non-blocking and checked again on the descriptor (a FIFO
+    swapped in cannot hang the reader).
+
+    Raises
+    ------
+    ConfigError
+        On ``key`` (``expected``, ``got``) when the file is missing; naming the file when it is
+        not such a file, not UTF-8 or not CSV.
+    """
     try:
         check_regular(path, MAX_TABLE_BYTES)
     except UnsafeFileError as exc:
         if exc.problem == "missing":
-            raise ConfigError("SWEEP_DIR", "a sweep folder with summary.csv",
-                              str(sweep_dir)) from None
+            raise ConfigError(key, expected, got) from None
         raise ConfigError(str(path), f"a regular {path.name} of at most "
                           f"{MAX_TABLE_BYTES // 2**20} MB", exc.reason) from None
 
     def read() -> Iterator[list[str]]:
-        try:  # non-blocking, checked again on the descriptor: a FIFO swapped in cannot hang
+        try:
             fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
             with os.fdopen(fd, newline="", encoding="utf-8") as fh:
                 if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
@@ -256,9 +263,17 @@ def _cells(sweep_dir: Path) -> Iterator[list[str]]:
                 for cells in csv.reader(fh):
                     yield [unescape_cell(c) for c in cells]
         except (OSError, UnicodeDecodeError, csv.Error) as exc:
-            raise ConfigError(str(path), "a readable UTF-8 summary.csv", one_line(exc)) from None
+            raise ConfigError(str(path), f"a readable UTF-8 {path.name}",
+                              one_line(exc)) from None
 
-    lines = read()
+    return read()
+
+
+def _cells(sweep_dir: Path) -> Iterator[list[str]]:
+    """summary.csv's header, then its rows (lists of cells; blank lines skipped), read one at
+    a time, each checked (:func:`load_rows` says what raises)."""
+    path = Path(sweep_dir) / "summary.csv"
+    lines = table_cells(path, "SWEEP_DIR", "a sweep folder with summary.csv", str(sweep_dir))
     header = next(lines, None)
     if not header or len(set(header)) != len(header) or not {"name", "status"} <= set(header):
         raise ConfigError(str(path), "a summary.csv with a header naming its columns (name, "
@@ -277,32 +292,11 @@ def _cells(sweep_dir: Path) -> Iterator[list[str]]:
     return rows()
 
 
-def read_table(path: Path, key: str, expected: str, got: str) -> tuple[list[str], list[list[str]]]:
-    """(header, rows) of a CSV table mmctl wrote, its cells unescaped (:func:`unescape_cell`),
-    read whole once checked (a regular file of at most :data:`MAX_TABLE_BYTES`).
-
-    Raises
-    ------
-    ConfigError
-        On ``key`` (``expected``, ``got``) when the file is missing; naming the file when it is
-        not such a file, not UTF-8 or not CSV.
-    """
-    try:
-        text = read_bytes(path, MAX_TABLE_BYTES).decode("utf-8")
-    except UnsafeFileError as exc:
-        if exc.problem == "missing":
-            raise ConfigError(key, expected, got) from None
-        raise ConfigError(str(path), f"a regular {path.name} of at most "
-                          f"{MAX_TABLE_BYTES // 2**20} MB", exc.reason) from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(str(path), f"a UTF-8 {path.name}", one_line(exc)) from None
-    try:
-        reader = csv.reader(io.StringIO(text, newline=""))
-        header = [unescape_cell(c) for c in next(reader, [])]
-        body = [[unescape_cell(c) for c in cells] for cells in reader]
-    except csv.Error as exc:
-        raise ConfigError(str(path), f"a well-formed {path.name}", one_line(exc)) from None
-    return header, body
+def read_table(path: Path, key: str, expected: str,
+               got: str | None) -> tuple[list[str], list[list[str]]]:
+    """(header, rows) of a CSV table mmctl wrote, read whole (:func:`table_cells`)."""
+    lines = table_cells(path, key, expected, got)
+    return next(lines, []), list(lines)
 
 
 def load_sweeps(sweep_dirs: list[Path]) -> tuple[list[dict], bool]:
